@@ -1,0 +1,182 @@
+"""The one configuration of a scenario: a frozen, validated dataclass.
+
+Every number carries its unit in its name. Invalid values raise ``ValueError``
+naming the field and the accepted range when the config is built, so a bad
+value never reaches the simulation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from .formations import FORMATIONS, formation_slots, validate_slots
+from .trajectories import TRAJECTORIES
+
+__all__ = ["CascadeFormationConfig"]
+
+
+def _check(name: str, value: Any, low: float, high: float = math.inf, *, low_open: bool = True,
+           integer: bool = False) -> None:
+    ok_type = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.number))
+    if isinstance(value, bool) or not ok_type or not np.isfinite(value):
+        kind = "an integer" if integer else "a finite number"
+        raise ValueError(f"{name} must be {kind} {'>' if low_open else '>='} {low}, got {value!r}")
+    if (value <= low if low_open else value < low) or value > high:
+        lo = f"{'>' if low_open else '>='} {low}"
+        hi = "" if high == math.inf else f" and <= {high}"
+        raise ValueError(f"{name} must be {lo}{hi}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class CascadeFormationConfig:
+    """Scenario, robot and episode parameters shared by the core, the envs and the experts.
+
+    Attributes:
+        n_followers: number of followers N (>= 1); the leader is extra.
+        formation: a name from :data:`~cascade_env.core.formations.FORMATIONS` or a
+            sequence of N slot offsets ``(x_m, y_m)`` in the leader frame (x < 0 behind).
+        slot_spacing_m: row and neighbour spacing of named formations.
+        trajectory: leader trajectory name (``straight``, ``circle``, ``lane_change``, ``figure_eight``).
+        leader_speed_m_s: leader cruise speed (> 0, below ``v_max_m_s``).
+        dt_s: control period; commands are held over it (zero-order hold).
+        body_radius_m: physical radius; bodies overlapping is a collision (a failure).
+        clearance_radius_m: the paper's clearance circle; two circles touching is a
+            detection, which triggers avoidance but is not a failure.
+        v_max_m_s, omega_max_rad_s: robot limits, ``|v| <= v_max``, ``|omega| <= omega_max``.
+        spawn_x_range_m, spawn_y_range_m: rectangle in the leader's initial frame from
+            which followers' initial positions are drawn (headings uniform).
+        spawn_separation_m: least distance between initial positions (robots and
+            leader); ``None`` means ``2 * clearance_radius_m`` (no detection at start).
+        max_steps: episode length in steps (truncation).
+        slot_assignment: which follower holds which slot, fixed at reset: ``"optimal"``
+            (least total squared distance from the initial positions, then, within each
+            platoon, the higher priority (lower index) in front, as the cascade expert
+            plans) or ``"index"`` (follower j holds slot j, as the earlier hybrid work).
+        formation_tolerance_m, formation_tolerance_rad: a follower is in formation when
+            within both of its slot (position, and heading relative to the leader's).
+    """
+
+    n_followers: int = 4
+    formation: str | tuple = "grid"
+    slot_spacing_m: float = 1.0
+    trajectory: str = "straight"
+    leader_speed_m_s: float = 0.4
+    dt_s: float = 0.05
+    body_radius_m: float = 0.1
+    clearance_radius_m: float = 0.3
+    v_max_m_s: float = 1.0
+    omega_max_rad_s: float = 2.0
+    spawn_x_range_m: tuple[float, float] = (-8.0, 0.0)
+    spawn_y_range_m: tuple[float, float] = (-4.0, 4.0)
+    spawn_separation_m: float | None = None
+    max_steps: int = 1200
+    slot_assignment: str = "optimal"
+    formation_tolerance_m: float = 0.05
+    formation_tolerance_rad: float = math.radians(5.0)
+    _slots: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _check("n_followers", self.n_followers, 1, 4096, low_open=False, integer=True)
+        _check("slot_spacing_m", self.slot_spacing_m, 0.0)
+        _check("dt_s", self.dt_s, 0.0, 1.0)
+        _check("body_radius_m", self.body_radius_m, 0.0)
+        _check("clearance_radius_m", self.clearance_radius_m, 0.0)
+        if self.clearance_radius_m <= self.body_radius_m:
+            raise ValueError(
+                f"clearance_radius_m must be > body_radius_m = {self.body_radius_m}, "
+                f"got {self.clearance_radius_m}"
+            )
+        _check("v_max_m_s", self.v_max_m_s, 0.0)
+        _check("omega_max_rad_s", self.omega_max_rad_s, 0.0)
+        _check("leader_speed_m_s", self.leader_speed_m_s, 0.0, self.v_max_m_s)
+        if self.trajectory not in TRAJECTORIES:
+            raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)}, got {self.trajectory!r}")
+        _check("max_steps", self.max_steps, 1, low_open=False, integer=True)
+        if self.slot_assignment not in ("optimal", "index"):
+            raise ValueError(f"slot_assignment must be 'optimal' or 'index', got {self.slot_assignment!r}")
+        _check("formation_tolerance_m", self.formation_tolerance_m, 0.0)
+        _check("formation_tolerance_rad", self.formation_tolerance_rad, 0.0, math.pi)
+        for name in ("spawn_x_range_m", "spawn_y_range_m"):
+            rng = getattr(self, name)
+            if (len(rng) != 2 or not all(isinstance(v, (int, float)) and np.isfinite(v) for v in rng)
+                    or rng[0] >= rng[1]):
+                raise ValueError(f"{name} must be (low, high) with finite low < high, got {rng!r}")
+            object.__setattr__(self, name, (float(rng[0]), float(rng[1])))
+        if self.spawn_separation_m is not None:
+            _check("spawn_separation_m", self.spawn_separation_m, 2.0 * self.body_radius_m)
+        if isinstance(self.formation, str):
+            if self.formation not in FORMATIONS:
+                raise ValueError(
+                    f"formation must be one of {list(FORMATIONS)} or a sequence of (x, y) slots, "
+                    f"got {self.formation!r}"
+                )
+            slots = formation_slots(self.formation, self.n_followers, self.slot_spacing_m)
+        else:
+            slots = np.asarray(self.formation, dtype=float)
+            if slots.ndim != 2 or slots.shape != (self.n_followers, 2):
+                raise ValueError(
+                    f"formation: custom slots must have shape (n_followers, 2) = ({self.n_followers}, 2), "
+                    f"got {slots.shape}"
+                )
+            object.__setattr__(self, "formation", tuple(map(tuple, slots.tolist())))
+        slots = validate_slots(slots, self.clearance_radius_m)
+        slots.setflags(write=False)
+        object.__setattr__(self, "_slots", slots)
+        self._check_spawn_area()
+
+    def _check_spawn_area(self) -> None:
+        # Random sequential placement jams near a packing density of ~0.5; refuse
+        # a region so small that drawing the initial distribution would not end.
+        sep = self.min_spawn_separation_m
+        area = (self.spawn_x_range_m[1] - self.spawn_x_range_m[0]) * (self.spawn_y_range_m[1] - self.spawn_y_range_m[0])
+        need = (self.n_followers + 1) * math.pi * (0.5 * sep) ** 2 / 0.3
+        if area < need:
+            raise ValueError(
+                f"spawn region of {area:.3g} m^2 is too small for {self.n_followers} followers "
+                f"{sep:.3g} m apart; it needs at least {need:.3g} m^2 (widen spawn_x_range_m / spawn_y_range_m)"
+            )
+
+    @property
+    def slots(self) -> np.ndarray:
+        """Slot offsets ``(N, 2)`` in the leader frame (read-only)."""
+        return self._slots
+
+    @property
+    def n_robots(self) -> int:
+        """Robots in the fleet, the leader (index 0) included."""
+        return self.n_followers + 1
+
+    @property
+    def min_spawn_separation_m(self) -> float:
+        return 2.0 * self.clearance_radius_m if self.spawn_separation_m is None else float(self.spawn_separation_m)
+
+    @property
+    def episode_duration_s(self) -> float:
+        return self.max_steps * self.dt_s
+
+    def replace(self, **changes: Any) -> "CascadeFormationConfig":
+        """A copy with ``changes`` applied and validated again."""
+        names = {f.name for f in fields(self) if f.init}
+        unknown = set(changes) - names
+        if unknown:
+            raise TypeError(f"unknown config field(s) {sorted(unknown)}; fields are {sorted(names)}")
+        kwargs = {n: getattr(self, n) for n in names}
+        kwargs.update(changes)
+        return CascadeFormationConfig(**kwargs)
+
+    @classmethod
+    def from_kwargs(cls, config: "CascadeFormationConfig | None" = None, **kwargs: Any) -> "CascadeFormationConfig":
+        """``config`` (or the defaults) with keyword overrides: how the envs accept either."""
+        if config is None:
+            names = {f.name for f in fields(cls) if f.init}
+            unknown = set(kwargs) - names
+            if unknown:
+                raise TypeError(f"unknown config field(s) {sorted(unknown)}; fields are {sorted(names)}")
+            return cls(**kwargs)
+        if not isinstance(config, cls):
+            raise TypeError(f"config must be a {cls.__name__}, got {type(config).__name__}")
+        return config.replace(**kwargs) if kwargs else config

@@ -1,0 +1,67 @@
+"""Unicycle kinematics (paper eq. 1) under zero-order hold, on arrays of any leading shape.
+
+Poses are ``(..., 3)`` arrays ``(x_m, y_m, theta_rad)``; commands are ``(..., 2)``
+arrays ``(v_m_s, omega_rad_s)``. Angles are wrapped to ``(-pi, pi]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["wrap_angle", "unicycle_step", "heading_vector", "to_local", "compose"]
+
+
+def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
+    """Wrap angles to ``(-pi, pi]`` (the convention of CONTROL_NOTES.md)."""
+    return np.pi - np.mod(np.pi - np.asarray(angle_rad, dtype=float), 2.0 * np.pi)
+
+
+def heading_vector(theta_rad: np.ndarray) -> np.ndarray:
+    """``e(theta) = (cos theta, sin theta)`` with a trailing axis of 2."""
+    return np.stack((np.cos(theta_rad), np.sin(theta_rad)), axis=-1)
+
+
+def unicycle_step(pose: np.ndarray, command: np.ndarray, dt_s: float) -> np.ndarray:
+    """Advance unicycles by ``dt_s`` with ``(v, omega)`` held constant: the exact arc.
+
+    The chord of an arc of turn ``dtheta = omega dt`` has length
+    ``v dt sinc(dtheta / 2)`` and points along the mid-step heading. Written with
+    ``np.sinc`` it has no branch at ``omega = 0``, so the non-slip constraint
+    (paper eq. 2) holds at every sample to rounding error, which Euler does not.
+
+    Args:
+        pose: ``(..., 3)`` poses ``(x_m, y_m, theta_rad)``.
+        command: ``(..., 2)`` commands ``(v_m_s, omega_rad_s)``, broadcastable to ``pose``.
+        dt_s: hold time in seconds.
+
+    Returns:
+        New ``(..., 3)`` poses with the heading wrapped to ``(-pi, pi]``.
+    """
+    theta = pose[..., 2]
+    v = command[..., 0]
+    dtheta = command[..., 1] * dt_s
+    mid = theta + 0.5 * dtheta
+    # np.sinc(x) = sin(pi x) / (pi x), so this is sin(dtheta/2) / (dtheta/2).
+    chord = v * dt_s * np.sinc(dtheta / (2.0 * np.pi))
+    out = np.empty(np.broadcast_shapes(pose.shape, command.shape[:-1] + (3,)))
+    out[..., 0] = pose[..., 0] + chord * np.cos(mid)
+    out[..., 1] = pose[..., 1] + chord * np.sin(mid)
+    out[..., 2] = wrap_angle(theta + dtheta)
+    return out
+
+
+def to_local(points_xy: np.ndarray, frame_pose: np.ndarray) -> np.ndarray:
+    """Express world points ``(..., 2)`` in the frame of ``frame_pose`` ``(..., 3)``."""
+    dx = points_xy[..., 0] - frame_pose[..., 0]
+    dy = points_xy[..., 1] - frame_pose[..., 1]
+    c, s = np.cos(frame_pose[..., 2]), np.sin(frame_pose[..., 2])
+    return np.stack((c * dx + s * dy, -s * dx + c * dy), axis=-1)
+
+
+def compose(frame_pose: np.ndarray, offset_xy: np.ndarray) -> np.ndarray:
+    """World position of an ``offset_xy`` ``(..., 2)`` given in the frame ``frame_pose``."""
+    c, s = np.cos(frame_pose[..., 2]), np.sin(frame_pose[..., 2])
+    ox, oy = offset_xy[..., 0], offset_xy[..., 1]
+    return np.stack(
+        (frame_pose[..., 0] + c * ox - s * oy, frame_pose[..., 1] + s * ox + c * oy), axis=-1
+    )

@@ -1,0 +1,249 @@
+"""Leader (the paper's reference robot) trajectories.
+
+Each trajectory is given by its speed and turn rate ``(v_r(t), omega_r(t))`` and
+integrated with the same zero-order-hold arc as every robot
+(:func:`~cascade_env.core.kinematics.unicycle_step`), so the leader obeys the
+same kinematics as its followers. Paper assumption III asks for a smooth
+trajectory with strictly positive speed; one whose sampled speed is not
+positive everywhere is refused with ``ValueError``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .kinematics import unicycle_step
+
+__all__ = [
+    "LeaderTrajectory",
+    "Straight",
+    "Circle",
+    "LaneChange",
+    "FigureEight",
+    "FunctionTrajectory",
+    "LeaderPlan",
+    "make_trajectory",
+    "TRAJECTORIES",
+]
+
+
+class LeaderTrajectory:
+    """Base class: ``velocity(t_s)`` returns ``(v_m_s, omega_rad_s)`` arrays shaped like ``t_s``."""
+
+    name: str = "trajectory"
+
+    def velocity(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def initial_heading_rad(self) -> float:
+        """Heading at ``t = 0``; the leader starts at the origin with it."""
+        return 0.0
+
+    def validate(self, horizon_s: float, dt_s: float) -> None:
+        """Refuse a trajectory whose speed is not strictly positive on ``[0, horizon_s]``."""
+        t = np.arange(0.0, horizon_s + dt_s, dt_s)
+        v, w = self.velocity(t)
+        v, w = np.broadcast_to(v, t.shape), np.broadcast_to(w, t.shape)
+        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
+            raise ValueError(f"leader trajectory {self.name!r}: speed and turn rate must be finite")
+        if np.min(v) <= 0.0:
+            raise ValueError(
+                f"leader trajectory {self.name!r}: speed must be > 0 at every time "
+                f"(paper assumption III); minimum {float(np.min(v)):.4g} m/s at "
+                f"t = {float(t[np.argmin(v)]):.3f} s"
+            )
+
+
+def _positive(name: str, value: float) -> float:
+    if not np.isfinite(value) or value <= 0.0:
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class Straight(LeaderTrajectory):
+    """Straight line at constant speed: ``v = speed_m_s``, ``omega = 0``."""
+
+    speed_m_s: float = 0.4
+    name = "straight"
+
+    def __post_init__(self) -> None:
+        _positive("leader_speed_m_s", self.speed_m_s)
+
+    def velocity(self, t_s):
+        t = np.asarray(t_s, dtype=float)
+        return np.full_like(t, self.speed_m_s), np.zeros_like(t)
+
+
+@dataclass(frozen=True)
+class Circle(LeaderTrajectory):
+    """Circle of radius ``radius_m`` counter-clockwise: ``omega = v / R``."""
+
+    speed_m_s: float = 0.4
+    radius_m: float = 8.0
+    name = "circle"
+
+    def __post_init__(self) -> None:
+        _positive("leader_speed_m_s", self.speed_m_s)
+        _positive("circle radius_m", self.radius_m)
+
+    def velocity(self, t_s):
+        t = np.asarray(t_s, dtype=float)
+        return np.full_like(t, self.speed_m_s), np.full_like(t, self.speed_m_s / self.radius_m)
+
+
+class _PlanarCurve(LeaderTrajectory):
+    """A curve given by position derivatives; ``v = |p'|``, ``omega = (x'y'' - y'x'') / v^2``."""
+
+    def derivatives(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        raise NotImplementedError
+
+    def velocity(self, t_s):
+        t = np.asarray(t_s, dtype=float)
+        dx, dy, ddx, ddy = self.derivatives(t)
+        speed_sq = dx * dx + dy * dy
+        return np.sqrt(speed_sq), (dx * ddy - dy * ddx) / speed_sq
+
+    def initial_heading_rad(self) -> float:
+        dx, dy, _, _ = self.derivatives(np.zeros(1))
+        return float(np.arctan2(dy[0], dx[0]))
+
+
+@dataclass(frozen=True)
+class LaneChange(_PlanarCurve):
+    """Periodic sinusoidal lane change ``y(x) = A/2 (1 - cos(2 pi x / wavelength))`` at ``x' = speed``."""
+
+    speed_m_s: float = 0.4
+    amplitude_m: float = 3.0
+    wavelength_m: float = 30.0
+    name = "lane_change"
+
+    def __post_init__(self) -> None:
+        _positive("leader_speed_m_s", self.speed_m_s)
+        _positive("lane_change amplitude_m", self.amplitude_m)
+        _positive("lane_change wavelength_m", self.wavelength_m)
+
+    def derivatives(self, t):
+        u, k = self.speed_m_s, 2.0 * np.pi / self.wavelength_m
+        phase = k * u * t
+        half = 0.5 * self.amplitude_m
+        return (
+            np.full_like(t, u),
+            half * k * u * np.sin(phase),
+            np.zeros_like(t),
+            half * (k * u) ** 2 * np.cos(phase),
+        )
+
+
+@dataclass(frozen=True)
+class FigureEight(_PlanarCurve):
+    """Lemniscate of Gerono ``x = a sin(W t)``, ``y = (a/2) sin(2 W t)``, ``W = 2 pi / period``.
+
+    Its speed ``a W sqrt(cos^2 Wt + cos^2 2Wt)`` never vanishes, as assumption III needs.
+    """
+
+    size_m: float = 12.0
+    period_s: float = 200.0
+    name = "figure_eight"
+
+    def __post_init__(self) -> None:
+        _positive("figure_eight size_m", self.size_m)
+        _positive("figure_eight period_s", self.period_s)
+
+    def derivatives(self, t):
+        a, w = self.size_m, 2.0 * np.pi / self.period_s
+        return (
+            a * w * np.cos(w * t),
+            a * w * np.cos(2.0 * w * t),
+            -a * w * w * np.sin(w * t),
+            -2.0 * a * w * w * np.sin(2.0 * w * t),
+        )
+
+
+class FunctionTrajectory(LeaderTrajectory):
+    """A user trajectory from a vectorized callable ``t_s -> (v_m_s, omega_rad_s)``."""
+
+    def __init__(self, velocity_fn: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+                 name: str = "custom", initial_heading_rad: float = 0.0) -> None:
+        if not callable(velocity_fn):
+            raise ValueError("trajectory velocity_fn must be callable t_s -> (v_m_s, omega_rad_s)")
+        self._fn = velocity_fn
+        self.name = name
+        self._heading = float(initial_heading_rad)
+
+    def velocity(self, t_s):
+        t = np.asarray(t_s, dtype=float)
+        v, w = self._fn(t)
+        return np.broadcast_to(np.asarray(v, float), t.shape), np.broadcast_to(np.asarray(w, float), t.shape)
+
+    def initial_heading_rad(self) -> float:
+        return self._heading
+
+
+TRAJECTORIES = {"straight": Straight, "circle": Circle, "lane_change": LaneChange, "figure_eight": FigureEight}
+
+
+def make_trajectory(name: str, speed_m_s: float = 0.4) -> LeaderTrajectory:
+    """Build a named trajectory with its default shape at ``speed_m_s``.
+
+    For the figure-eight, whose speed varies, ``speed_m_s`` is its mean speed to
+    within a few percent (the period is chosen from it).
+    """
+    if name == "straight":
+        return Straight(speed_m_s)
+    if name == "circle":
+        return Circle(speed_m_s)
+    if name == "lane_change":
+        return LaneChange(speed_m_s)
+    if name == "figure_eight":
+        size = 12.0
+        _positive("leader_speed_m_s", speed_m_s)
+        # Gerono's lemniscate of size a has length about 6.1 a.
+        return FigureEight(size_m=size, period_s=6.1 * size / speed_m_s)
+    raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)}, got {name!r}")
+
+
+class LeaderPlan:
+    """The leader's poses and commands at every step, integrated once and shared by all envs.
+
+    Every environment of a batch runs the same deterministic leader, so the
+    poses are a table indexed by step: ``pose[k]`` at ``t = k dt``, and
+    ``command[k]`` is held over ``[k dt, (k+1) dt)``. The table grows on demand.
+    """
+
+    def __init__(self, trajectory: LeaderTrajectory, dt_s: float, n_steps: int) -> None:
+        self.trajectory = trajectory
+        self.dt_s = float(dt_s)
+        trajectory.validate(max(n_steps, 1) * dt_s, dt_s)
+        self.pose = np.array([[0.0, 0.0, trajectory.initial_heading_rad()]])
+        self.command = np.empty((0, 2))
+        self._extend(n_steps + 1)
+
+    def _extend(self, n_steps: int) -> None:
+        k0 = len(self.command)
+        t = (k0 + np.arange(n_steps)) * self.dt_s
+        v, w = self.trajectory.velocity(t)
+        cmd = np.stack((np.broadcast_to(v, t.shape), np.broadcast_to(w, t.shape)), axis=-1)
+        if np.any(cmd[:, 0] <= 0.0) or not np.all(np.isfinite(cmd)):
+            raise ValueError(f"leader trajectory {self.trajectory.name!r}: speed must be finite and > 0")
+        poses = np.empty((n_steps, 3))
+        pose = self.pose[-1]
+        for k in range(n_steps):  # once per table extension, not per env step
+            pose = unicycle_step(pose, cmd[k], self.dt_s)
+            poses[k] = pose
+        self.pose = np.concatenate((self.pose, poses))
+        self.command = np.concatenate((self.command, cmd))
+
+    def ensure(self, step: int) -> None:
+        """Make sure ``pose[step]`` and ``command[step]`` exist."""
+        if step >= len(self.command):
+            self._extend(max(step + 1 - len(self.command), len(self.command)))
+
+    def at(self, step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pose ``(..., 3)`` and command ``(..., 2)`` at integer steps ``step``."""
+        step = np.asarray(step)
+        self.ensure(int(step.max(initial=0)))
+        return self.pose[step], self.command[step]

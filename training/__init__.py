@@ -1,0 +1,1 @@
+"""Training, evaluation and the ``cascade-formation`` command line."""
