@@ -16,7 +16,8 @@ from enum import IntEnum
 import numpy as np
 
 from cascade_env.core.config import CascadeFormationConfig
-from cascade_env.core.fleet import Fleet
+from cascade_env.core.fleet import Fleet, Scenario
+from cascade_env.core.planning import PopPlan
 from cascade_env.core.kinematics import compose, heading_vector, wrap_angle
 
 from .controllers import (
@@ -248,14 +249,10 @@ class CascadeStrategy(FormationStrategy):
                  exempt_predecessor: bool = True, **kwargs) -> None:
         super().__init__(config, **kwargs)
         self.exempt_predecessor = exempt_predecessor
+        self._pop_args = dict(speed_m_s=pop_speed_m_s, back_off_m=pop_back_off_m, lateral_margin_m=pop_lateral_margin_m)
+        PopPlan(Scenario(config), **self._pop_args)  # validate the arguments now
+        self._pop_plan: PopPlan | None = None
         self.pop_speed_m_s = 0.7 * config.v_max_m_s if pop_speed_m_s is None else float(pop_speed_m_s)
-        if not 0 < self.pop_speed_m_s <= config.v_max_m_s:
-            raise ValueError(f"pop_speed_m_s must be in (0, v_max_m_s = {config.v_max_m_s}], got {self.pop_speed_m_s}")
-        self.pop_back_off_m = config.slot_spacing_m if pop_back_off_m is None else float(pop_back_off_m)
-        self.pop_lateral_margin_m = config.slot_spacing_m if pop_lateral_margin_m is None else float(pop_lateral_margin_m)
-        for name in ("pop_back_off_m", "pop_lateral_margin_m"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         n = config.n_followers
         self.pop_xy = np.zeros((0, n, 2))
         self.line_start = np.zeros((0, n, 2))
@@ -273,29 +270,13 @@ class CascadeStrategy(FormationStrategy):
             self.line_length = np.zeros((b, n))
             self.ref_progress = np.zeros((b, n))
             self.robot_of_slot = np.zeros((b, n), dtype=np.int64)
+        if self._pop_plan is None or self._pop_plan.scenario is not fleet.scenario:
+            self._pop_plan = PopPlan(fleet.scenario, **self._pop_args)
         super().reset(fleet, env_mask)
         idx = np.arange(b) if env_mask is None else np.flatnonzero(np.asarray(env_mask))
-        scenario, cfg = fleet.scenario, self.config
-        platoons = scenario.platoons
         slot_of = fleet.slot_of[idx]
-        start = fleet.follower_pose[idx]
-        robot_of_slot = np.argsort(slot_of, axis=1)
-        self.robot_of_slot[idx] = robot_of_slot
-        # Time each platoon needs: its slowest member's straight run plus a half turn.
-        goal0 = scenario.slot_positions(scenario.leader.pose[0], slot_of)
-        run_s = np.linalg.norm(goal0 - start[..., :2], axis=-1) / self.pop_speed_m_s + np.pi / cfg.omega_max_rad_s
-        run_by_slot = np.take_along_axis(run_s, robot_of_slot, axis=1)  # (k, N) per slot
-        head = platoons.head
-        t_platoon = np.zeros_like(run_by_slot)
-        for h in platoons.heads:  # once per platoon at reset
-            members = head == h
-            t_platoon[:, members] = run_by_slot[:, members].max(axis=1, keepdims=True)
-        step = np.minimum(np.rint(t_platoon / cfg.dt_s).astype(np.int64), 10 * cfg.max_steps)
-        leader_at, _ = scenario.leader.at(step)  # (k, N, 3) per slot
-        side = np.sign(scenario.slots[head, 1])
-        shift = np.stack((np.full(n, -self.pop_back_off_m), side * self.pop_lateral_margin_m), axis=-1)
-        spot_by_slot = compose(leader_at, scenario.slots + shift)
-        self.pop_xy[idx] = np.take_along_axis(spot_by_slot, slot_of[..., None], axis=1)
+        self.robot_of_slot[idx] = np.argsort(slot_of, axis=1)
+        self.pop_xy[idx] = self._pop_plan(fleet.follower_pose[idx], slot_of)
         self.phase[idx] = Mode.TURN_TO_POP
         self.mode[idx] = Mode.TURN_TO_POP
         self._plan_lines(fleet, idx)

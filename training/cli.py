@@ -27,7 +27,40 @@ def build_parser() -> argparse.ArgumentParser:
                      help="random initial distributions (default: %(default)s)")
     rep.add_argument("--seed", type=int, default=0, help="seed of the random distributions (default: %(default)s)")
     rep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    roll = sub.add_parser("rollout", help="run a policy on the gym env, print a table per episode and a summary")
+    roll.add_argument("--policy", default="expert", help="expert | hybrid | vr | random | PATH of a saved model "
+                                                         "(default: %(default)s)")
+    roll.add_argument("--episodes", type=_positive_int, default=5, help="episodes (default: %(default)s)")
+    roll.add_argument("--seed", type=int, default=0, help="episode i starts from reset(seed=SEED + i)")
+    roll.add_argument("--n-followers", type=_positive_int, default=None, help="followers N (default: 4)")
+    roll.add_argument("--formation", default=None, help="formation name (default: grid, the paper's for N = 4)")
+    roll.add_argument("--trajectory", default=None, help="leader trajectory (default: straight)")
+    roll.add_argument("--record", default=None, help="write the episodes to FILE.mp4 or FILE.gif")
+    roll.add_argument("--json", default=None, help="write {'episodes': [...], 'summary': {...}} to FILE")
     return parser
+
+
+def config_from_args(args: argparse.Namespace):
+    """The config the command-line options ask for (defaults where absent)."""
+    from cascade_env.core.config import CascadeFormationConfig
+
+    kwargs = {k: v for k, v in (("n_followers", getattr(args, "n_followers", None)),
+                                ("formation", getattr(args, "formation", None)),
+                                ("trajectory", getattr(args, "trajectory", None))) if v is not None}
+    return CascadeFormationConfig(**kwargs)
+
+
+def _rollout(args: argparse.Namespace) -> int:
+    from .evaluation import evaluate, format_episodes, write_json
+
+    result = evaluate(config_from_args(args), args.policy, episodes=args.episodes, seed=args.seed,
+                      record=args.record, progress=False)
+    print(format_episodes(result))
+    if args.json:
+        print(f"wrote {write_json(result, args.json)}")
+    if args.record:
+        print(f"wrote {args.record}")
+    return 0
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -44,8 +77,12 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"reproduce": _reproduce}
-    return handlers[args.command](args)
+    handlers = {"reproduce": _reproduce, "rollout": _rollout}
+    try:
+        return handlers[args.command](args)
+    except ValueError as exc:  # bad input: one clear line, not a traceback
+        print(f"cascade-formation {args.command}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

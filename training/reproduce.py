@@ -21,14 +21,18 @@ from cascade_env.core.scenarios import paper_config, paper_initial_poses
 
 __all__ = ["METHODS", "TABLE_COLUMNS", "run_method", "reproduce", "format_table"]
 
-#: method -> (strategy, slot assignment). The earlier work fixes F_i -> slot i;
-#: ``hybrid_assigned`` gives the hybrid the cascade's assignment, to separate the
-#: gain of the platoons from the gain of assigning slots.
+#: method -> (strategy, slot assignment, strategy options). The earlier work fixes
+#: F_i -> slot i; ``hybrid_assigned`` gives the hybrid the cascade's assignment, to
+#: separate the gain of the platoons from the gain of assigning slots. The
+#: ``*_no_brake`` rows drop our closing-speed brake from the safety layer, leaving
+#: the papers' detection and avoidance alone.
 METHODS = {
-    "vr": ("vr", "index"),
-    "hybrid": ("hybrid", "index"),
-    "hybrid_assigned": ("hybrid", "optimal"),
-    "cascade": ("cascade", "optimal"),
+    "vr": ("vr", "index", {}),
+    "hybrid": ("hybrid", "index", {}),
+    "hybrid_assigned": ("hybrid", "optimal", {}),
+    "cascade": ("cascade", "optimal", {}),
+    "hybrid_no_brake": ("hybrid", "index", {"brake_gain_per_s": None}),
+    "cascade_no_brake": ("cascade", "optimal", {"brake_gain_per_s": None}),
 }
 
 TABLE_COLUMNS = (
@@ -45,9 +49,9 @@ TABLE_COLUMNS = (
 
 def run_method(method: str, config: CascadeFormationConfig, follower_pose: np.ndarray, progress=None) -> Recording:
     """Simulate ``method`` of :data:`METHODS` from ``follower_pose`` ``(B, N, 3)``."""
-    strategy, assignment = METHODS[method]
+    strategy, assignment, options = METHODS[method]
     cfg = config.replace(slot_assignment=assignment)
-    return simulate(cfg, make_strategy(strategy, cfg), follower_pose, progress=progress)
+    return simulate(cfg, make_strategy(strategy, cfg, **options), follower_pose, progress=progress)
 
 
 def format_table(title: str, rows: dict[str, dict]) -> str:

@@ -58,6 +58,13 @@ class CascadeFormationConfig:
             plans) or ``"index"`` (follower j holds slot j, as the earlier hybrid work).
         formation_tolerance_m, formation_tolerance_rad: a follower is in formation when
             within both of its slot (position, and heading relative to the leader's).
+        n_neighbours: K, the nearest robots (leader included) each agent observes.
+        obs_distance_scale_m: observed distances are divided by it (then clipped to +-10).
+        observe_plan: add the cascade plan (P.O.P, platoon role, predecessor) to observations.
+        terminate_on_collision: end the episode when two bodies overlap.
+        team_reward: every agent gets the mean of the agents' rewards.
+        reward_*: weights of the reward terms (see the env's docstring), all >= 0.
+        render_size_px, render_px_per_m: frame size and zoom of ``render()``.
     """
 
     n_followers: int = 4
@@ -77,6 +84,20 @@ class CascadeFormationConfig:
     slot_assignment: str = "optimal"
     formation_tolerance_m: float = 0.05
     formation_tolerance_rad: float = math.radians(5.0)
+    n_neighbours: int = 3
+    obs_distance_scale_m: float = 5.0
+    observe_plan: bool = False
+    terminate_on_collision: bool = True
+    team_reward: bool = False
+    reward_formation_per_m: float = 1.0
+    reward_heading_per_rad: float = 0.2
+    reward_clearance: float = 2.0
+    reward_collision: float = 10.0
+    reward_effort: float = 0.01
+    reward_smoothness: float = 0.05
+    reward_in_formation: float = 0.5
+    render_size_px: int = 512
+    render_px_per_m: float = 40.0
     _slots: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -98,6 +119,16 @@ class CascadeFormationConfig:
         _check("max_steps", self.max_steps, 1, low_open=False, integer=True)
         if self.slot_assignment not in ("optimal", "index"):
             raise ValueError(f"slot_assignment must be 'optimal' or 'index', got {self.slot_assignment!r}")
+        _check("n_neighbours", self.n_neighbours, 0, 64, low_open=False, integer=True)
+        _check("obs_distance_scale_m", self.obs_distance_scale_m, 0.0)
+        for name in ("observe_plan", "terminate_on_collision", "team_reward"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        for f in fields(self):
+            if f.name.startswith("reward_"):
+                _check(f.name, getattr(self, f.name), 0.0, low_open=False)
+        _check("render_size_px", self.render_size_px, 16, 4096, low_open=False, integer=True)
+        _check("render_px_per_m", self.render_px_per_m, 0.0)
         _check("formation_tolerance_m", self.formation_tolerance_m, 0.0)
         _check("formation_tolerance_rad", self.formation_tolerance_rad, 0.0, math.pi)
         for name in ("spawn_x_range_m", "spawn_y_range_m"):

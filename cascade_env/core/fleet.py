@@ -146,6 +146,9 @@ class Fleet:
         self.pose = np.zeros((batch_size, r, 3))
         self.command = np.zeros((batch_size, r, 2))
         self.step_count = np.zeros(batch_size, dtype=np.int64)
+        # Counts the episodes each env has started; a policy with per-episode plans
+        # (the cascade expert) re-plans where it changed.
+        self.episode_id = np.zeros(batch_size, dtype=np.int64)
         self.slot_of = np.broadcast_to(np.arange(r - 1), (batch_size, r - 1)).copy()
         cfg = scenario.config
         self._limit = np.array([cfg.v_max_m_s, cfg.omega_max_rad_s])
@@ -181,6 +184,7 @@ class Fleet:
         self.command[idx, 0] = leader_cmd
         self.command[idx, 1:] = 0.0
         self.step_count[idx] = 0
+        self.episode_id[idx] += 1
 
     def clip_command(self, follower_command: np.ndarray) -> np.ndarray:
         """Clip each component to the robot limits ``|v| <= v_max``, ``|omega| <= omega_max``."""

@@ -1,0 +1,106 @@
+"""The strategies as policies for every env of this project.
+
+The hand-designed controllers need the fleet's true state (positions of all
+robots, the leader's trajectory, the slot assignment), which a learned policy
+sees only through its observation. A :class:`StrategyPolicy` is therefore built
+*on an env* and reads that env's :class:`~cascade_env.core.task.FormationTask`
+(``env.unwrapped.task``) directly: the ``observation`` passed to
+:meth:`StrategyPolicy.predict` is accepted for SB3 compatibility and ignored.
+
+Its per-episode plan (the cascade's platoons and P.O.P's) is made when it sees a
+new episode (``fleet.episode_id`` changed), and its modes advance once per env
+step: calling it twice on the same step returns the same actions, so it can
+label states visited by another policy (DAgger) as long as it is asked once per
+step along that trajectory. Actions are in the env's normalized action space,
+float64 so that the env reproduces the core's trajectory to rounding.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from cascade_env.core.task import FormationTask
+
+from .strategies import CascadeStrategy, make_strategy
+
+__all__ = ["StrategyPolicy", "expert_policy", "find_task"]
+
+
+def find_task(env: Any) -> FormationTask:
+    """The :class:`FormationTask` behind any env of this project (wrapped or not)."""
+    for candidate in (env, getattr(env, "unwrapped", None)):
+        task = getattr(candidate, "task", None)
+        if isinstance(task, FormationTask):
+            return task
+    inner = getattr(env, "env", None) or getattr(env, "venv", None)
+    if inner is not None and inner is not env:
+        return find_task(inner)
+    raise TypeError(f"{type(env).__name__} is not a cascade-formation env (no FormationTask found)")
+
+
+class StrategyPolicy:
+    """A batched strategy (``cascade``, ``hybrid`` or ``vr``) driving an env of this project.
+
+    Args:
+        env: the env it drives: the PettingZoo parallel env, the gym env, or a vector env.
+        strategy: ``"cascade"`` (the expert), ``"hybrid"`` or ``"vr"``.
+        **strategy_kwargs: passed to the strategy's constructor (gains, P.O.P settings).
+    """
+
+    def __init__(self, env: Any, strategy: str = "cascade", **strategy_kwargs: Any) -> None:
+        self.task = find_task(env)
+        self.name = strategy
+        self.strategy = make_strategy(strategy, self.task.config, **strategy_kwargs)
+        b = self.task.batch_size
+        self._seen_episode = np.zeros(b, dtype=np.int64)
+        self._key: tuple | None = None
+        self._action = np.zeros((b, self.task.config.n_followers, 2))
+        limits = self.task.config
+        self._limit = np.array([limits.v_max_m_s, limits.omega_max_rad_s])
+
+    def actions(self) -> np.ndarray:
+        """Normalized actions ``(B, N, 2)`` for the current state of every env."""
+        fleet = self.task.fleet
+        fresh = fleet.episode_id != self._seen_episode
+        if fresh.any():
+            self.strategy.reset(fleet, fresh)
+            self._seen_episode = fleet.episode_id.copy()
+            self._key = None
+        key = (fleet.step_count.tobytes(), fleet.episode_id.tobytes())
+        if key != self._key:
+            self._action = self.strategy.act(fleet) / self._limit
+            self._key = key
+            self.task.display_mode[:] = self.strategy.mode
+            if isinstance(self.strategy, CascadeStrategy):
+                self.task.pop_xy[:] = self.strategy.pop_xy
+        return self._action.copy()
+
+    @property
+    def mode(self) -> np.ndarray:
+        """Each follower's current mode ``(B, N)`` (values of :class:`~baselines.strategies.Mode`)."""
+        return self.strategy.mode
+
+    def predict(self, observation: Any = None, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:
+        """SB3-style: the action for the gym env ``(2 N,)``, or ``(B, 2 N)`` for a vector env of B."""
+        act = self.actions()
+        b = act.shape[0]
+        observation = None if observation is None else np.asarray(observation)
+        batched = b > 1 or (observation is not None and observation.ndim == 2)
+        return (act.reshape(b, -1) if batched else act.reshape(-1)), None
+
+    def __call__(self, observations: Any = None) -> dict[str, np.ndarray]:
+        """For the PettingZoo parallel env: ``{agent: action}`` for its live agents."""
+        act = self.actions()[0]
+        return {f"follower_{j}": act[j] for j in range(act.shape[0])}
+
+    def act_dict(self, agents: list[str]) -> dict[str, np.ndarray]:
+        act = self.actions()[0]
+        return {a: act[int(a.rsplit("_", 1)[1])] for a in agents}
+
+
+def expert_policy(env: Any, **kwargs: Any) -> StrategyPolicy:
+    """The cascade formation controller as the expert of ``env``."""
+    return StrategyPolicy(env, "cascade", **kwargs)

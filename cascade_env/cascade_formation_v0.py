@@ -1,0 +1,190 @@
+"""Cascade formation as a PettingZoo parallel environment (``cascade_formation_v0``).
+
+Laid out as PettingZoo's MPE modules: :func:`env` (AEC), :func:`parallel_env`
+and :class:`raw_env`.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import EzPickle
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from .core.config import CascadeFormationConfig
+from .core.task import OBS_CLIP
+from .single import RENDER_MODES, SingleFleetView, check_action
+
+__all__ = ["env", "parallel_env", "raw_env"]
+
+
+class raw_env(SingleFleetView, ParallelEnv, EzPickle):
+    """Followers of a leader robot reach a formation without colliding, as a PettingZoo parallel env.
+
+    A leader (the paper's reference robot) drives a smooth trajectory; ``N``
+    two-wheeled followers, the agents, must take their slots in a formation
+    behind it without bodies touching. The cascade formation controller of
+    Hitaka et al. is available as the expert (:mod:`baselines.policies`).
+
+    ## Agents
+
+    ``follower_0 ... follower_{N-1}``; lower index, higher priority. The leader is
+    driven by its trajectory and is not an agent.
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)`` per agent: ``[a_v, a_omega]`` scaled to
+    ``v = a_v * v_max_m_s``, ``omega = a_omega * omega_max_rad_s`` and held for
+    ``dt_s`` (exact arc, zero-order hold). Out-of-range values are clipped to
+    ``[-1, 1]``; an action holding NaN or inf raises ``ValueError`` naming the
+    agent, and so does a dict that misses a live agent or names an unknown one.
+
+    ## Observation Space
+
+    ``Box(-10, 10, (D,), float32)`` per agent, in the agent's own frame, distances
+    divided by ``obs_distance_scale_m`` (``s``), everything clipped to ``+-10``
+    (names: :func:`cascade_env.core.task.observation_layout`):
+
+    | index            | observation                                                           |
+    |------------------|-----------------------------------------------------------------------|
+    | 0, 1             | tracking error to its slot ``x_e / s``, ``y_e / s`` (paper eq. 5)     |
+    | 2, 3             | ``sin theta_e``, ``cos theta_e``, heading error to the leader's       |
+    | 4, 5             | leader's ``v / v_max``, ``omega / omega_max`` now                     |
+    | 6, 7             | its own last action                                                   |
+    | 8 + 7k ... +6    | k-th nearest robot (leader included), nearest first: present (0 pads  |
+    |                  | past the fleet), ``dx / s``, ``dy / s``, ``sin``/``cos`` of relative  |
+    |                  | heading, relative velocity ``/ v_max`` (x, y)                         |
+    | +7 (observe_plan)| P.O.P spot ``dx / s``, ``dy / s``; 1 if sub-leader (heads a platoon); |
+    |                  | predecessor's (the leader for a sub-leader) ``dx / s``, ``dy / s``,   |
+    |                  | ``sin``/``cos`` of relative heading                                   |
+
+    ``D = 8 + 7 n_neighbours (+ 7)``. :meth:`state` gives the global state
+    ``(6 (N + 1) + 3,)`` for centralized critics.
+
+    ## Rewards
+
+    Per agent and step, weights from the config::
+
+        - reward_formation_per_m * |slot position error|      (m)
+        - reward_heading_per_rad * |heading error|             (rad)
+        - reward_clearance * sum_k clip((2 r_c - d_k) / (2 (r_c - r_b)), 0, 1)   clearance intrusion
+        - reward_collision * [its body overlaps another]
+        - reward_effort * |a|^2 - reward_smoothness * |a - a_prev|^2
+        + reward_in_formation * [within formation tolerance of its slot]
+
+    With ``team_reward=True`` every agent gets the mean over agents.
+
+    ## Starting State
+
+    The leader at the origin with its trajectory's heading; followers uniform in
+    ``spawn_x_range_m x spawn_y_range_m`` of the leader's frame, at least
+    ``min_spawn_separation_m`` apart (leader included), headings uniform; slots
+    assigned by ``slot_assignment``. ``reset(options={"initial_poses": (N, 3)})``
+    sets them instead.
+
+    ## Episode End
+
+    Termination (all agents): two bodies overlap, when ``terminate_on_collision``.
+    Truncation (all agents): ``max_steps`` steps. ``infos[agent]`` carries the
+    core's per-step metrics (its formation and heading error, in formation,
+    clearance contacts, body collision) and fleet-wide figures; ``success`` (no
+    body collision and every follower in formation) is the episode's outcome at
+    its last step.
+
+    ## Arguments
+
+    ``config`` (a :class:`~cascade_env.core.config.CascadeFormationConfig`) and/or
+    its fields as keywords (``n_followers=8, formation="wedge"``), and
+    ``render_mode`` (``"rgb_array"`` or ``"human"``).
+    """
+
+    metadata = {"render_modes": list(RENDER_MODES), "name": "cascade_formation_v0", "is_parallelizable": True,
+                "render_fps": SingleFleetView.metadata_render_fps}
+
+    def __init__(self, config: CascadeFormationConfig | None = None, render_mode: str | None = None,
+                 **kwargs: Any) -> None:
+        EzPickle.__init__(self, config=config, render_mode=render_mode, **kwargs)
+        self._init_view(config, render_mode, kwargs)
+        n = self.config.n_followers
+        self.possible_agents = [f"follower_{j}" for j in range(n)]
+        self.agents: list[str] = []
+        self._index = {a: j for j, a in enumerate(self.possible_agents)}
+        self._obs_space = spaces.Box(-OBS_CLIP, OBS_CLIP, (self.task.obs_dim,), np.float32)
+        self._act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.state_space = spaces.Box(-OBS_CLIP, OBS_CLIP, (self.task.state_dim,), np.float32)
+
+    @functools.lru_cache(maxsize=None)
+    def observation_space(self, agent: str) -> spaces.Box:
+        self._check_agent(agent)
+        return self._obs_space
+
+    @functools.lru_cache(maxsize=None)
+    def action_space(self, agent: str) -> spaces.Box:
+        self._check_agent(agent)
+        return self._act_space
+
+    def _check_agent(self, agent: str) -> None:
+        if agent not in self._index:
+            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        self._reset_task(seed, options)
+        self.agents = list(self.possible_agents)
+        obs = self.task.observe()[0]
+        infos = self._infos()
+        return {a: obs[j] for j, a in enumerate(self.agents)}, infos
+
+    def step(self, actions: dict):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict {{agent: action}}, got {type(actions).__name__}")
+        unknown = [a for a in actions if a not in self._index]
+        if unknown:
+            raise ValueError(f"actions for unknown agent(s) {unknown}; agents are {self.possible_agents}")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"actions missing for agent(s) {missing}")
+        action = np.zeros((1, self.config.n_followers, 2))
+        for a in self.agents:
+            action[0, self._index[a]] = check_action(a, actions[a])
+        reward, terminated, truncated = self.task.step(action)
+        self._after_step()
+        obs = self.task.observe()[0]
+        agents = self.agents
+        observations = {a: obs[self._index[a]] for a in agents}
+        rewards = {a: float(reward[0, self._index[a]]) for a in agents}
+        terminations = {a: bool(terminated[0]) for a in agents}
+        truncations = {a: bool(truncated[0]) for a in agents}
+        infos = self._infos()
+        if terminated[0] or truncated[0]:
+            self.agents = []
+        return observations, rewards, terminations, truncations, infos
+
+    def _infos(self) -> dict:
+        per = self.task.step_info(0)
+        fleet_wide = self.task.episode_info(0)
+        infos = {}
+        for a in self.agents:
+            j = self._index[a]
+            infos[a] = {k: (v[j].item() if hasattr(v[j], "item") else v[j]) for k, v in per.items()}
+            infos[a].update(fleet_wide)
+        return infos
+
+    def state(self) -> np.ndarray:
+        return self.task.state()[0]
+
+
+def parallel_env(config: CascadeFormationConfig | None = None, render_mode: str | None = None,
+                 **kwargs: Any) -> raw_env:
+    """The parallel env (PettingZoo's ``parallel_env``)."""
+    return raw_env(config=config, render_mode=render_mode, **kwargs)
+
+
+def env(config: CascadeFormationConfig | None = None, render_mode: str | None = None, **kwargs: Any):
+    """The AEC view (PettingZoo's ``env``): ``parallel_to_aec`` of the parallel env, order enforced."""
+    return parallel_to_aec(raw_env(config=config, render_mode=render_mode, **kwargs))

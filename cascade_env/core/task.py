@@ -1,0 +1,238 @@
+"""The formation task on the batched core: observations, rewards, episode ends.
+
+:class:`FormationTask` is the one implementation behind every env of this
+project: the PettingZoo parallel env and the Gymnasium env are views of a batch
+of one, the vector envs views of a batch of many. Actions are normalized,
+``a in [-1, 1]^2`` per follower, scaled to ``(v, omega) = a * (v_max, omega_max)``.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from .config import CascadeFormationConfig
+from .fleet import Fleet, Scenario
+from .kinematics import wrap_angle
+from .planning import PopPlan
+
+__all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "observation_layout"]
+
+OBS_CLIP = 10.0
+NEIGHBOUR_FEATURES = ("present", "dx", "dy", "sin_dtheta", "cos_dtheta", "dvx", "dvy")
+PLAN_FEATURES = ("pop_dx", "pop_dy", "is_sub_leader", "pred_dx", "pred_dy", "pred_sin_dtheta", "pred_cos_dtheta")
+
+
+def observation_layout(config: CascadeFormationConfig) -> list[str]:
+    """Name of every entry of one agent's observation, in order."""
+    names = ["slot_x_e", "slot_y_e", "slot_sin_theta_e", "slot_cos_theta_e", "leader_v", "leader_omega",
+             "last_action_v", "last_action_omega"]
+    # Neighbours past the fleet's N others are padding, always zero (present = 0).
+    for k in range(config.n_neighbours):
+        names += [f"neighbour{k}_{f}" for f in NEIGHBOUR_FEATURES]
+    if config.observe_plan:
+        names += list(PLAN_FEATURES)
+    return names
+
+
+class FormationTask:
+    """A batch of ``batch_size`` formation episodes sharing one config.
+
+    Attributes:
+        fleet: the batched state (poses, commands, steps, slot assignment).
+        last_action: ``(B, N, 2)`` the normalized actions applied last step.
+        collided: ``(B,)`` whether two bodies overlapped in this episode so far.
+        formed_since: ``(B,)`` step from which every follower has stayed in formation, -1 if not now.
+        pop_xy: ``(B, N, 2)`` the cascade plan's P.O.P spots (with ``observe_plan``, or set by the expert).
+        display_mode: ``(B, N)`` modes the renderer colours by, ``-1`` when unknown (the expert sets them).
+    """
+
+    def __init__(self, config: CascadeFormationConfig, batch_size: int = 1) -> None:
+        self.config = config
+        self.scenario = Scenario(config)
+        self.fleet = Fleet(self.scenario, batch_size)
+        b, n = self.fleet.batch_size, config.n_followers
+        self.batch_size = b
+        self.last_action = np.zeros((b, n, 2))
+        self.collided = np.zeros(b, dtype=bool)
+        self.formed_since = np.full(b, -1, dtype=np.int64)
+        self.pop_xy = np.zeros((b, n, 2))
+        self.display_mode = np.full((b, n), -1, dtype=np.int8)
+        self._rngs: list[np.random.Generator | None] = [None] * b
+        self._limit = np.array([config.v_max_m_s, config.omega_max_rad_s])
+        self._pop_plan = PopPlan(self.scenario)
+        self.obs_dim = len(observation_layout(config))
+        self.state_dim = 6 * config.n_robots + 3
+        self._k = min(config.n_neighbours, n)
+
+    # -- episodes -------------------------------------------------------------------
+    def reset(self, env_ids: Sequence[int] | np.ndarray | None = None, seeds: Sequence[int | None] | None = None,
+              initial_poses: np.ndarray | None = None) -> None:
+        """Start new episodes in ``env_ids`` (all when ``None``).
+
+        ``seeds[i]`` re-seeds env ``env_ids[i]``'s generator (``None`` keeps it going).
+        ``initial_poses`` ``(k, N, 3)`` world poses replace the random draw.
+        """
+        ids = np.arange(self.batch_size) if env_ids is None else np.asarray(env_ids, dtype=np.int64).reshape(-1)
+        if len(ids) == 0:
+            return
+        if initial_poses is None:
+            poses = np.empty((len(ids), self.config.n_followers, 3))
+            for i, e in enumerate(ids):  # per env: each has its own seeded generator
+                seed = None if seeds is None else seeds[i]
+                if seed is not None or self._rngs[e] is None:
+                    self._rngs[e] = np.random.default_rng(seed)
+                poses[i] = self.scenario.sample_initial_poses(self._rngs[e], 1)[0]
+        else:
+            poses = self.scenario.check_initial_poses(initial_poses)
+            if len(poses) != len(ids):
+                raise ValueError(f"initial_poses: expected {len(ids)} fleets of poses, got {len(poses)}")
+        self.fleet.reset(poses, ids)
+        self.last_action[ids] = 0.0
+        self.collided[ids] = False
+        self.formed_since[ids] = -1
+        self.display_mode[ids] = -1
+        if self.config.observe_plan:
+            self.pop_xy[ids] = self._pop_plan(poses, self.fleet.slot_of[ids])
+        self._update_status(ids)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Apply normalized actions ``(B, N, 2)`` (clipped to ``[-1, 1]``).
+
+        Returns ``reward (B, N)``, ``terminated (B,)``, ``truncated (B,)``.
+        """
+        action = np.clip(action, -1.0, 1.0)
+        previous = self.last_action
+        self.fleet.step(action * self._limit)
+        self.last_action = action
+        self._update_status()
+        cfg = self.config
+        reward = (
+            -cfg.reward_formation_per_m * self.pos_err_m
+            - cfg.reward_heading_per_rad * self.head_err_rad
+            - cfg.reward_clearance * self.intrusion
+            - cfg.reward_collision * self.body_contact
+            - cfg.reward_effort * np.sum(action * action, axis=-1)
+            - cfg.reward_smoothness * np.sum((action - previous) ** 2, axis=-1)
+            + cfg.reward_in_formation * self.in_formation
+        )
+        if cfg.team_reward:
+            reward = np.broadcast_to(reward.mean(axis=1, keepdims=True), reward.shape).copy()
+        terminated = self.collided & cfg.terminate_on_collision
+        truncated = (self.fleet.step_count >= cfg.max_steps) & ~terminated
+        return reward, terminated, truncated
+
+    def _update_status(self, ids: np.ndarray | None = None) -> None:
+        """Per-step geometry every consumer reads: errors, contacts, formation."""
+        cfg, fleet = self.config, self.fleet
+        slot = fleet.slot_pose()
+        me = fleet.follower_pose
+        self.slot_error = _in_frame(slot[..., :2] - me[..., :2], me[..., 2])  # (B, N, 2)
+        self.slot_heading_error = wrap_angle(slot[..., 2] - me[..., 2])
+        self.pos_err_m = np.hypot(self.slot_error[..., 0], self.slot_error[..., 1])
+        self.head_err_rad = np.abs(self.slot_heading_error)
+        self.dist = fleet.distances()  # (B, R, R)
+        d = self.dist[:, 1:, :]
+        band = 2.0 * (cfg.clearance_radius_m - cfg.body_radius_m)
+        self.intrusion = np.clip((2.0 * cfg.clearance_radius_m - d) / band, 0.0, 1.0).sum(axis=-1)
+        self.clearance_contacts = (d < 2.0 * cfg.clearance_radius_m).sum(axis=-1)
+        self.body_contact = (d < 2.0 * cfg.body_radius_m).any(axis=-1)
+        self.in_formation = (self.pos_err_m < cfg.formation_tolerance_m) & (self.head_err_rad < cfg.formation_tolerance_rad)
+        all_in = self.in_formation.all(axis=1)
+        self.collided |= self.body_contact.any(axis=1)
+        self.formed_since = np.where(all_in, np.where(self.formed_since < 0, fleet.step_count, self.formed_since), -1)
+
+    # -- what agents see --------------------------------------------------------------
+    def observe(self) -> np.ndarray:
+        """Observations ``(B, N, obs_dim)`` float32; see :func:`observation_layout`."""
+        cfg, fleet = self.config, self.fleet
+        b, n = self.batch_size, cfg.n_followers
+        scale = 1.0 / cfg.obs_distance_scale_m
+        obs = np.zeros((b, n, self.obs_dim))
+        obs[..., 0:2] = self.slot_error * scale
+        obs[..., 2] = np.sin(self.slot_heading_error)
+        obs[..., 3] = np.cos(self.slot_heading_error)
+        leader_cmd = self.scenario.leader.command[fleet.step_count] / self._limit  # (B, 2)
+        obs[..., 4:6] = leader_cmd[:, None, :]
+        obs[..., 6:8] = self.last_action
+        me = fleet.follower_pose
+        vel = _velocity_xy(fleet.pose, fleet.command)  # (B, R, 2)
+        k = self._k
+        if k > 0:
+            d = self.dist[:, 1:, :]
+            idx = np.argpartition(d, k - 1, axis=-1)[..., :k] if k < d.shape[-1] else np.argsort(d, axis=-1)
+            order = np.argsort(np.take_along_axis(d, idx, axis=-1), axis=-1)
+            idx = np.take_along_axis(idx, order, axis=-1)[..., :k]  # (B, N, K) nearest first
+            b_idx = np.arange(b)[:, None, None]
+            other = fleet.pose[b_idx, idx]  # (B, N, K, 3)
+            heading = me[..., None, 2]
+            rel = _in_frame(other[..., :2] - me[..., None, :2], heading)
+            dvel = _in_frame(vel[b_idx, idx] - vel[:, 1:, None, :], heading)
+            dth = other[..., 2] - heading
+            nb = np.stack((np.ones_like(dth), rel[..., 0] * scale, rel[..., 1] * scale, np.sin(dth), np.cos(dth),
+                           dvel[..., 0] / cfg.v_max_m_s, dvel[..., 1] / cfg.v_max_m_s), axis=-1)
+            obs[..., 8:8 + 7 * k] = nb.reshape(b, n, 7 * k)
+        if cfg.observe_plan:
+            start = 8 + 7 * cfg.n_neighbours
+            obs[..., start:start + 2] = _in_frame(self.pop_xy - me[..., :2], me[..., 2]) * scale
+            parent_slot = self.scenario.platoons.parent[fleet.slot_of]
+            robot_of_slot = np.argsort(fleet.slot_of, axis=1)
+            pred = np.where(parent_slot >= 0, np.take_along_axis(robot_of_slot, np.maximum(parent_slot, 0), 1) + 1, 0)
+            obs[..., start + 2] = parent_slot < 0
+            p = fleet.pose[np.arange(b)[:, None], pred]
+            obs[..., start + 3:start + 5] = _in_frame(p[..., :2] - me[..., :2], me[..., 2]) * scale
+            obs[..., start + 5] = np.sin(p[..., 2] - me[..., 2])
+            obs[..., start + 6] = np.cos(p[..., 2] - me[..., 2])
+        return np.clip(obs, -OBS_CLIP, OBS_CLIP).astype(np.float32)
+
+    def state(self) -> np.ndarray:
+        """Global state ``(B, 6 R + 3)`` float32 for centralized critics.
+
+        Per robot (leader first): position in the leader's frame (scaled), sin and
+        cos of heading relative to the leader, last command over the limits; then
+        the leader's command over the limits and the elapsed fraction of the episode.
+        """
+        cfg, fleet = self.config, self.fleet
+        leader = fleet.leader_pose
+        rel = _in_frame(fleet.pose[..., :2] - leader[:, None, :2], leader[:, None, 2]) / cfg.obs_distance_scale_m
+        dth = fleet.pose[..., 2] - leader[:, None, 2]
+        per_robot = np.concatenate((rel, np.sin(dth)[..., None], np.cos(dth)[..., None], fleet.command / self._limit),
+                                   axis=-1)
+        leader_cmd = self.scenario.leader.command[fleet.step_count] / self._limit
+        frac = (fleet.step_count / cfg.max_steps)[:, None]
+        out = np.concatenate((per_robot.reshape(self.batch_size, -1), leader_cmd, frac), axis=-1)
+        return np.clip(out, -OBS_CLIP, OBS_CLIP).astype(np.float32)
+
+    def step_info(self, b: int) -> dict:
+        """The core's per-step metrics of env ``b`` (per-follower arrays, and fleet-wide figures)."""
+        return {
+            "formation_error_m": self.pos_err_m[b].copy(),
+            "heading_error_rad": self.head_err_rad[b].copy(),
+            "in_formation": self.in_formation[b].copy(),
+            "clearance_contacts": self.clearance_contacts[b].copy(),
+            "body_collision": self.body_contact[b].copy(),
+        }
+
+    def episode_info(self, b: int) -> dict:
+        """Fleet-wide figures of env ``b`` now; ``success`` is meaningful at the episode's end."""
+        all_in = bool(self.in_formation[b].all())
+        since = int(self.formed_since[b])
+        return {
+            "time_s": float(self.fleet.time_s[b]),
+            "mean_formation_error_m": float(self.pos_err_m[b].mean()),
+            "min_pair_distance_m": float(self.dist[b].min()),
+            "collided": bool(self.collided[b]),
+            "success": bool(all_in and not self.collided[b]),
+            "time_to_formation_s": since * self.config.dt_s if since >= 0 else None,
+        }
+
+
+def _in_frame(vec_xy: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Rotate world vectors ``(..., 2)`` into frames of heading ``theta`` ``(...)``."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack((c * vec_xy[..., 0] + s * vec_xy[..., 1], -s * vec_xy[..., 0] + c * vec_xy[..., 1]), axis=-1)
+
+
+def _velocity_xy(pose: np.ndarray, command: np.ndarray) -> np.ndarray:
+    return command[..., :1] * np.stack((np.cos(pose[..., 2]), np.sin(pose[..., 2])), axis=-1)

@@ -1,0 +1,105 @@
+"""Cascade formation as one centralized Gymnasium env (``CascadeFormation-v0``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .core.config import CascadeFormationConfig
+from .core.task import OBS_CLIP
+from .single import RENDER_MODES, SingleFleetView, check_action
+
+__all__ = ["CascadeFormationEnv"]
+
+
+class CascadeFormationEnv(SingleFleetView, gym.Env):
+    """All followers of the formation task as one agent: the centralized view.
+
+    The same task as :class:`cascade_env.cascade_formation_v0.raw_env` (its
+    docstring tables each agent's observation and reward), with the followers'
+    observations and actions concatenated in index order.
+
+    ## Action Space
+
+    ``Box(-1, 1, (2 N,), float32)``: ``[a_v_0, a_omega_0, a_v_1, ...]``, each pair
+    scaled to ``(v, omega)`` by ``(v_max_m_s, omega_max_rad_s)``. Out-of-range values
+    are clipped; NaN or inf raises ``ValueError`` naming the follower.
+
+    ## Observation Space
+
+    ``Box(-10, 10, (N D,), float32)``: follower 0's observation, then follower 1's, ...
+
+    ## Rewards
+
+    The mean over followers of their per-agent rewards.
+
+    ## Starting State
+
+    As the parallel env; ``reset(options={"initial_poses": (N, 3) array})`` sets it.
+
+    ## Episode End
+
+    Terminated when two bodies overlap (``terminate_on_collision``), truncated
+    at ``max_steps``. ``info`` holds per-follower arrays of the core's per-step
+    metrics and the fleet-wide figures, ``success`` among them.
+
+    ## Arguments
+
+    ``gym.make("CascadeFormation-v0", n_followers=8, formation="wedge")``: any field
+    of :class:`~cascade_env.core.config.CascadeFormationConfig` as a keyword, or
+    ``config=``; and ``render_mode``. ``max_steps`` above the registered
+    ``max_episode_steps`` (1200) needs ``max_episode_steps=`` as well.
+    """
+
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": SingleFleetView.metadata_render_fps}
+
+    def __init__(self, config: CascadeFormationConfig | None = None, render_mode: str | None = None,
+                 **kwargs: Any) -> None:
+        self._init_view(config, render_mode, kwargs)
+        n = self.config.n_followers
+        self.observation_space = spaces.Box(-OBS_CLIP, OBS_CLIP, (n * self.task.obs_dim,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (2 * n,), np.float32)
+        registered = CascadeFormationConfig().max_steps
+        if self.config.max_steps > registered:
+            # The TimeLimit that gym.make adds is outside this env and cannot be seen from here.
+            gym.logger.warn(
+                f"max_steps={self.config.max_steps} is above CascadeFormation-v0's registered "
+                f"max_episode_steps={registered}: unless gym.make was also given "
+                f"max_episode_steps={self.config.max_steps}, TimeLimit truncates episodes at {registered}"
+            )
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is None and self.task._rngs[0] is None:
+            seed = int(self.np_random.integers(2**63 - 1))
+        self._reset_task(seed, options)
+        return self.task.observe()[0].reshape(-1), self._info()
+
+    def step(self, action):
+        n = self.config.n_followers
+        try:
+            flat = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"action must be numeric of shape ({2 * n},), got {action!r}") from exc
+        if flat.shape != (2 * n,):
+            raise ValueError(f"action must have shape ({2 * n},) (2 per follower), got shape {flat.shape}")
+        pairs = flat.reshape(n, 2)
+        bad = ~np.isfinite(pairs).all(axis=1)
+        if bad.any():
+            check_action(f"follower_{int(np.argmax(bad))}", pairs[int(np.argmax(bad))])
+        reward, terminated, truncated = self.task.step(pairs[None])
+        self._after_step()
+        obs = self.task.observe()[0].reshape(-1)
+        return obs, float(reward[0].mean()), bool(terminated[0]), bool(truncated[0]), self._info()
+
+    def _info(self) -> dict:
+        info = self.task.step_info(0)
+        info.update(self.task.episode_info(0))
+        return info
+
+    def state(self) -> np.ndarray:
+        """Global state for centralized critics (as the parallel env's ``state()``)."""
+        return self.task.state()[0]

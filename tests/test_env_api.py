@@ -1,0 +1,95 @@
+"""Conformance with the libraries' own checkers, pickling, subprocess vector envs."""
+
+import warnings
+
+import cloudpickle
+import gymnasium as gym
+import numpy as np
+import pytest
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
+from pettingzoo.utils.conversions import parallel_to_aec
+
+import cascade_env
+from cascade_env import cascade_formation_v0
+
+
+def test_pettingzoo_parallel_api_test():
+    parallel_api_test(cascade_formation_v0.parallel_env(), num_cycles=200)
+
+
+def test_pettingzoo_parallel_seed_test():
+    parallel_seed_test(lambda: cascade_formation_v0.parallel_env(n_followers=3, formation="wedge"))
+
+
+def test_pettingzoo_aec_api_test():
+    api_test(parallel_to_aec(cascade_formation_v0.parallel_env()), num_cycles=200)
+    api_test(cascade_formation_v0.env(observe_plan=True), num_cycles=100)
+
+
+def test_module_layout_and_package_entry_point():
+    assert cascade_formation_v0.raw_env.metadata["name"] == "cascade_formation_v0"
+    par = cascade_env.parallel_env(n_followers=2, formation="line")
+    assert isinstance(par, cascade_formation_v0.raw_env)
+    assert par.possible_agents == ["follower_0", "follower_1"]
+    assert par.observation_space("follower_0") is par.observation_space("follower_0")  # cached per agent
+
+
+def test_gymnasium_env_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the checker's warnings are failures too
+        check_env(gym.make("CascadeFormation-v0").unwrapped, skip_render_check=True)
+    check_env(gym.make("CascadeFormation-v0", render_mode="rgb_array").unwrapped)
+
+
+def test_stable_baselines3_env_checker():
+    from stable_baselines3.common.env_checker import check_env
+
+    check_env(gym.make("CascadeFormation-v0"), warn=True)
+
+
+def test_gym_make_accepts_config_keywords_and_config():
+    env = gym.make("CascadeFormation-v0", n_followers=8, formation="wedge")
+    assert env.spec.max_episode_steps == 1200
+    assert env.action_space.shape == (16,)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (8 * env.unwrapped.task.obs_dim,)
+    cfg = cascade_env.CascadeFormationConfig(n_followers=2, formation="column")
+    env2 = gym.make("CascadeFormation-v0", config=cfg)
+    assert env2.unwrapped.config == cfg
+    with pytest.raises(ValueError, match="n_followers"):
+        gym.make("CascadeFormation-v0", n_followers=0)
+
+
+def test_max_steps_beyond_the_time_limit_warns():
+    with pytest.warns(UserWarning, match="max_episode_steps=5000"):
+        env = gym.make("CascadeFormation-v0", max_steps=5000, max_episode_steps=5000)
+    assert env.spec.max_episode_steps == 5000
+
+
+def test_envs_pickle_with_cloudpickle_and_keep_running():
+    for env in (gym.make("CascadeFormation-v0"), cascade_formation_v0.parallel_env()):
+        env.reset(seed=3)
+        clone = cloudpickle.loads(cloudpickle.dumps(env))
+        clone.reset(seed=3)
+        if isinstance(clone, gym.Env):
+            clone.step(clone.action_space.sample())
+        else:
+            clone.step({a: clone.action_space(a).sample() for a in clone.agents})
+
+
+def test_runs_in_sb3_subproc_vec_env():
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    # "module:id" imports cascade_env in each fresh worker process, which registers the id there.
+    venv = SubprocVecEnv([lambda: gym.make("cascade_env:CascadeFormation-v0") for _ in range(2)], start_method="spawn")
+    try:
+        venv.seed(0)
+        obs = venv.reset()
+        assert obs.shape == (2, venv.observation_space.shape[0])
+        for _ in range(5):
+            obs, rew, done, info = venv.step(np.stack([venv.action_space.sample() for _ in range(2)]))
+        assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
+    finally:
+        venv.close()

@@ -1,0 +1,217 @@
+"""What users of the envs rely on: errors, determinism, expert equivalence, rendering, long runs."""
+
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import cascade_env  # noqa: F401
+from baselines import make_strategy
+from baselines.policies import StrategyPolicy, expert_policy
+from cascade_env import CascadeFormationConfig, FormationTask, cascade_formation_v0
+from cascade_env.core import Scenario, simulate
+from cascade_env.core.scenarios import paper_config, paper_initial_poses
+from cascade_env.core.task import observation_layout
+
+
+def _actions(env, value):
+    return {a: np.array(value, dtype=np.float32) for a in env.agents}
+
+
+def test_nan_action_names_the_agent():
+    env = cascade_formation_v0.parallel_env()
+    env.reset(seed=0)
+    acts = _actions(env, [0.1, 0.0])
+    acts["follower_2"] = np.array([np.nan, 0.0], dtype=np.float32)
+    with pytest.raises(ValueError, match="follower_2.*NaN or inf"):
+        env.step(acts)
+    acts["follower_2"] = np.array([np.inf, 0.0])
+    with pytest.raises(ValueError, match="follower_2"):
+        env.step(acts)
+
+
+def test_missing_unknown_and_misshapen_actions_are_clear_errors():
+    env = cascade_formation_v0.parallel_env()
+    env.reset(seed=0)
+    acts = _actions(env, [0.1, 0.0])
+    del acts["follower_1"]
+    with pytest.raises(ValueError, match=r"missing for agent\(s\) \['follower_1'\]"):
+        env.step(acts)
+    acts = _actions(env, [0.1, 0.0])
+    acts["leader"] = np.zeros(2)
+    with pytest.raises(ValueError, match="unknown agent"):
+        env.step(acts)
+    acts = _actions(env, [0.1, 0.0])
+    acts["follower_0"] = np.zeros(3)
+    with pytest.raises(ValueError, match=r"follower_0 must have shape \(2,\)"):
+        env.step(acts)
+    with pytest.raises(ValueError, match="unknown agent"):
+        env.observation_space("follower_9")
+    genv = gym.make("CascadeFormation-v0")
+    genv.reset(seed=0)
+    bad = np.zeros(8)
+    bad[5] = np.nan
+    with pytest.raises(ValueError, match="follower_2"):
+        genv.step(bad)
+    with pytest.raises(ValueError, match=r"shape \(8,\)"):
+        genv.step(np.zeros(7))
+    with pytest.raises(ValueError, match="render_mode"):
+        cascade_formation_v0.parallel_env(render_mode="ascii")
+
+
+def test_out_of_range_actions_are_clipped():
+    env = cascade_formation_v0.parallel_env()
+    env.reset(seed=0)
+    env.step(_actions(env, [5.0, -7.0]))
+    cmd = env.task.fleet.command[0, 1:]
+    assert np.allclose(cmd, [1.0, -2.0])
+
+
+def test_expert_on_the_env_reproduces_the_core_simulation():
+    cfg = paper_config()
+    pose = paper_initial_poses(Scenario(cfg))
+    rec = simulate(cfg, make_strategy("cascade", cfg), pose)
+    env = cascade_formation_v0.parallel_env(config=cfg)
+    obs, _ = env.reset(options={"initial_poses": pose[0]})
+    expert = expert_policy(env)
+    poses = [env.task.fleet.pose[0].copy()]
+    while env.agents:
+        obs, rewards, term, trunc, infos = env.step(expert(obs))
+        poses.append(env.task.fleet.pose[0].copy())
+    np.testing.assert_allclose(np.array(poses), rec.pose[:, 0], atol=1e-9, rtol=0)
+    assert infos["follower_0"]["success"]
+
+
+def test_expert_predict_is_sb3_style_and_succeeds_on_the_gym_env():
+    env = gym.make("CascadeFormation-v0")
+    policy = expert_policy(env)
+    obs, _ = env.reset(seed=11)
+    action, state = policy.predict(obs, state=None, episode_start=None, deterministic=True)
+    assert action.shape == env.action_space.shape and state is None
+    assert np.all(np.abs(action) <= 1.0)
+    again, _ = policy.predict(obs)  # asked twice on one step: same answer, modes advanced once
+    np.testing.assert_array_equal(action, again)
+    done = False
+    while not done:
+        obs, r, term, trunc, info = env.step(action)
+        action, _ = policy.predict(obs)
+        done = term or trunc
+    assert info["success"] and not info["collided"]
+
+
+def test_hybrid_and_vr_policies_drive_the_env():
+    env = gym.make("CascadeFormation-v0", max_steps=50)
+    for name in ("hybrid", "vr"):
+        policy = StrategyPolicy(env, name)
+        obs, _ = env.reset(seed=1)
+        for _ in range(50):
+            obs, *_ = env.step(policy.predict(obs)[0])
+
+
+def test_same_seed_same_trajectory_and_frames():
+    runs = []
+    for _ in range(2):
+        env = gym.make("CascadeFormation-v0", render_mode="rgb_array")
+        obs, _ = env.reset(seed=42)
+        env.action_space.seed(42)
+        traj, frames = [obs], []
+        for _ in range(30):
+            obs, *_ = env.step(env.action_space.sample())
+            traj.append(obs)
+        frames.append(env.render())
+        runs.append((np.array(traj), frames))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1][0], runs[1][1][0])
+    other = gym.make("CascadeFormation-v0")
+    assert not np.array_equal(other.reset(seed=43)[0], runs[0][0][0])
+
+
+def test_render_rgb_array_headless():
+    assert os.environ.get("SDL_VIDEODRIVER") == "dummy" or os.environ.get("DISPLAY")
+    env = cascade_formation_v0.parallel_env(render_mode="rgb_array", render_size_px=320)
+    env.reset(seed=0)
+    expert = expert_policy(env)
+    for _ in range(40):
+        env.step(expert())
+    frame = env.render()
+    assert frame.shape == (320, 320, 3) and frame.dtype == np.uint8
+    assert frame.std() > 1.0  # something is drawn
+    # Followers are coloured by their mode once the expert drives.
+    assert np.any(np.all(frame == (31, 119, 180), axis=-1)) or np.any(np.all(frame == (148, 103, 189), axis=-1))
+    assert cascade_formation_v0.parallel_env().render() is None
+
+
+def test_record_video_wrapper(tmp_path):
+    env = gym.make("CascadeFormation-v0", render_mode="rgb_array", max_steps=30, max_episode_steps=30)
+    env = gym.wrappers.RecordVideo(env, str(tmp_path), episode_trigger=lambda e: True, disable_logger=True)
+    env.reset(seed=0)
+    done = False
+    while not done:
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        done = term or trunc
+    env.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert videos and videos[0].stat().st_size > 1000
+
+
+def test_random_actions_stay_finite_and_wrapped_for_100k_steps():
+    # 100,000 env steps on the task every env is a view of: 50 fleets x 2,000 steps, with resets.
+    cfg = CascadeFormationConfig(max_steps=400)
+    task = FormationTask(cfg, 50)
+    task.reset(seeds=list(range(50)))
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        reward, term, trunc = task.step(rng.uniform(-1.5, 1.5, size=(50, 4, 2)))
+        obs, state = task.observe(), task.state()
+        assert np.all(np.isfinite(obs)) and np.all(np.isfinite(reward)) and np.all(np.isfinite(state))
+        theta = task.fleet.pose[..., 2]
+        assert np.all((theta > -np.pi) & (theta <= np.pi))
+        done = np.flatnonzero(term | trunc)
+        task.reset(done)
+    # And through the PettingZoo env itself for a while.
+    env = cascade_formation_v0.parallel_env(max_steps=500)
+    env.reset(seed=1)
+    for _ in range(2000):
+        if not env.agents:
+            env.reset()
+        obs, rew, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
+        assert all(np.all(np.isfinite(o)) for o in obs.values())
+
+
+def test_collision_terminates_when_configured():
+    pose = np.array([[-1.0, 0.0, 0.0], [-1.0, 0.6, -np.pi / 2], [-4.0, 2.0, 0.0], [-4.0, -2.0, 0.0]])
+    for terminate in (True, False):
+        env = cascade_formation_v0.parallel_env(terminate_on_collision=terminate)
+        env.reset(options={"initial_poses": pose})
+        acts = _actions(env, [0.0, 0.0])
+        acts["follower_1"] = np.array([1.0, 0.0])
+        obs, rew, term, trunc, infos = env.step(acts)
+        for _ in range(10):
+            if any(term.values()):
+                break
+            obs, rew, term, trunc, infos = env.step(acts)
+        assert infos["follower_0"]["collided"]
+        assert term["follower_0"] is terminate
+        assert rew["follower_1"] < -5
+
+
+def test_team_reward_and_observe_plan():
+    env = cascade_formation_v0.parallel_env(team_reward=True, observe_plan=True)
+    obs, _ = env.reset(seed=0)
+    names = observation_layout(env.config)
+    assert env.observation_space("follower_0").shape == (len(names),)
+    expert = expert_policy(env)
+    _, rew, *_ = env.step(expert())
+    assert len(set(rew.values())) == 1
+    obs, *_ = env.step(expert())
+    role = names.index("is_sub_leader")
+    heads = env.task.scenario.platoons.parent[env.task.fleet.slot_of[0]] < 0
+    assert [bool(obs[f"follower_{j}"][role]) for j in range(4)] == heads.tolist()
+    assert sum(heads) == 2
+
+
+def test_state_has_its_space():
+    env = cascade_formation_v0.parallel_env()
+    env.reset(seed=0)
+    assert env.state_space.contains(env.state())
