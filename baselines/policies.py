@@ -51,6 +51,8 @@ class StrategyPolicy:
 
     def __init__(self, env: Any, strategy: str = "cascade", **strategy_kwargs: Any) -> None:
         self.task = find_task(env)
+        # Vector envs (gymnasium's or SB3's) take (B, 2N) actions even for B = 1.
+        self._vector = hasattr(env, "num_envs")
         self.name = strategy
         self.strategy = make_strategy(strategy, self.task.config, **strategy_kwargs)
         b = self.task.batch_size
@@ -86,10 +88,7 @@ class StrategyPolicy:
                 deterministic: bool = True) -> tuple[np.ndarray, None]:
         """SB3-style: the action for the gym env ``(2 N,)``, or ``(B, 2 N)`` for a vector env of B."""
         act = self.actions()
-        b = act.shape[0]
-        observation = None if observation is None else np.asarray(observation)
-        batched = b > 1 or (observation is not None and observation.ndim == 2)
-        return (act.reshape(b, -1) if batched else act.reshape(-1)), None
+        return (act.reshape(act.shape[0], -1) if self._vector else act.reshape(-1)), None
 
     def __call__(self, observations: Any = None) -> dict[str, np.ndarray]:
         """For the PettingZoo parallel env: ``{agent: action}`` for its live agents."""

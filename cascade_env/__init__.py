@@ -15,6 +15,7 @@ if ENV_ID not in _gym.registry:
     _gym.register(
         id=ENV_ID,
         entry_point="cascade_env.gym_env:CascadeFormationEnv",
+        vector_entry_point="cascade_env.vector:CascadeFormationVectorEnv",
         max_episode_steps=CascadeFormationConfig().max_steps,
     )
 

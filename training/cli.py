@@ -37,7 +37,22 @@ def build_parser() -> argparse.ArgumentParser:
     roll.add_argument("--trajectory", default=None, help="leader trajectory (default: straight)")
     roll.add_argument("--record", default=None, help="write the episodes to FILE.mp4 or FILE.gif")
     roll.add_argument("--json", default=None, help="write {'episodes': [...], 'summary': {...}} to FILE")
+    bench = sub.add_parser("bench", help="agent-steps/s of the envs and experts, frames/s of rendering")
+    bench.add_argument("--json", default=None, help="write the figures to FILE")
+    bench.add_argument("--repeats", type=_positive_int, default=5, help="timed runs per figure (median)")
+    bench.add_argument("--quick", action="store_true", help="tiny step counts (a smoke test, not for quoting)")
     return parser
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from .bench import format_results, run_benchmarks, write_json
+
+    results = run_benchmarks(quick=args.quick, repeats=args.repeats)
+    print(format_results(results))
+    if args.json:
+        write_json(results, args.json)
+        print(f"wrote {args.json}")
+    return 0
 
 
 def config_from_args(args: argparse.Namespace):
@@ -77,7 +92,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"reproduce": _reproduce, "rollout": _rollout}
+    handlers = {"reproduce": _reproduce, "rollout": _rollout, "bench": _bench}
     try:
         return handlers[args.command](args)
     except ValueError as exc:  # bad input: one clear line, not a traceback
