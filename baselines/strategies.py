@@ -46,7 +46,11 @@ AVOIDANCE_MODES = (Mode.L_PHI, Mode.L_L)
 
 
 class FormationStrategy:
-    """Base of the batched strategies: a nominal law per phase, under an optional avoidance layer.
+    """Base of the batched strategies: a nominal law per phase, under an optional safety layer.
+
+    Each law is evaluated only on the followers that use it this step (flat
+    indices into the ``B N`` followers), so the cost follows what the fleet is
+    doing: avoidance, rare, costs little.
 
     Args:
         config: the scenario config (limits, radii, time step).
@@ -55,6 +59,8 @@ class FormationStrategy:
         avoid_hysteresis_m: a follower in avoidance goes back to its nominal law
             only once the circles are this far apart; l-phi and l-l hold a
             separation of ``2 clearance_radius_m + 2 avoid_hysteresis_m``.
+        brake_gain_per_s: gain of the closing-speed brake (see :meth:`_brake`);
+            ``None`` turns it off.
     """
 
     name = "strategy"
@@ -79,6 +85,7 @@ class FormationStrategy:
         self._higher = np.tril(np.ones((n + 1, n + 1), dtype=bool), k=-1)[1:]
         self.mode = np.zeros((0, n), dtype=np.int8)
         self.phase = np.zeros((0, n), dtype=np.int8)
+        self._slot_xy = np.zeros((0, n, 2))
 
     # -- episode start --------------------------------------------------------------
     def reset(self, fleet: Fleet, env_mask: np.ndarray | None = None) -> None:
@@ -87,9 +94,11 @@ class FormationStrategy:
         if self.mode.shape != (b, n):
             self.mode = np.zeros((b, n), dtype=np.int8)
             self.phase = np.zeros((b, n), dtype=np.int8)
+            self._slot_xy = np.zeros((b, n, 2))
         idx = slice(None) if env_mask is None else np.asarray(env_mask)
         self.phase[idx] = Mode.FOLLOW_LEADER
         self.mode[idx] = Mode.FOLLOW_LEADER
+        self._slot_xy[idx] = fleet.scenario.slots[fleet.slot_of[idx]]
 
     # -- shared pieces --------------------------------------------------------------
     @staticmethod
@@ -103,41 +112,58 @@ class FormationStrategy:
         vel[:, 0] = fleet.scenario.leader.command[fleet.step_count]
         return vel
 
-    def follow_leader(self, fleet: Fleet, vel: np.ndarray):
-        """VR tracking of each follower's slot relative to the leader; also returns the slot positions."""
-        slot = fleet.scenario.slots[fleet.slot_of]  # (B, N, 2)
-        leader = fleet.leader_pose[:, None, :]
-        target_vel = vel[:, :1, :1] * heading_vector(leader[..., 2])
-        v, w = self.vr(fleet.follower_pose, leader[..., :2], target_vel, -slot[..., 0], -slot[..., 1])
+    def follow_leader(self, fleet: Fleet, vel: np.ndarray, rows: np.ndarray | None = None):
+        """VR tracking of the slot behind the leader for followers ``rows`` (flat indices; all when None).
+
+        Returns ``(v, omega, slot_xy)`` for those followers.
+        """
+        n = self.config.n_followers
+        if rows is None:
+            pose = fleet.follower_pose.reshape(-1, 3)
+            env = np.repeat(np.arange(fleet.batch_size), n)
+            slot = self._slot_xy.reshape(-1, 2)
+        else:
+            pose = fleet.follower_pose.reshape(-1, 3)[rows]
+            env = rows // n
+            slot = self._slot_xy.reshape(-1, 2)[rows]
+        leader = fleet.leader_pose[env]
+        target_vel = vel[env, 0, :1] * heading_vector(leader[:, 2])
+        v, w = self.vr(pose, leader[:, :2], target_vel, -slot[:, 0], -slot[:, 1])
         return v, w, compose(leader, slot)
 
     def nominal(self, fleet: Fleet, vel: np.ndarray):
-        """``(v, omega, goal_xy)`` of the nominal law of every follower; goal is where it is heading."""
+        """``(v, omega, goal_xy)`` flat ``(B N,)``, ``(B N, 2)``: every follower's nominal law and goal."""
         return self.follow_leader(fleet, vel)
 
     def act(self, fleet: Fleet) -> np.ndarray:
         """Commands ``(B, N, 2)`` for every follower of every env, and update ``mode``."""
         vel = self.velocities(fleet)
         v, w, goal = self.nominal(fleet, vel)
-        mode = self.phase.copy()
+        mode = self.phase.reshape(-1).copy()
         if self.avoidance:
-            dist = fleet.distances()[:, 1:, :]  # (B, N, R): follower j to robot i
-            v, w, mode = self._avoid(fleet, dist, vel, v, w, goal, mode)
-            if self.brake_gain_per_s is not None:
-                v = self._brake(fleet, dist, v)
+            cfg = self.config
+            dist = fleet.distances()[:, 1:, :].reshape(-1, cfg.n_robots)  # (B N, R): follower to robot
+            near = (dist < 2.0 * cfg.clearance_radius_m + self.avoid_hysteresis_m).any(axis=-1)
+            rows = np.flatnonzero(near)
+            if len(rows):
+                self._avoid(fleet, rows, dist[rows], vel, v, w, goal, mode)
+                if self.brake_gain_per_s is not None:
+                    self._brake(fleet, rows, dist[rows], v)
+        b, n = fleet.batch_size, self.config.n_followers
+        mode = mode.reshape(b, n)
         self._after_avoidance(mode)
         self.mode = mode
-        return np.stack((v, w), axis=-1)
+        return np.stack((v, w), axis=-1).reshape(b, n, 2)
 
     def _after_avoidance(self, mode: np.ndarray) -> None:
         """Hook for strategies whose phase depends on having avoided."""
 
-    def _conflict_mask(self, fleet: Fleet) -> np.ndarray | bool:
-        """Pairs ``(B, N, R)`` whose contact counts as a conflict (all, here)."""
+    def _conflict_mask(self, fleet: Fleet, rows: np.ndarray) -> np.ndarray | bool:
+        """Which pairs ``(len(rows), R)`` of followers ``rows`` count as conflicts (all, here)."""
         return True
 
-    def _brake(self, fleet: Fleet, dist: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Limit each follower's own closing speed toward robots inside clearance contact.
+    def _brake(self, fleet: Fleet, rows: np.ndarray, dist: np.ndarray, v: np.ndarray) -> None:
+        """Limit each follower's own closing speed toward robots inside clearance contact (in place).
 
         Our addition to the paper's safety layer (``brake_gain_per_s=None`` turns it
         off): with ``b`` the bearing of robot k from follower j, j's own part of the
@@ -146,49 +172,56 @@ class FormationStrategy:
         With equal speed limits a lower-priority robot cannot always outrun a
         higher-priority one that drives at it; this keeps the latter from doing so.
         """
-        cfg = self.config
-        pose = fleet.pose
-        me = pose[:, 1:]
-        dx = pose[:, None, :, 0] - me[..., None, 0]
-        dy = pose[:, None, :, 1] - me[..., None, 1]
-        closing = v[..., None] * (np.cos(me[..., None, 2]) * dx + np.sin(me[..., None, 2]) * dy) / dist
+        cfg, n = self.config, self.config.n_followers
+        dx_all, dy_all, _ = fleet.pair_geometry()
+        r = cfg.n_robots
+        dx = dx_all[:, 1:].reshape(-1, r)[rows]
+        dy = dy_all[:, 1:].reshape(-1, r)[rows]
+        theta = fleet.follower_pose.reshape(-1, 3)[rows, 2:3]
+        vr = v[rows]
+        closing = vr[:, None] * (np.cos(theta) * dx + np.sin(theta) * dy) / dist
         near = (dist < 2.0 * cfg.clearance_radius_m) & (closing > 0.0)
         if not near.any():
-            return v
+            return
         allowed = self.brake_gain_per_s * np.maximum(dist - 2.0 * cfg.body_radius_m - self.avoid_hysteresis_m, 0.0)
         scale = np.where(near, np.minimum(allowed / np.where(near, closing, 1.0), 1.0), 1.0).min(axis=-1)
-        return v * scale
+        v[rows] = vr * scale
+        _ = n
 
-    def _avoid(self, fleet: Fleet, dist: np.ndarray, vel, v, w, goal, mode):
-        cfg = self.config
-        avoiding = (self.mode == Mode.L_PHI) | (self.mode == Mode.L_L)
+    def _avoid(self, fleet: Fleet, rows: np.ndarray, dist: np.ndarray, vel, v, w, goal, mode) -> None:
+        """The paper's detection and avoidance for followers ``rows``; writes ``v, w, mode`` in place."""
+        cfg, n = self.config, self.config.n_followers
+        previous = self.mode.reshape(-1)[rows]
+        avoiding = (previous == Mode.L_PHI) | (previous == Mode.L_L)
         threshold = 2.0 * cfg.clearance_radius_m + np.where(avoiding, self.avoid_hysteresis_m, 0.0)
-        conflict = (dist < threshold[..., None]) & self._higher & self._conflict_mask(fleet)
+        conflict = (dist < threshold[:, None]) & self._higher[rows % n] & self._conflict_mask(fleet, rows)
         n_conflict = conflict.sum(axis=-1)
-        if not n_conflict.any():
-            return v, w, mode
+        hit = n_conflict > 0
+        if not hit.any():
+            return
+        rows, conflict, n_conflict, dist = rows[hit], conflict[hit], n_conflict[hit], dist[hit]
         masked = np.where(conflict, dist, np.inf)
         first = np.argmin(masked, axis=-1)
-        b_idx = np.arange(fleet.batch_size)[:, None]
-        pose, me = fleet.pose, fleet.follower_pose
+        env = rows // n
+        pose, me = fleet.pose, fleet.follower_pose.reshape(-1, 3)[rows]
         l_star = 2.0 * cfg.clearance_radius_m + 2.0 * self.avoid_hysteresis_m
-        p1, v1 = pose[b_idx, first], vel[b_idx, first]
+        p1, v1 = pose[env, first], vel[env, first]
+        g = goal[rows]
         # Steer around the conflicting robot toward the side where the goal lies.
-        phi_star = wrap_angle(np.arctan2(goal[..., 1] - p1[..., 1], goal[..., 0] - p1[..., 0]) - p1[..., 2])
-        v_phi, w_phi = self.l_phi(me, p1, v1[..., 0], v1[..., 1], l_star, phi_star)
+        phi_star = wrap_angle(np.arctan2(g[:, 1] - p1[:, 1], g[:, 0] - p1[:, 0]) - p1[:, 2])
+        v_new, w_new = self.l_phi(me, p1, v1[:, 0], v1[:, 1], l_star, phi_star)
         use_ll = n_conflict >= 2
         if use_ll.any():
-            masked[b_idx, np.arange(masked.shape[1]), first] = np.inf
+            masked[np.arange(len(rows)), first] = np.inf
             second = np.argmin(masked, axis=-1)
-            p2, v2 = pose[b_idx, second], vel[b_idx, second]
-            v_ll, w_ll, singular = self.l_l(me, p1, v1[..., 0], p2, v2[..., 0], l_star, l_star)
+            p2, v2 = pose[env, second], vel[env, second]
+            v_ll, w_ll, singular = self.l_l(me, p1, v1[:, 0], p2, v2[:, 0], l_star, l_star)
             # Guard of the l-l singularity: l-phi about the nearer robot instead.
             use_ll &= ~singular
-            v_phi = np.where(use_ll, v_ll, v_phi)
-            w_phi = np.where(use_ll, w_ll, w_phi)
-        avoid = n_conflict >= 1
-        mode = np.where(use_ll, Mode.L_L, np.where(avoid, Mode.L_PHI, mode)).astype(np.int8)
-        return np.where(avoid, v_phi, v), np.where(avoid, w_phi, w), mode
+            v_new = np.where(use_ll, v_ll, v_new)
+            w_new = np.where(use_ll, w_ll, w_new)
+        v[rows], w[rows] = v_new, w_new
+        mode[rows] = np.where(use_ll, Mode.L_L, Mode.L_PHI)
 
 
 class VROnlyStrategy(FormationStrategy):
@@ -253,29 +286,39 @@ class CascadeStrategy(FormationStrategy):
         PopPlan(Scenario(config), **self._pop_args)  # validate the arguments now
         self._pop_plan: PopPlan | None = None
         self.pop_speed_m_s = 0.7 * config.v_max_m_s if pop_speed_m_s is None else float(pop_speed_m_s)
-        n = config.n_followers
-        self.pop_xy = np.zeros((0, n, 2))
-        self.line_start = np.zeros((0, n, 2))
-        self.line_heading = np.zeros((0, n))
-        self.line_length = np.zeros((0, n))
-        self.ref_progress = np.zeros((0, n))
-        self.robot_of_slot = np.zeros((0, n), dtype=np.int64)
+        self._allocate(0)
+
+    def _allocate(self, b: int) -> None:
+        n = self.config.n_followers
+        self.pop_xy = np.zeros((b, n, 2))
+        self.line_start = np.zeros((b, n, 2))
+        self.line_heading = np.zeros((b, n))
+        self.line_length = np.zeros((b, n))
+        self.ref_progress = np.zeros((b, n))
+        # Per episode: the robot ahead in the platoon (robot index), the slot offset
+        # to it, the platoon circle's radius, and whether the follower is a sub-leader.
+        self._pred_robot = np.zeros((b, n), dtype=np.int64)
+        self._pred_offset = np.zeros((b, n, 2))
+        self._join_radius = np.zeros((b, n))
+        self._is_head = np.ones((b, n), dtype=bool)
 
     def reset(self, fleet: Fleet, env_mask: np.ndarray | None = None) -> None:
-        b, n = fleet.batch_size, self.config.n_followers
+        b = fleet.batch_size
         if self.pop_xy.shape[0] != b:
-            self.pop_xy = np.zeros((b, n, 2))
-            self.line_start = np.zeros((b, n, 2))
-            self.line_heading = np.zeros((b, n))
-            self.line_length = np.zeros((b, n))
-            self.ref_progress = np.zeros((b, n))
-            self.robot_of_slot = np.zeros((b, n), dtype=np.int64)
+            self._allocate(b)
         if self._pop_plan is None or self._pop_plan.scenario is not fleet.scenario:
             self._pop_plan = PopPlan(fleet.scenario, **self._pop_args)
         super().reset(fleet, env_mask)
         idx = np.arange(b) if env_mask is None else np.flatnonzero(np.asarray(env_mask))
+        scenario = fleet.scenario
         slot_of = fleet.slot_of[idx]
-        self.robot_of_slot[idx] = np.argsort(slot_of, axis=1)
+        parent_slot = scenario.platoons.parent[slot_of]
+        robot_of_slot = np.argsort(slot_of, axis=1)
+        self._pred_robot[idx] = np.take_along_axis(robot_of_slot, np.maximum(parent_slot, 0), axis=1)
+        rel = scenario.slots[slot_of] - scenario.slots[np.maximum(parent_slot, 0)]
+        self._pred_offset[idx] = rel
+        self._join_radius[idx] = np.linalg.norm(rel, axis=-1) + self.config.clearance_radius_m
+        self._is_head[idx] = parent_slot < 0
         self.pop_xy[idx] = self._pop_plan(fleet.follower_pose[idx], slot_of)
         self.phase[idx] = Mode.TURN_TO_POP
         self.mode[idx] = Mode.TURN_TO_POP
@@ -291,88 +334,95 @@ class CascadeStrategy(FormationStrategy):
         self.ref_progress[idx] = 0.0
 
     def _update_phases(self, fleet: Fleet) -> None:
-        cfg, scenario = self.config, fleet.scenario
-        pose = fleet.follower_pose
-        phase = self.phase
-        is_head = scenario.platoons.parent[fleet.slot_of] < 0
+        """Phase changes of the followers still on their way (turning or going to the P.O.P)."""
+        n = self.config.n_followers
+        phase = self.phase.reshape(-1)
+        rows = np.flatnonzero(phase <= Mode.GO_TO_POP)
+        if not len(rows):
+            return
+        pose = fleet.follower_pose.reshape(-1, 3)
+        me = pose[rows]
+        line_heading = self.line_heading.reshape(-1)
         # Turning in place does not move the robot, so aiming every step is aiming once.
-        in_turn = phase == Mode.TURN_TO_POP
-        delta = self.pop_xy - pose[..., :2]
-        self.line_heading = np.where(in_turn, np.arctan2(delta[..., 1], delta[..., 0]), self.line_heading)
-        # 1 -> 2: the feed-forward turn is complete (it ends exactly on the line's heading).
-        turned = in_turn & (np.abs(wrap_angle(self.line_heading - pose[..., 2])) < 1e-9)
-        if turned.any():
-            self._plan_lines(fleet, turned)
-            self.phase[turned] = Mode.GO_TO_POP
-        phase = self.phase
+        turning = rows[phase[rows] == Mode.TURN_TO_POP]
+        if len(turning):
+            delta = self.pop_xy.reshape(-1, 2)[turning] - pose[turning, :2]
+            line_heading[turning] = np.arctan2(delta[:, 1], delta[:, 0])
+            # 1 -> 2: the feed-forward turn is complete (it ends exactly on the line's heading).
+            turned = turning[np.abs(wrap_angle(line_heading[turning] - pose[turning, 2])) < 1e-9]
+            if len(turned):
+                b_idx, j_idx = np.divmod(turned, n)
+                self._plan_lines(fleet, (b_idx, j_idx))
+                phase[turned] = Mode.GO_TO_POP
         # 2 -> 3 / 4: arrival at the spot (the line's end reached or passed).
-        along = np.einsum("bnk,bnk->bn", pose[..., :2] - self.line_start, heading_vector(self.line_heading))
-        arrived = (phase == Mode.GO_TO_POP) & (along >= self.line_length)
+        start = self.line_start.reshape(-1, 2)[rows]
+        heading = line_heading[rows]
+        along = (me[:, 0] - start[:, 0]) * np.cos(heading) + (me[:, 1] - start[:, 1]) * np.sin(heading)
+        arrived = (phase[rows] == Mode.GO_TO_POP) & (along >= self.line_length.reshape(-1)[rows])
         # Members join their predecessor on entering its platoon circle.
-        parent_slot = scenario.platoons.parent[fleet.slot_of]
-        parent_robot = np.take_along_axis(self.robot_of_slot, np.maximum(parent_slot, 0), axis=1)
-        b_idx = np.arange(fleet.batch_size)[:, None]
-        gap = np.linalg.norm(pose[..., :2] - pose[b_idx, parent_robot, :2], axis=-1)
-        rel = scenario.slots[fleet.slot_of] - scenario.slots[np.maximum(parent_slot, 0)]
-        join_radius = np.linalg.norm(rel, axis=-1) + cfg.clearance_radius_m
-        joined = (~is_head) & (phase <= Mode.GO_TO_POP) & (gap < join_radius)
-        self.phase = np.where(arrived & is_head, Mode.FOLLOW_LEADER,
-                              np.where(arrived | joined, np.where(is_head, phase, Mode.FOLLOW_PREDECESSOR),
-                                       self.phase)).astype(np.int8)
+        is_head = self._is_head.reshape(-1)[rows]
+        pred = pose[(rows // n) * n + self._pred_robot.reshape(-1)[rows], :2]
+        gap = np.hypot(me[:, 0] - pred[:, 0], me[:, 1] - pred[:, 1])
+        joined = ~is_head & (gap < self._join_radius.reshape(-1)[rows])
+        new = np.where(arrived & is_head, Mode.FOLLOW_LEADER,
+                       np.where((arrived | joined) & ~is_head, Mode.FOLLOW_PREDECESSOR, phase[rows]))
+        phase[rows] = new
 
     def nominal(self, fleet: Fleet, vel: np.ndarray):
         self._update_phases(fleet)
-        cfg, scenario = self.config, fleet.scenario
-        pose = fleet.follower_pose
-        phase = self.phase
-        v_lead, w_lead, goal_lead = self.follow_leader(fleet, vel)
-        # Turning in place: feed-forward by the remaining angle, completed within the limit.
-        turn = wrap_angle(self.line_heading - pose[..., 2])
-        w_turn = np.clip(turn / cfg.dt_s, -cfg.omega_max_rad_s, cfg.omega_max_rad_s)
-        # Straight line to the P.O.P: Kanayama with omega_r = 0.
-        ref = np.empty_like(pose)
-        ref[..., :2] = self.line_start + self.ref_progress[..., None] * heading_vector(self.line_heading)
-        ref[..., 2] = self.line_heading
-        v_go, w_go = self.kanayama(pose, ref, self.pop_speed_m_s, 0.0)
-        # VR-following the predecessor with the slot offset between them.
-        parent_slot = np.maximum(scenario.platoons.parent[fleet.slot_of], 0)
-        parent_robot = np.take_along_axis(self.robot_of_slot, parent_slot, axis=1)
-        b_idx = np.arange(fleet.batch_size)[:, None]
-        p_pose = fleet.follower_pose[b_idx, parent_robot]
-        p_vel = vel[:, 1:][b_idx, parent_robot]
-        rel = scenario.slots[fleet.slot_of] - scenario.slots[parent_slot]
-        follow = phase == Mode.FOLLOW_PREDECESSOR
-        # Heads never follow a predecessor; give them a valid offset so the VR law is defined.
-        l_pred = np.where(follow, -rel[..., 0], 1.0)
-        v_pred, w_pred = self.vr(pose, p_pose[..., :2], p_vel[..., :1] * heading_vector(p_pose[..., 2]),
-                                 l_pred, -rel[..., 1])
-        goal_pred = compose(p_pose, rel)
-        choose = [phase == Mode.TURN_TO_POP, phase == Mode.GO_TO_POP, follow]
-        v = np.select(choose, [np.zeros_like(v_go), v_go, v_pred], v_lead)
-        w = np.select(choose, [w_turn, w_go, w_pred], w_lead)
-        goal = np.select([c[..., None] for c in choose], [self.pop_xy, self.pop_xy, goal_pred], goal_lead)
-        self.ref_progress = np.where(phase == Mode.GO_TO_POP, self.ref_progress + self.pop_speed_m_s * cfg.dt_s,
-                                     self.ref_progress)
+        cfg, n = self.config, self.config.n_followers
+        m = fleet.batch_size * n
+        phase = self.phase.reshape(-1)
+        pose = fleet.follower_pose.reshape(-1, 3)
+        v, w, goal = np.zeros(m), np.zeros(m), np.empty((m, 2))
+        rows = np.flatnonzero(phase == Mode.FOLLOW_LEADER)
+        if len(rows):
+            v[rows], w[rows], goal[rows] = self.follow_leader(fleet, vel, rows)
+        rows = np.flatnonzero(phase == Mode.FOLLOW_PREDECESSOR)
+        if len(rows):
+            # VR-following the predecessor with the slot offset between them.
+            pred = (rows // n) * n + self._pred_robot.reshape(-1)[rows]
+            p_pose = pose[pred]
+            p_vel = vel[:, 1:].reshape(-1, 2)[pred, :1] * heading_vector(p_pose[:, 2])
+            rel = self._pred_offset.reshape(-1, 2)[rows]
+            v[rows], w[rows] = self.vr(pose[rows], p_pose[:, :2], p_vel, -rel[:, 0], -rel[:, 1])
+            goal[rows] = compose(p_pose, rel)
+        pop = self.pop_xy.reshape(-1, 2)
+        rows = np.flatnonzero(phase == Mode.GO_TO_POP)
+        if len(rows):
+            # Straight line to the P.O.P: Kanayama with omega_r = 0.
+            heading = self.line_heading.reshape(-1)[rows]
+            progress = self.ref_progress.reshape(-1)
+            ref = np.empty((len(rows), 3))
+            ref[:, :2] = self.line_start.reshape(-1, 2)[rows] + progress[rows, None] * heading_vector(heading)
+            ref[:, 2] = heading
+            v[rows], w[rows] = self.kanayama(pose[rows], ref, self.pop_speed_m_s, 0.0)
+            goal[rows] = pop[rows]
+            progress[rows] += self.pop_speed_m_s * cfg.dt_s
+        rows = np.flatnonzero(phase == Mode.TURN_TO_POP)
+        if len(rows):
+            # Turning in place: feed-forward by the remaining angle, completed within the limit.
+            turn = wrap_angle(self.line_heading.reshape(-1)[rows] - pose[rows, 2])
+            w[rows] = np.clip(turn / cfg.dt_s, -cfg.omega_max_rad_s, cfg.omega_max_rad_s)
+            goal[rows] = pop[rows]
         return v, w, goal
 
-    def _conflict_mask(self, fleet: Fleet) -> np.ndarray | bool:
+    def _conflict_mask(self, fleet: Fleet, rows: np.ndarray) -> np.ndarray | bool:
         # A member VR-following its predecessor keeps its slot distance from it by
         # construction (the paper's Fig. 3 argument), so that contact is no conflict.
         if not self.exempt_predecessor:
             return True
-        follow = self.phase == Mode.FOLLOW_PREDECESSOR
-        parent_slot = np.maximum(fleet.scenario.platoons.parent[fleet.slot_of], 0)
-        parent_robot = np.take_along_axis(self.robot_of_slot, parent_slot, axis=1) + 1
-        mask = np.ones((fleet.batch_size, self.config.n_followers, self.config.n_robots), dtype=bool)
-        b, j = np.nonzero(follow)
-        mask[b, j, parent_robot[b, j]] = False
+        mask = np.ones((len(rows), self.config.n_robots), dtype=bool)
+        follow = self.phase.reshape(-1)[rows] == Mode.FOLLOW_PREDECESSOR
+        mask[np.flatnonzero(follow), self._pred_robot.reshape(-1)[rows[follow]] + 1] = False
         return mask
 
     def _after_avoidance(self, mode: np.ndarray) -> None:
         # A follower that had to avoid on its way to the P.O.P turns toward it again
         # from wherever avoidance left it (TURN_TO_POP re-aims every step).
         avoided = (mode >= Mode.L_PHI) & (self.phase <= Mode.GO_TO_POP)
-        self.phase = np.where(avoided, Mode.TURN_TO_POP, self.phase).astype(np.int8)
+        if avoided.any():
+            self.phase[avoided] = Mode.TURN_TO_POP
 
 
 STRATEGIES = {"vr": VROnlyStrategy, "hybrid": HybridStrategy, "cascade": CascadeStrategy}

@@ -150,6 +150,12 @@ class Fleet:
         # (the cascade expert) re-plans where it changed.
         self.episode_id = np.zeros(batch_size, dtype=np.int64)
         self.slot_of = np.broadcast_to(np.arange(r - 1), (batch_size, r - 1)).copy()
+        # Pairwise geometry is asked for by the task and the experts on the same
+        # state; it is computed once per state (``_version`` moves on every change).
+        self._version = 0
+        self._geometry_version = -1
+        self._geometry: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._diag = np.arange(r)
         cfg = scenario.config
         self._limit = np.array([cfg.v_max_m_s, cfg.omega_max_rad_s])
 
@@ -185,6 +191,7 @@ class Fleet:
         self.command[idx, 1:] = 0.0
         self.step_count[idx] = 0
         self.episode_id[idx] += 1
+        self._version += 1
 
     def clip_command(self, follower_command: np.ndarray) -> np.ndarray:
         """Clip each component to the robot limits ``|v| <= v_max``, ``|omega| <= omega_max``."""
@@ -203,6 +210,7 @@ class Fleet:
         self.step_count += 1
         # The leader comes from its table, integrated once with the same arc step.
         self.pose[:, 0] = self.scenario.leader.pose[self._leader_index(self.step_count)]
+        self._version += 1
         return cmd
 
     def _leader_index(self, step: np.ndarray) -> np.ndarray:
@@ -216,6 +224,21 @@ class Fleet:
         out[..., 2] = self.leader_pose[:, None, 2]
         return out
 
+    def pair_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(dx, dy, dist)``, each ``(B, R, R)``: ``dx[b, i, k] = x_k - x_i``; ``dist`` is ``inf`` on the diagonal.
+
+        Cached for the current state; treat the arrays as read-only.
+        """
+        if self._geometry_version != self._version:
+            x, y = self.pose[..., 0], self.pose[..., 1]
+            dx = x[:, None, :] - x[:, :, None]
+            dy = y[:, None, :] - y[:, :, None]
+            dist = np.sqrt(dx * dx + dy * dy)
+            dist[:, self._diag, self._diag] = np.inf
+            self._geometry = (dx, dy, dist)
+            self._geometry_version = self._version
+        return self._geometry
+
     def distances(self) -> np.ndarray:
-        """Pairwise distances ``(B, R, R)`` between robot centres (``inf`` on the diagonal)."""
-        return pairwise_distances(self.pose[..., :2])
+        """Pairwise distances ``(B, R, R)`` between robot centres (``inf`` on the diagonal; read-only)."""
+        return self.pair_geometry()[2]

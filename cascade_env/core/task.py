@@ -65,6 +65,19 @@ class FormationTask:
         self.obs_dim = len(observation_layout(config))
         self.state_dim = 6 * config.n_robots + 3
         self._k = min(config.n_neighbours, n)
+        r = config.n_robots
+        self.slot_error = np.zeros((b, n, 2))
+        self.slot_heading_error = np.zeros((b, n))
+        self.pos_err_m = np.zeros((b, n))
+        self.head_err_rad = np.zeros((b, n))
+        self.dx, self.dy = np.zeros((b, n, r)), np.zeros((b, n, r))
+        self.dist = np.full((b, n, r), np.inf)  # follower j to robot i (leader 0); inf for itself
+        self.intrusion = np.zeros((b, n))
+        self.clearance_contacts = np.zeros((b, n), dtype=np.int64)
+        self.body_contact = np.zeros((b, n), dtype=bool)
+        self.in_formation = np.zeros((b, n), dtype=bool)
+        self._cos, self._sin = np.ones((b, r)), np.zeros((b, r))
+        self._sin_head, self._cos_head = np.zeros((b, n)), np.ones((b, n))
 
     # -- episodes -------------------------------------------------------------------
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None, seeds: Sequence[int | None] | None = None,
@@ -102,7 +115,7 @@ class FormationTask:
 
         Returns ``reward (B, N)``, ``terminated (B,)``, ``truncated (B,)``.
         """
-        action = np.clip(action, -1.0, 1.0)
+        action = np.minimum(np.maximum(action, -1.0), 1.0)
         previous = self.last_action
         self.fleet.step(action * self._limit)
         self.last_action = action
@@ -124,24 +137,56 @@ class FormationTask:
         return reward, terminated, truncated
 
     def _update_status(self, ids: np.ndarray | None = None) -> None:
-        """Per-step geometry every consumer reads: errors, contacts, formation."""
+        """Per-step geometry every consumer reads: errors, contacts, formation.
+
+        With ``ids`` only those envs are recomputed (after a partial reset), so an
+        autoreset of a few envs costs a few envs' work.
+        """
         cfg, fleet = self.config, self.fleet
-        slot = fleet.slot_pose()
-        me = fleet.follower_pose
-        self.slot_error = _in_frame(slot[..., :2] - me[..., :2], me[..., 2])  # (B, N, 2)
-        self.slot_heading_error = wrap_angle(slot[..., 2] - me[..., 2])
-        self.pos_err_m = np.hypot(self.slot_error[..., 0], self.slot_error[..., 1])
-        self.head_err_rad = np.abs(self.slot_heading_error)
-        self.dist = fleet.distances()  # (B, R, R)
-        d = self.dist[:, 1:, :]
-        band = 2.0 * (cfg.clearance_radius_m - cfg.body_radius_m)
-        self.intrusion = np.clip((2.0 * cfg.clearance_radius_m - d) / band, 0.0, 1.0).sum(axis=-1)
-        self.clearance_contacts = (d < 2.0 * cfg.clearance_radius_m).sum(axis=-1)
-        self.body_contact = (d < 2.0 * cfg.body_radius_m).any(axis=-1)
-        self.in_formation = (self.pos_err_m < cfg.formation_tolerance_m) & (self.head_err_rad < cfg.formation_tolerance_rad)
-        all_in = self.in_formation.all(axis=1)
-        self.collided |= self.body_contact.any(axis=1)
-        self.formed_since = np.where(all_in, np.where(self.formed_since < 0, fleet.step_count, self.formed_since), -1)
+        if ids is None:
+            sel = slice(None)
+            pose, slot_of = fleet.pose, fleet.slot_of
+            dx, dy, dist = (g[:, 1:] for g in fleet.pair_geometry())
+        else:
+            sel = ids
+            pose, slot_of = fleet.pose[ids], fleet.slot_of[ids]
+            x, y = pose[..., 0], pose[..., 1]
+            dx = x[:, None, :] - x[:, 1:, None]
+            dy = y[:, None, :] - y[:, 1:, None]
+            dist = np.sqrt(dx * dx + dy * dy)
+            n = cfg.n_followers
+            dist[:, np.arange(n), np.arange(1, n + 1)] = np.inf
+        me, leader = pose[:, 1:], pose[:, 0]
+        offsets = self.scenario.slots[slot_of]
+        cl, sl = np.cos(leader[:, 2:3]), np.sin(leader[:, 2:3])
+        # Slot minus robot, in world then in the robot's frame (paper eq. 5).
+        ex = leader[:, 0:1] + cl * offsets[..., 0] - sl * offsets[..., 1] - me[..., 0]
+        ey = leader[:, 1:2] + sl * offsets[..., 0] + cl * offsets[..., 1] - me[..., 1]
+        c_all, s_all = np.cos(pose[..., 2]), np.sin(pose[..., 2])  # (b, R), reused by observe()
+        self._cos[sel], self._sin[sel] = c_all, s_all
+        c, s = c_all[:, 1:], s_all[:, 1:]
+        self.slot_error[sel, :, 0] = c * ex + s * ey
+        self.slot_error[sel, :, 1] = c * ey - s * ex
+        head = wrap_angle(leader[:, 2:3] - me[..., 2])
+        self.slot_heading_error[sel] = head
+        self._sin_head[sel] = s_all[:, :1] * c - c_all[:, :1] * s  # sin(theta_L - theta)
+        self._cos_head[sel] = c_all[:, :1] * c + s_all[:, :1] * s
+        pos_err = np.sqrt(ex * ex + ey * ey)
+        self.pos_err_m[sel] = pos_err
+        self.head_err_rad[sel] = np.abs(head)
+        self.dx[sel], self.dy[sel], self.dist[sel] = dx, dy, dist
+        r_c, r_b = cfg.clearance_radius_m, cfg.body_radius_m
+        self.intrusion[sel] = np.clip((2.0 * r_c - dist) * (1.0 / (2.0 * (r_c - r_b))), 0.0, 1.0).sum(axis=-1)
+        self.clearance_contacts[sel] = (dist < 2.0 * r_c).sum(axis=-1)
+        body = self.intrusion[sel] > 0.0
+        if body.any():  # bodies can only touch inside clearance contact, which is rare
+            body &= (dist < 2.0 * r_b).any(axis=-1)
+        self.body_contact[sel] = body
+        in_form = (pos_err < cfg.formation_tolerance_m) & (np.abs(head) < cfg.formation_tolerance_rad)
+        self.in_formation[sel] = in_form
+        self.collided[sel] |= body.any(axis=1)
+        since = self.formed_since[sel]
+        self.formed_since[sel] = np.where(in_form.all(axis=1), np.where(since < 0, fleet.step_count[sel], since), -1)
 
     # -- what agents see --------------------------------------------------------------
     def observe(self) -> np.ndarray:
@@ -149,32 +194,41 @@ class FormationTask:
         cfg, fleet = self.config, self.fleet
         b, n = self.batch_size, cfg.n_followers
         scale = 1.0 / cfg.obs_distance_scale_m
-        obs = np.zeros((b, n, self.obs_dim))
+        obs = np.zeros((b, n, self.obs_dim), dtype=np.float32)
         obs[..., 0:2] = self.slot_error * scale
-        obs[..., 2] = np.sin(self.slot_heading_error)
-        obs[..., 3] = np.cos(self.slot_heading_error)
-        leader_cmd = self.scenario.leader.command[fleet.step_count] / self._limit  # (B, 2)
-        obs[..., 4:6] = leader_cmd[:, None, :]
+        obs[..., 2] = self._sin_head
+        obs[..., 3] = self._cos_head
+        obs[..., 4:6] = (self.scenario.leader.command[fleet.step_count] / self._limit)[:, None, :]
         obs[..., 6:8] = self.last_action
-        me = fleet.follower_pose
-        vel = _velocity_xy(fleet.pose, fleet.command)  # (B, R, 2)
         k = self._k
         if k > 0:
-            d = self.dist[:, 1:, :]
-            idx = np.argpartition(d, k - 1, axis=-1)[..., :k] if k < d.shape[-1] else np.argsort(d, axis=-1)
-            order = np.argsort(np.take_along_axis(d, idx, axis=-1), axis=-1)
-            idx = np.take_along_axis(idx, order, axis=-1)[..., :k]  # (B, N, K) nearest first
-            b_idx = np.arange(b)[:, None, None]
-            other = fleet.pose[b_idx, idx]  # (B, N, K, 3)
-            heading = me[..., None, 2]
-            rel = _in_frame(other[..., :2] - me[..., None, :2], heading)
-            dvel = _in_frame(vel[b_idx, idx] - vel[:, 1:, None, :], heading)
-            dth = other[..., 2] - heading
-            nb = np.stack((np.ones_like(dth), rel[..., 0] * scale, rel[..., 1] * scale, np.sin(dth), np.cos(dth),
-                           dvel[..., 0] / cfg.v_max_m_s, dvel[..., 1] / cfg.v_max_m_s), axis=-1)
-            obs[..., 8:8 + 7 * k] = nb.reshape(b, n, 7 * k)
+            r = cfg.n_robots
+            order = np.argsort(self.dist, axis=-1)[..., :k]  # (B, N, K), nearest first
+            pair = (order + (np.arange(b * n) * r).reshape(b, n, 1)).reshape(-1)
+            robot = (order + (np.arange(b) * r).reshape(b, 1, 1)).reshape(-1)
+            gdx = self.dx.reshape(-1)[pair].reshape(b, n, k)
+            gdy = self.dy.reshape(-1)[pair].reshape(b, n, k)
+            c_all, s_all = self._cos, self._sin  # (B, R) of every robot's heading
+            v = fleet.command[..., 0]
+            vx_all, vy_all = v * c_all, v * s_all
+            vx = vx_all.reshape(-1)[robot].reshape(b, n, k) - vx_all[:, 1:, None]
+            vy = vy_all.reshape(-1)[robot].reshape(b, n, k) - vy_all[:, 1:, None]
+            ck = c_all.reshape(-1)[robot].reshape(b, n, k)
+            sk = s_all.reshape(-1)[robot].reshape(b, n, k)
+            c3, s3 = c_all[:, 1:, None], s_all[:, 1:, None]
+            nb = obs[..., 8:8 + 7 * k].reshape(b, n, k, 7)  # a view into obs
+            nb[..., 0] = 1.0
+            nb[..., 1] = (c3 * gdx + s3 * gdy) * scale
+            nb[..., 2] = (c3 * gdy - s3 * gdx) * scale
+            # sin and cos of theta_k - theta_j from the headings' own, without new trigonometry.
+            nb[..., 3] = sk * c3 - ck * s3
+            nb[..., 4] = ck * c3 + sk * s3
+            inv_v = 1.0 / cfg.v_max_m_s
+            nb[..., 5] = (c3 * vx + s3 * vy) * inv_v
+            nb[..., 6] = (c3 * vy - s3 * vx) * inv_v
         if cfg.observe_plan:
             start = 8 + 7 * cfg.n_neighbours
+            me = fleet.follower_pose
             obs[..., start:start + 2] = _in_frame(self.pop_xy - me[..., :2], me[..., 2]) * scale
             parent_slot = self.scenario.platoons.parent[fleet.slot_of]
             robot_of_slot = np.argsort(fleet.slot_of, axis=1)
@@ -184,7 +238,7 @@ class FormationTask:
             obs[..., start + 3:start + 5] = _in_frame(p[..., :2] - me[..., :2], me[..., 2]) * scale
             obs[..., start + 5] = np.sin(p[..., 2] - me[..., 2])
             obs[..., start + 6] = np.cos(p[..., 2] - me[..., 2])
-        return np.clip(obs, -OBS_CLIP, OBS_CLIP).astype(np.float32)
+        return np.clip(obs, -OBS_CLIP, OBS_CLIP, out=obs)
 
     def state(self) -> np.ndarray:
         """Global state ``(B, 6 R + 3)`` float32 for centralized critics.
