@@ -150,8 +150,14 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
         if missing:
             raise ValueError(f"actions missing for agent(s) {missing}")
         action = np.zeros((1, self.config.n_followers, 2))
-        for a in self.agents:
-            action[0, self._index[a]] = check_action(a, actions[a])
+        try:
+            stacked = np.asarray([actions[a] for a in self.agents], dtype=np.float64)
+        except (TypeError, ValueError):
+            stacked = None
+        if stacked is None or stacked.shape != (len(self.agents), 2) or not np.isfinite(stacked).all():
+            for a in self.agents:  # only to name the agent whose action is bad
+                check_action(a, actions[a])
+        action[0, [self._index[a] for a in self.agents]] = stacked
         reward, terminated, truncated = self.task.step(action)
         self._after_step()
         obs = self.task.observe()[0]
@@ -166,12 +172,12 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
         return observations, rewards, terminations, truncations, infos
 
     def _infos(self) -> dict:
-        per = self.task.step_info(0)
+        per = {k: v.tolist() for k, v in self.task.step_info(0).items()}
         fleet_wide = self.task.episode_info(0)
         infos = {}
         for a in self.agents:
             j = self._index[a]
-            infos[a] = {k: (v[j].item() if hasattr(v[j], "item") else v[j]) for k, v in per.items()}
+            infos[a] = {k: v[j] for k, v in per.items()}
             infos[a].update(fleet_wide)
         return infos
 

@@ -38,7 +38,8 @@ class SingleFleetView:
         self.render_mode = render_mode
         self.task = FormationTask(self.config, 1)
         self._renderer = None
-        self._trail = np.zeros((0, self.config.n_robots, 2))
+        self._trail_buffer = np.zeros((TRAIL_STEPS, self.config.n_robots, 2))
+        self._trail_len = 0
 
     def _reset_task(self, seed: int | None, options: dict | None) -> None:
         options = options or {}
@@ -54,10 +55,21 @@ class SingleFleetView:
             if poses.ndim == 2:
                 poses = poses[None]
         self.task.reset([0], seeds=[seed], initial_poses=poses)
-        self._trail = self.task.fleet.pose[:, :, :2].copy()
+        self._trail_buffer = np.repeat(self.task.fleet.pose[:, :, :2], TRAIL_STEPS, axis=0)
+        self._trail_len = 1
+
+    @property
+    def _trail(self) -> np.ndarray:
+        """The last positions ``(T, R, 2)``, oldest first."""
+        return self._trail_buffer[TRAIL_STEPS - self._trail_len:]
 
     def _after_step(self) -> None:
-        self._trail = np.concatenate((self._trail[-(TRAIL_STEPS - 1):], self.task.fleet.pose[:, :, :2]))
+        if self.render_mode is None:
+            return  # trails are only drawn
+        buf = self._trail_buffer
+        buf[:-1] = buf[1:]
+        buf[-1] = self.task.fleet.pose[0, :, :2]
+        self._trail_len = min(self._trail_len + 1, TRAIL_STEPS)
         if self.render_mode == "human":
             self.render()
 

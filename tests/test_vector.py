@@ -1,0 +1,155 @@
+"""The batched views: equal to the single env, gymnasium/SB3 conventions, experts vectorized."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+import cascade_env  # noqa: F401
+from baselines.policies import StrategyPolicy, expert_policy
+from cascade_env.vector import CascadeFormationVectorEnv
+
+B = 8
+
+
+def _make_vec(**kwargs):
+    return gym.make_vec("CascadeFormation-v0", num_envs=B, vectorization_mode="vector_entry_point", **kwargs)
+
+
+def test_make_vec_builds_the_native_vector_env():
+    venv = _make_vec(n_followers=3, formation="wedge")
+    assert isinstance(venv, CascadeFormationVectorEnv)
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    assert venv.observation_space.shape == (B, venv.single_observation_space.shape[0])
+    assert venv.action_space.shape == (B, 6)
+    obs, info = venv.reset(seed=0)
+    assert obs.dtype == np.float32 and venv.observation_space.contains(obs)
+    assert set(info) >= {"success", "collided", "mean_formation_error_m"}
+
+
+def test_vector_env_equals_single_envs_seeded_alike():
+    venv = _make_vec(max_steps=40)
+    singles = [gym.make("CascadeFormation-v0", max_steps=40) for _ in range(B)]
+    obs, _ = venv.reset(seed=7)
+    s_obs = np.stack([e.reset(seed=7 + i)[0] for i, e in enumerate(singles)])
+    np.testing.assert_array_equal(obs, s_obs)
+    rng = np.random.default_rng(1)
+    pending = [False] * B
+    for _ in range(100):  # crosses two episode ends: NEXT_STEP autoreset
+        act = rng.uniform(-1.2, 1.2, size=(B, 8))
+        obs, rew, term, trunc, _ = venv.step(act)
+        for i, e in enumerate(singles):
+            if pending[i]:
+                o, r, te, tr = e.reset()[0], 0.0, False, False
+            else:
+                o, r, te, tr, _ = e.step(act[i])
+            pending[i] = te or tr
+            np.testing.assert_array_equal(obs[i], o)
+            assert abs(rew[i] - r) < 1e-9 and term[i] == te and trunc[i] == tr
+            np.testing.assert_allclose(venv.unwrapped.task.fleet.pose[i], e.unwrapped.task.fleet.pose[0],
+                                       atol=1e-9, rtol=0)
+
+
+def test_same_step_autoreset_reports_final_observation():
+    venv = CascadeFormationVectorEnv(3, autoreset_mode="SameStep", max_steps=5)
+    venv.reset(seed=0)
+    for t in range(5):
+        obs, rew, term, trunc, info = venv.step(np.zeros((3, 8)))
+    assert trunc.all() and info["_final_obs"].all()
+    assert info["final_obs"].shape == obs.shape and not np.array_equal(info["final_obs"], obs)
+    assert np.all(venv.task.fleet.step_count == 0)  # already reset within the step
+
+
+def test_seeding_is_reproducible_and_distinct_per_sub_env():
+    a, _ = _make_vec().reset(seed=3)
+    b, _ = _make_vec().reset(seed=3)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a[0], a[1])
+    c, _ = _make_vec().reset(seed=[3 + i for i in range(B)])
+    np.testing.assert_array_equal(a, c)
+
+
+def test_vectorized_experts_take_the_per_env_experts_decisions():
+    for name in ("cascade", "hybrid", "vr"):
+        # No termination on collision (VR-only collides): every env runs the whole 300 steps.
+        venv = CascadeFormationVectorEnv(4, max_steps=300, terminate_on_collision=False)
+        venv.reset(seed=20)
+        batched = StrategyPolicy(venv, name)
+        singles = [gym.make("CascadeFormation-v0", max_steps=300, terminate_on_collision=False) for _ in range(4)]
+        for i, e in enumerate(singles):
+            e.reset(seed=20 + i)
+        per_env = [StrategyPolicy(e, name) for e in singles]
+        for _ in range(300):
+            act, _ = batched.predict(None)
+            for i, (e, p) in enumerate(zip(singles, per_env)):
+                a_i, _ = p.predict(None)
+                np.testing.assert_array_equal(act[i], a_i)
+                np.testing.assert_array_equal(batched.mode[i], p.mode[0])
+                e.step(a_i)
+            venv.step(act)
+
+
+def test_bad_input_to_the_vector_env():
+    with pytest.raises(ValueError, match="num_envs must be an integer >= 1"):
+        CascadeFormationVectorEnv(0)
+    venv = CascadeFormationVectorEnv(2)
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(2, 8\)"):
+        venv.step(np.zeros((2, 7)))
+    bad = np.zeros((2, 8))
+    bad[1, 3] = np.nan
+    with pytest.raises(ValueError, match=r"NaN or inf, first at index \(1, 3\)"):
+        venv.step(bad)
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        CascadeFormationVectorEnv(2, autoreset_mode="Disabled")
+
+
+def test_sb3_vec_envs_and_ppo_on_them():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from cascade_env.sb3 import FollowerVecEnv, FormationVecEnv
+
+    central = FormationVecEnv(4, max_steps=50)
+    shared = FollowerVecEnv(4, max_steps=50)
+    assert central.num_envs == 4 and shared.num_envs == 16
+    assert shared.observation_space.shape == (central.task.obs_dim,)
+    for venv in (central, shared):
+        model = PPO("MlpPolicy", VecMonitor(venv), n_steps=16, batch_size=32, n_epochs=1, device="cpu", seed=0)
+        model.learn(total_timesteps=300)
+        assert model.num_timesteps >= 300
+    # Episode ends: every slot of a fleet is done together, with its terminal observation.
+    shared.seed(0)
+    shared.reset()
+    for _ in range(50):
+        obs, rew, done, infos = shared.step(np.zeros((16, 2), dtype=np.float32))
+    assert done.all() and all("terminal_observation" in i and i["TimeLimit.truncated"] for i in infos)
+    with pytest.raises(ValueError, match="NaN"):
+        shared.step(np.full((16, 2), np.nan))
+
+
+def test_parameter_sharing_view_matches_the_parallel_env():
+    from cascade_env import cascade_formation_v0
+    from cascade_env.sb3 import FollowerVecEnv
+
+    shared = FollowerVecEnv(2, max_steps=30)
+    shared.seed(4)
+    obs = shared.reset()
+    par = cascade_formation_v0.parallel_env(max_steps=30)
+    p_obs, _ = par.reset(seed=5)  # fleet 1 of a run seeded 4
+    np.testing.assert_array_equal(obs[4:8], np.stack([p_obs[a] for a in par.agents]))
+    act = np.random.default_rng(0).uniform(-1, 1, size=(8, 2)).astype(np.float32)
+    obs, rew, done, _ = shared.step(act)
+    p_obs, p_rew, *_ = par.step({a: act[4 + j] for j, a in enumerate(par.agents)})
+    np.testing.assert_array_equal(obs[4:8], np.stack([p_obs[a] for a in par.possible_agents]))
+    np.testing.assert_allclose(rew[4:8], [p_rew[a] for a in par.possible_agents], rtol=1e-6)
+
+
+def test_expert_drives_the_vector_env_to_success():
+    venv = CascadeFormationVectorEnv(16, autoreset_mode="SameStep")
+    venv.reset(seed=100)
+    expert = expert_policy(venv)
+    for _ in range(venv.max_steps):
+        obs, rew, term, trunc, info = venv.step(expert.predict(None)[0])
+    assert trunc.all() and not term.any()
+    assert info["final_info"]["success"].mean() >= 0.9
