@@ -37,6 +37,33 @@ def build_parser() -> argparse.ArgumentParser:
     roll.add_argument("--trajectory", default=None, help="leader trajectory (default: straight)")
     roll.add_argument("--record", default=None, help="write the episodes to FILE.mp4 or FILE.gif")
     roll.add_argument("--json", default=None, help="write {'episodes': [...], 'summary': {...}} to FILE")
+    train = sub.add_parser("train", help="train a policy: PPO, behaviour cloning or DAgger against the expert")
+    train.add_argument("algo", choices=["ppo", "bc", "dagger"])
+    budget = train.add_mutually_exclusive_group()
+    budget.add_argument("--timesteps", type=_positive_int, default=None, help="PPO: SB3 timesteps (default 1e6)")
+    budget.add_argument("--episodes", type=_positive_int, default=None, help="BC: expert episodes (default 200)")
+    budget.add_argument("--iterations", type=_positive_int, default=None, help="DAgger: iterations (default 10)")
+    train.add_argument("--init", default=None, help="saved model to start from (fine-tuning)")
+    train.add_argument("--out", default=None, help="output folder (default: runs/<algo>)")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--view", choices=["shared", "central"], default=None,
+                       help="one policy shared by all followers, or one centralized policy (default: shared)")
+    train.add_argument("--n-followers", type=_positive_int, default=None)
+    train.add_argument("--formation", default=None)
+    train.add_argument("--trajectory", default=None)
+    train.add_argument("--no-progress", action="store_true", help="hide SB3's progress bar")
+
+    ev = sub.add_parser("evaluate", help="score a policy on seeded episodes, against the expert on the same ones")
+    ev.add_argument("--policy", default="expert", help="expert | hybrid | vr | random | PATH of a saved model")
+    ev.add_argument("--episodes", type=_positive_int, default=20)
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--record", default=None, help="folder for episode_<i>.mp4 of the first episode and "
+                                                   "trajectories.png")
+    ev.add_argument("--json", default=None, help="write {'episodes', 'summary', 'normalized'} to FILE")
+    ev.add_argument("--n-followers", type=_positive_int, default=None)
+    ev.add_argument("--formation", default=None)
+    ev.add_argument("--trajectory", default=None)
+
     bench = sub.add_parser("bench", help="agent-steps/s of the envs and experts, frames/s of rendering")
     bench.add_argument("--json", default=None, help="write the figures to FILE")
     bench.add_argument("--repeats", type=_positive_int, default=5, help="timed runs per figure (median)")
@@ -78,6 +105,61 @@ def _rollout(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    import json
+
+    config = config_from_args(args)
+    out = args.out or f"runs/{args.algo}"
+    view = {} if args.view is None else {"view": args.view}
+    if args.algo == "ppo":
+        if args.episodes or args.iterations:
+            raise ValueError("train ppo takes --timesteps, not --episodes or --iterations")
+        from .ppo import train_ppo
+
+        result = train_ppo(config, out, args.timesteps or 1_000_000, seed=args.seed, init=args.init,
+                           progress_bar=not args.no_progress, **view)
+    elif args.algo == "bc":
+        if args.timesteps or args.iterations:
+            raise ValueError("train bc takes --episodes, not --timesteps or --iterations")
+        from .imitation import train_bc
+
+        result = train_bc(config, out, episodes=args.episodes, seed=args.seed, init=args.init, **view)
+    else:
+        if args.timesteps or args.episodes:
+            raise ValueError("train dagger takes --iterations, not --timesteps or --episodes")
+        from .imitation import train_dagger
+
+        result = train_dagger(config, out, iterations=args.iterations, seed=args.seed, init=args.init, **view)
+    print(json.dumps(result, indent=2, default=str))
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .evaluation import evaluate, evaluate_batched, format_episodes, normalize_by_expert, write_json
+
+    config = config_from_args(args)
+    record = None if args.record is None else Path(args.record)
+    result = evaluate(config, args.policy, episodes=args.episodes, seed=args.seed, record=record)
+    expert = evaluate_batched(config, "expert", args.episodes, args.seed)["summary"]
+    result["normalized"] = normalize_by_expert(result["summary"], expert)
+    print(format_episodes(result))
+    n = result["normalized"]
+    fmt = lambda x: "-" if x is None else f"{x:.3f}"  # noqa: E731
+    print(f"against the expert on the same episodes: success {fmt(n['success_vs_expert'])}, "
+          f"return {fmt(n['return_vs_expert'])} (1 = the expert's)")
+    if record is not None:
+        from .figures import plot_trajectories
+
+        png = plot_trajectories(result["trajectory_episode0"], result["slots_end_episode0"],
+                                record / "trajectories.png", title=f"{args.policy}, seed {args.seed}")
+        print(f"wrote {record}/episode_0.mp4 and {png}")
+    if args.json:
+        print(f"wrote {write_json(result, args.json)}")
+    return 0
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     from .reproduce import format_table, reproduce
 
@@ -92,7 +174,8 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"reproduce": _reproduce, "rollout": _rollout, "bench": _bench}
+    handlers = {"reproduce": _reproduce, "rollout": _rollout, "bench": _bench, "train": _train,
+                "evaluate": _evaluate}
     try:
         return handlers[args.command](args)
     except ValueError as exc:  # bad input: one clear line, not a traceback

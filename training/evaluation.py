@@ -18,7 +18,8 @@ from baselines.policies import StrategyPolicy
 from cascade_env.core.config import CascadeFormationConfig
 from cascade_env.video import VideoWriter
 
-__all__ = ["BUILTIN_POLICIES", "make_env", "make_policy", "evaluate", "evaluate_strategy_batched",
+__all__ = ["BUILTIN_POLICIES", "make_env", "make_policy", "evaluate", "evaluate_strategy_batched", "evaluate_batched",
+           "normalize_by_expert",
            "summarize_episodes", "format_episodes", "write_json"]
 
 BUILTIN_POLICIES = ("expert", "hybrid", "vr", "random")
@@ -49,13 +50,10 @@ def make_policy(spec: str, env: gym.Env, seed: int = 0) -> Callable[[np.ndarray]
     path = Path(spec)
     if not (path.exists() or path.with_suffix(".zip").exists()):
         raise ValueError(f"policy must be one of {BUILTIN_POLICIES} or the path of a saved model, got {spec!r}")
-    from stable_baselines3 import PPO
+    from .models import ModelPolicy, load_model
 
-    model = PPO.load(path, device="cpu")
-    if model.observation_space.shape != env.observation_space.shape:
-        raise ValueError(f"model {spec!r} expects observations of shape {model.observation_space.shape}, "
-                         f"the env gives {env.observation_space.shape}: train and evaluate with the same config")
-    return lambda obs: model.predict(obs, deterministic=True)[0]
+    task = env.unwrapped.task
+    return ModelPolicy(load_model(path), task.config, task.obs_dim)
 
 
 def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, seed: int = 0,
@@ -78,6 +76,7 @@ def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, se
         record_episodes = list(range(episodes)) if single_file else [0]
     shared_writer = VideoWriter(record, fps=env.metadata["render_fps"]) if single_file else None
     rows = []
+    trajectory: list[np.ndarray] = []
     iterator = range(episodes)
     if progress:
         from tqdm import tqdm
@@ -94,6 +93,8 @@ def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, se
         prev_cmd = np.zeros((config.n_followers, 2))
         prev_mode = np.full(config.n_followers, -1)
         done = False
+        if i == 0:
+            trajectory.append(task.fleet.pose[0].copy())
         while not done:
             action = act(obs)
             if strategy is not None:  # its mode for this step, decided with the action
@@ -109,6 +110,8 @@ def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, se
             min_dist = min(min_dist, info["min_pair_distance_m"])
             if writer is not None:
                 writer.add(env.render())
+            if i == 0:
+                trajectory.append(task.fleet.pose[0].copy())
             done = terminated or truncated
         if writer is not None and writer is not shared_writer:
             writer.close()
@@ -121,7 +124,9 @@ def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, se
     if shared_writer is not None:
         shared_writer.close()
     env.close()
-    return {"policy": policy, "episodes": rows, "summary": summarize_episodes(rows)}
+    slots = task.scenario.slot_positions(trajectory[-1][0])
+    return {"policy": policy, "episodes": rows, "summary": summarize_episodes(rows),
+            "trajectory_episode0": np.array(trajectory), "slots_end_episode0": slots}
 
 
 class _TaskEnv:
@@ -139,13 +144,36 @@ def evaluate_strategy_batched(config: CascadeFormationConfig, policy: str, episo
     env, and every figure is computed as :func:`evaluate` computes it, so the two
     agree (tested); this one is faster by the batch.
     """
-    from cascade_env.core.task import FormationTask
-
     if policy not in _STRATEGY_OF:
         raise ValueError(f"batched evaluation takes one of {sorted(_STRATEGY_OF)}, got {policy!r}")
+    return evaluate_batched(config, policy, episodes, seed)
+
+
+def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int = 200, seed: int = 0,
+                     label: str | None = None) -> dict[str, Any]:
+    """Score a strategy name (``expert``/``hybrid``/``vr``), or an SB3 model, on a batch of seeded episodes.
+
+    The same episodes and figures as :func:`evaluate`; a model acts on each
+    fleet's centralized observation through :class:`~training.models.ModelPolicy`.
+    """
+    from cascade_env.core.task import FormationTask
+
     task = FormationTask(config, episodes)
     task.reset(seeds=[seed + i for i in range(episodes)])
-    strategy = StrategyPolicy(_TaskEnv(task), _STRATEGY_OF[policy])
+    strategy = None
+    if isinstance(policy, str):
+        if policy not in _STRATEGY_OF:
+            raise ValueError(f"batched evaluation takes one of {sorted(_STRATEGY_OF)} or a model, got {policy!r}")
+        strategy = StrategyPolicy(_TaskEnv(task), _STRATEGY_OF[policy])
+        act_fn = lambda: strategy.actions()  # noqa: E731
+        label = label or policy
+    else:
+        from .models import ModelPolicy
+
+        model_policy = ModelPolicy(policy, config, task.obs_dim)
+        act_fn = lambda: model_policy(task.observe().reshape(episodes, -1)).reshape(  # noqa: E731
+            episodes, config.n_followers, 2)
+        label = label or "model"
     b, n = episodes, config.n_followers
     ret = np.zeros(b)
     length = np.zeros(b, dtype=int)
@@ -157,16 +185,18 @@ def evaluate_strategy_batched(config: CascadeFormationConfig, policy: str, episo
     live = np.ones(b, dtype=bool)
     final = {}
     while live.any():
-        action = strategy.actions()
-        mode = strategy.mode.copy()
+        action = act_fn()
         reward, terminated, truncated = task.step(action)
         cmd = task.fleet.command[:, 1:]
         ret += np.where(live, reward.mean(axis=1), 0.0)
         length += live
         tv += np.where(live, np.abs(cmd - prev_cmd).sum(axis=(1, 2)), 0.0)
-        switches += np.where(live, ((mode >= 4) & (mode != prev_mode)).sum(axis=1), 0)
+        if strategy is not None:
+            mode = strategy.mode.copy()
+            switches += np.where(live, ((mode >= 4) & (mode != prev_mode)).sum(axis=1), 0)
+            prev_mode = mode
         min_dist = np.where(live, np.minimum(min_dist, task.dist.reshape(b, -1).min(axis=1)), min_dist)
-        prev_cmd, prev_mode = cmd.copy(), mode
+        prev_cmd = cmd.copy()
         for e in np.flatnonzero(live & (terminated | truncated)):  # once per episode end
             final[e] = task.episode_info(e)
         live &= ~(terminated | truncated)
@@ -179,9 +209,19 @@ def evaluate_strategy_batched(config: CascadeFormationConfig, policy: str, episo
             "time_to_formation_s": info["time_to_formation_s"],
             "final_formation_error_m": float(info["mean_formation_error_m"]),
             "min_pair_distance_m": float(min_dist[i]), "control_total_variation": float(tv[i]),
-            "avoidance_switches": int(switches[i]),
+            "avoidance_switches": int(switches[i]) if strategy is not None else None,
         })
-    return {"policy": policy, "episodes": rows, "summary": summarize_episodes(rows)}
+    return {"policy": label, "episodes": rows, "summary": summarize_episodes(rows)}
+
+
+def normalize_by_expert(summary: dict, expert_summary: dict) -> dict[str, float | None]:
+    """Scores relative to the expert on the same episodes: success ratio, and return ratio
+    ``expert_return / policy_return`` (returns are negative: 1 is the expert's, lower is worse)."""
+    success = summary["success_rate"] / expert_summary["success_rate"] if expert_summary["success_rate"] else None
+    ret = None
+    if summary["mean_return"] < 0 and expert_summary["mean_return"] < 0:
+        ret = expert_summary["mean_return"] / summary["mean_return"]
+    return {"success_vs_expert": success, "return_vs_expert": ret}
 
 
 def summarize_episodes(rows: list[dict]) -> dict[str, Any]:
@@ -218,5 +258,8 @@ def format_episodes(result: dict) -> str:
 def write_json(result: dict, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"episodes": result["episodes"], "summary": result["summary"]}, indent=2))
+    data = {"episodes": result["episodes"], "summary": result["summary"]}
+    if "normalized" in result:
+        data["normalized"] = result["normalized"]
+    path.write_text(json.dumps(data, indent=2))
     return path

@@ -89,3 +89,45 @@ def plot_snapshots(recordings: dict[str, Recording], path: str | Path, n_snapsho
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_learning_curves(curves: dict[str, tuple[list[float], list[float]]], path: str | Path, xlabel: str,
+                         ylabel: str, title: str = "") -> Path:
+    """One line per run: ``{label: (x, y)}``."""
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    for label, (x, y) in curves.items():
+        ax.plot(x, y, marker="o" if len(x) < 30 else None, ms=3, label=label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_trajectories(poses: np.ndarray, slots_final: np.ndarray, path: str | Path, title: str = "") -> Path:
+    """Paths of every robot of one episode, poses ``(T, R, 3)``; final slot positions ``(N, 2)`` as squares."""
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for r in range(poses.shape[1]):
+        ax.plot(poses[:, r, 0], poses[:, r, 1], lw=1.0, color="k" if r == 0 else None,
+                label="leader" if r == 0 else f"F{r}")
+        ax.plot(*poses[0, r, :2], "o", ms=3, color="0.4")
+    ax.scatter(slots_final[:, 0], slots_final[:, 1], marker="s", facecolors="none", edgecolors="b", s=40,
+               label="slots at the end")
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=3)
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,0 +1,85 @@
+"""Trainers run, BC learns, models save/reload/evaluate, evaluate agrees with rollout."""
+
+import json
+
+import numpy as np
+import pytest
+
+from cascade_env import CascadeFormationConfig
+from training.cli import main
+from training.evaluation import evaluate, evaluate_batched
+from training.imitation import action_error, bc_fit, collect_expert, train_bc, train_dagger
+from training.models import ModelPolicy, load_model, make_model, make_vec_env
+from training.ppo import train_ppo
+
+SHORT = CascadeFormationConfig(max_steps=150)
+
+
+def test_bc_lowers_action_error_on_held_out_expert_states():
+    train_obs, train_act = collect_expert(SHORT, "shared", episodes=6, seed=0)
+    test_obs, test_act = collect_expert(SHORT, "shared", episodes=3, seed=100)
+    model = make_model(make_vec_env(SHORT, "shared", 1), seed=0, net_arch=[64, 64])
+    before = action_error(model, test_obs, test_act)
+    losses = bc_fit(model, train_obs, train_act, epochs=8, batch_size=512, learning_rate=3e-3)
+    after = action_error(model, test_obs, test_act)
+    assert losses[-1] < losses[0]
+    assert after < 0.5 * before
+
+
+def test_each_trainer_runs_and_saves_a_ppo_model(tmp_path):
+    from stable_baselines3 import PPO
+
+    bc = train_bc(SHORT, tmp_path / "bc", episodes=2, epochs=2, eval_episodes=2, net_arch=[32, 32])
+    dagger = train_dagger(SHORT, tmp_path / "dagger", iterations=2, episodes_per_iteration=2,
+                          epochs_per_iteration=1, eval_episodes=2, net_arch=[32, 32])
+    assert [row["iteration"] for row in dagger["curve"]] == [1, 2]
+    assert dagger["curve"][0]["beta"] == 1.0 and dagger["curve"][1]["beta"] == 0.5
+    ppo = train_ppo(SHORT, tmp_path / "ppo", 300, n_fleets=2, n_steps=32, batch_size=64, progress_bar=False,
+                    eval_episodes=2, net_arch=[32, 32])
+    assert ppo["timesteps"] >= 300
+    assert (tmp_path / "ppo" / "progress.csv").exists() and any((tmp_path / "ppo").glob("events.out.tfevents*"))
+    # PPO fine-tunes the DAgger model, and every result opens with PPO.load.
+    tuned = train_ppo(SHORT, tmp_path / "tuned", 300, init=dagger["model"], n_fleets=2, n_steps=32, batch_size=64,
+                      progress_bar=False, eval_episodes=2)
+    for result in (bc, dagger, ppo, tuned):
+        assert isinstance(PPO.load(result["model"], device="cpu"), PPO)
+
+
+def test_central_view_trains_and_evaluates(tmp_path):
+    result = train_bc(SHORT, tmp_path / "bc", episodes=2, epochs=1, eval_episodes=2, view="central",
+                      net_arch=[32, 32])
+    model = load_model(result["model"])
+    assert ModelPolicy(model, SHORT, 29).view == "central"
+
+
+def test_saved_model_reloads_and_evaluates_the_same_on_both_paths(tmp_path):
+    result = train_bc(SHORT, tmp_path / "bc", episodes=2, epochs=2, eval_episodes=0, net_arch=[32, 32])
+    single = evaluate(SHORT, result["model"], episodes=2, seed=3)
+    batched = evaluate_batched(SHORT, load_model(result["model"]), episodes=2, seed=3)
+    for a, b in zip(single["episodes"], batched["episodes"]):
+        assert a["success"] == b["success"] and a["length"] == b["length"]
+        assert np.isclose(a["return"], b["return"], rtol=1e-5)
+
+
+def test_model_for_another_config_is_a_clear_error(tmp_path):
+    result = train_bc(SHORT, tmp_path / "bc", episodes=1, epochs=1, eval_episodes=0, net_arch=[16])
+    other = CascadeFormationConfig(max_steps=150, n_neighbours=2)
+    with pytest.raises(ValueError, match="fit neither one follower"):
+        evaluate(other, result["model"], episodes=1)
+
+
+def test_evaluate_command_matches_rollout_and_scores_against_the_expert(tmp_path, capsys):
+    ev_json, ro_json = tmp_path / "ev.json", tmp_path / "ro.json"
+    assert main(["evaluate", "--policy", "expert", "--episodes", "2", "--seed", "4", "--json", str(ev_json),
+                 "--record", str(tmp_path / "rec")]) == 0
+    assert main(["rollout", "--policy", "expert", "--episodes", "2", "--seed", "4", "--json", str(ro_json)]) == 0
+    ev, ro = json.loads(ev_json.read_text()), json.loads(ro_json.read_text())
+    assert ev["episodes"] == ro["episodes"] and ev["summary"] == ro["summary"]
+    assert ev["normalized"]["success_vs_expert"] == 1.0
+    assert (tmp_path / "rec" / "episode_0.mp4").exists() and (tmp_path / "rec" / "trajectories.png").exists()
+    assert "against the expert" in capsys.readouterr().out
+
+
+def test_train_command_rejects_the_wrong_budget(capsys):
+    assert main(["train", "bc", "--timesteps", "10"]) == 2
+    assert "train bc takes --episodes" in capsys.readouterr().err

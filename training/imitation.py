@@ -1,0 +1,179 @@
+"""Behaviour cloning and DAgger against the cascade expert, on SB3's own policy classes.
+
+The ``imitation`` package pins gymnasium 0.29 and cannot be installed beside
+this stack, so both are written here on ``stable_baselines3``'s
+``ActorCriticPolicy``: the learner *is* a ``PPO`` model, trained by maximum
+likelihood of the expert's actions, saved with ``PPO.save``; ``PPO.load``
+opens it and PPO can fine-tune it.
+
+Expert data comes from the vectorized expert driving a batched SB3 view.
+
+DAgger and the expert's internal mode: the cascade expert is a switching
+controller whose phase (turning, going to the P.O.P, following, avoiding) and
+plan (platoons, P.O.P's) are not in the observation. During DAgger the expert
+is asked for its action at *every* step of every learner trajectory, whoever
+acts, so its phase advances from the states the learner actually visits
+(phase changes depend on positions: arrival at the spot, entering the
+predecessor's circle, clearance contact), and it re-plans when it sees a new
+episode. Each fleet is driven, for a whole iteration, either by the expert
+(probability ``beta_decay ** iteration``) or by the learner.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from baselines.policies import expert_policy
+from cascade_env.core.config import CascadeFormationConfig
+
+from .models import hyperparameters, load_model, make_model, make_vec_env
+
+__all__ = ["collect_expert", "bc_fit", "action_error", "train_bc", "train_dagger"]
+
+
+def _env_actions(venv, expert_actions: np.ndarray) -> np.ndarray:
+    """Expert actions ``(B, N, 2)`` in the layout of ``venv``'s actions."""
+    return expert_actions.reshape(venv.num_envs, -1).astype(np.float32)
+
+
+def collect_expert(config: CascadeFormationConfig, view: str, episodes: int, seed: int,
+                   every: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Observations and expert actions of ``episodes`` expert episodes (one batch), every ``every``-th step."""
+    venv = make_vec_env(config, view, episodes)
+    venv.seed(seed)
+    obs = venv.reset()
+    expert = expert_policy(venv)
+    all_obs, all_act = [], []
+    for t in range(config.max_steps):
+        act = _env_actions(venv, expert.actions())
+        if t % every == 0:
+            all_obs.append(obs)
+            all_act.append(act)
+        obs, _, _, _ = venv.step(act)
+    return np.concatenate(all_obs), np.concatenate(all_act)
+
+
+def bc_fit(model, obs: np.ndarray, act: np.ndarray, epochs: int, batch_size: int, learning_rate: float,
+           seed: int = 0, on_epoch: Callable[[int, float], None] | None = None) -> list[float]:
+    """Fit ``model.policy`` to ``(obs, act)`` by maximum likelihood; returns the mean loss of each epoch."""
+    import torch
+
+    policy = model.policy
+    policy.set_training_mode(True)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
+    rng = np.random.default_rng(seed)
+    obs_t = torch.as_tensor(obs, dtype=torch.float32)
+    act_t = torch.as_tensor(act, dtype=torch.float32)
+    losses = []
+    for epoch in range(epochs):
+        perm = torch.as_tensor(rng.permutation(len(obs)))
+        total, count = 0.0, 0
+        for start in range(0, len(obs), batch_size):
+            idx = perm[start:start + batch_size]
+            dist = policy.get_distribution(obs_t[idx])
+            loss = -dist.log_prob(act_t[idx]).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+            optimizer.step()
+            total += loss.item() * len(idx)
+            count += len(idx)
+        losses.append(total / count)
+        if on_epoch is not None:
+            on_epoch(epoch, losses[-1])
+    policy.set_training_mode(False)
+    return losses
+
+
+def action_error(model, obs: np.ndarray, act: np.ndarray) -> float:
+    """Mean squared error of the model's deterministic actions (clipped to [-1, 1]) to ``act``."""
+    pred, _ = model.predict(obs, deterministic=True)
+    return float(np.mean((np.clip(pred, -1, 1) - act) ** 2))
+
+
+def _new_model(config, view, seed, net_arch, init: str | None):
+    venv = make_vec_env(config, view, 1)
+    if init is not None:
+        return load_model(init, venv)
+    return make_model(venv, seed, net_arch)
+
+
+def _write_curve(path: Path, rows: list[dict]) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def train_bc(config: CascadeFormationConfig, out: str | Path, episodes: int | None = None, seed: int = 0,
+             init: str | None = None, eval_episodes: int = 50, **overrides: Any) -> dict:
+    """Behaviour cloning on ``episodes`` expert episodes; saves ``out/model.zip`` and ``out/curve.csv``."""
+    from .evaluation import evaluate_batched
+
+    hp = {**hyperparameters("bc"), **overrides}
+    episodes = hp["episodes"] if episodes is None else episodes
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    obs, act = collect_expert(config, hp["view"], episodes, seed)
+    model = _new_model(config, hp["view"], seed, hp["net_arch"], init)
+    curve = []
+    bc_fit(model, obs, act, hp["epochs"], hp["batch_size"], hp["learning_rate"], seed,
+           on_epoch=lambda e, loss: curve.append({"epoch": e + 1, "nll": loss,
+                                                  "wall_s": time.perf_counter() - t0}))
+    model.save(out / "model.zip")
+    _write_curve(out / "curve.csv", curve)
+    result = {"samples": len(obs), "episodes": episodes, "train_wall_s": time.perf_counter() - t0,
+              "model": str(out / "model.zip")}
+    if eval_episodes:
+        result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
+    return result
+
+
+def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: int | None = None, seed: int = 0,
+                 init: str | None = None, eval_episodes: int = 50, **overrides: Any) -> dict:
+    """DAgger: ``iterations`` rounds of (drive with expert or learner, label with the expert, refit)."""
+    from .evaluation import evaluate_batched
+
+    hp = {**hyperparameters("dagger"), **overrides}
+    iterations = hp["iterations"] if iterations is None else iterations
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    view, fleets = hp["view"], hp["episodes_per_iteration"]
+    model = _new_model(config, view, seed, hp["net_arch"], init)
+    rng = np.random.default_rng(seed)
+    data_obs: list[np.ndarray] = []
+    data_act: list[np.ndarray] = []
+    curve = []
+    t0 = time.perf_counter()
+    for it in range(iterations):
+        beta = hp["beta_decay"] ** it if init is None else 0.0
+        venv = make_vec_env(config, view, fleets)
+        venv.seed(seed + 1000 * it)
+        obs = venv.reset()
+        expert = expert_policy(venv)
+        slots = venv.num_envs // fleets
+        expert_drives = np.repeat(rng.random(fleets) < beta, slots)[:, None]
+        for _ in range(config.max_steps):
+            labels = _env_actions(venv, expert.actions())  # asked every step: its phase follows the visited states
+            learner, _ = model.predict(obs, deterministic=True)
+            data_obs.append(obs)
+            data_act.append(labels)
+            obs, _, _, _ = venv.step(np.where(expert_drives, labels, np.clip(learner, -1, 1)))
+        obs_all, act_all = np.concatenate(data_obs), np.concatenate(data_act)
+        losses = bc_fit(model, obs_all, act_all, hp["epochs_per_iteration"], hp["batch_size"], hp["learning_rate"],
+                        seed + it)
+        summary = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"] if eval_episodes else {}
+        curve.append({"iteration": it + 1, "beta": beta, "samples": len(obs_all), "nll": losses[-1],
+                      "success_rate": summary.get("success_rate"), "collision_rate": summary.get("collision_rate"),
+                      "wall_s": time.perf_counter() - t0})
+        model.save(out / "model.zip")
+        _write_curve(out / "curve.csv", curve)
+    return {"iterations": iterations, "samples": int(sum(len(o) for o in data_obs)), "curve": curve,
+            "train_wall_s": time.perf_counter() - t0, "model": str(out / "model.zip"),
+            "evaluation": curve[-1] if curve else None}

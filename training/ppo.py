@@ -1,0 +1,66 @@
+"""PPO (stable-baselines3) on the batched views of the formation task.
+
+``view="shared"`` trains one policy for all followers (parameter sharing: every
+(fleet, follower) pair is an SB3 slot, so SB3 timesteps are agent-steps);
+``view="central"`` trains the centralized ``CascadeFormation-v0`` policy (SB3
+timesteps are env steps). Logs go to ``out/`` as CSV (``progress.csv``) and
+TensorBoard (``out/tb``), checkpoints to ``out/checkpoints``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from cascade_env.core.config import CascadeFormationConfig
+
+from .models import hyperparameters, load_model, make_model, make_vec_env
+
+__all__ = ["train_ppo"]
+
+_PPO_KEYS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range", "ent_coef",
+             "vf_coef", "max_grad_norm")
+
+
+def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, seed: int = 0, init: str | None = None,
+              progress_bar: bool = True, eval_episodes: int = 50, **overrides: Any) -> dict:
+    """Train (or, with ``init``, fine-tune) PPO for ``timesteps``; saves ``out/model.zip``."""
+    from stable_baselines3.common.callbacks import CheckpointCallback
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from .evaluation import evaluate_batched
+
+    if not isinstance(timesteps, int) or timesteps < 1:
+        raise ValueError(f"timesteps must be an integer >= 1, got {timesteps!r}")
+    hp = {**hyperparameters("ppo"), **overrides}
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ppo_kwargs = {k: hp[k] for k in _PPO_KEYS}
+    if init is not None:
+        # The saved model decides the view (shared or central) by its observation shape.
+        from .models import ModelPolicy
+        from cascade_env.core.task import FormationTask
+
+        probe = load_model(init)
+        view = ModelPolicy(probe, config, FormationTask(config, 1).obs_dim).view
+        venv = VecMonitor(make_vec_env(config, view, hp["n_fleets"]))
+        # PPO.load applies these over the saved settings before building the model.
+        model = load_model(init, venv, **ppo_kwargs)
+    else:
+        view = hp["view"]
+        venv = VecMonitor(make_vec_env(config, view, hp["n_fleets"]))
+        model = make_model(venv, seed, hp["net_arch"], hp["log_std_init"], **ppo_kwargs)
+    model.set_logger(configure(str(out), ["csv", "tensorboard"]))
+    checkpoint = CheckpointCallback(save_freq=max(hp["checkpoint_every_steps"] // venv.num_envs, 1),
+                                    save_path=str(out / "checkpoints"), name_prefix="ppo")
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=timesteps, callback=checkpoint, progress_bar=progress_bar,
+                reset_num_timesteps=init is None)
+    wall = time.perf_counter() - t0
+    model.save(out / "model.zip")
+    result = {"view": view, "timesteps": int(model.num_timesteps), "train_wall_s": wall, "model": str(out / "model.zip")}
+    if eval_episodes:
+        result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
+    return result
