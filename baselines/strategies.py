@@ -262,9 +262,12 @@ class CascadeStrategy(FormationStrategy):
     Phases of each follower (recorded in ``mode``):
 
     1. ``TURN_TO_POP``: turn in place toward its spot at the P.O.P by feed-forward,
-       ``omega = clip(dtheta / dt, +-omega_max)``, ``v = 0``;
+       ``omega = clip(dtheta / dt, +-omega_max)``, ``v = 0``, until within
+       ``turn_tolerance_rad`` of the line's heading (the feed-forward ends on it
+       exactly; the tolerance serves states another policy drove to, in DAgger);
     2. ``GO_TO_POP``: Kanayama tracking of a reference moving along the straight
-       line at ``pop_speed_m_s`` (``omega_r = 0``);
+       line at ``pop_speed_m_s`` (``omega_r = 0``), never more than
+       ``reference_lead_m`` ahead of the robot's own progress along the line;
     3. a member whose control point enters its predecessor's platoon circle
        (radius: slot distance + clearance radius), or that reaches its spot,
        switches to ``FOLLOW_PREDECESSOR``: VR-following the robot ahead in its
@@ -279,8 +282,15 @@ class CascadeStrategy(FormationStrategy):
 
     def __init__(self, config: CascadeFormationConfig, *, pop_speed_m_s: float | None = None,
                  pop_back_off_m: float | None = None, pop_lateral_margin_m: float | None = None,
-                 exempt_predecessor: bool = True, **kwargs) -> None:
+                 exempt_predecessor: bool = True, turn_tolerance_rad: float = 0.02, reference_lead_m: float = 1.0,
+                 **kwargs) -> None:
         super().__init__(config, **kwargs)
+        if not 0.0 < turn_tolerance_rad < np.pi:
+            raise ValueError(f"turn_tolerance_rad must be in (0, pi), got {turn_tolerance_rad!r}")
+        if not reference_lead_m > 0.0:
+            raise ValueError(f"reference_lead_m must be > 0, got {reference_lead_m!r}")
+        self.turn_tolerance_rad = float(turn_tolerance_rad)
+        self.reference_lead_m = float(reference_lead_m)
         self.exempt_predecessor = exempt_predecessor
         self._pop_args = dict(speed_m_s=pop_speed_m_s, back_off_m=pop_back_off_m, lateral_margin_m=pop_lateral_margin_m)
         PopPlan(Scenario(config), **self._pop_args)  # validate the arguments now
@@ -349,7 +359,7 @@ class CascadeStrategy(FormationStrategy):
             delta = self.pop_xy.reshape(-1, 2)[turning] - pose[turning, :2]
             line_heading[turning] = np.arctan2(delta[:, 1], delta[:, 0])
             # 1 -> 2: the feed-forward turn is complete (it ends exactly on the line's heading).
-            turned = turning[np.abs(wrap_angle(line_heading[turning] - pose[turning, 2])) < 1e-9]
+            turned = turning[np.abs(wrap_angle(line_heading[turning] - pose[turning, 2])) < self.turn_tolerance_rad]
             if len(turned):
                 b_idx, j_idx = np.divmod(turned, n)
                 self._plan_lines(fleet, (b_idx, j_idx))
@@ -398,7 +408,11 @@ class CascadeStrategy(FormationStrategy):
             ref[:, 2] = heading
             v[rows], w[rows] = self.kanayama(pose[rows], ref, self.pop_speed_m_s, 0.0)
             goal[rows] = pop[rows]
-            progress[rows] += self.pop_speed_m_s * cfg.dt_s
+            # The reference waits for a robot that lags (under another policy, in DAgger):
+            # it never runs more than ``reference_lead_m`` ahead of the robot's own progress.
+            along = ((pose[rows, 0] - ref[:, 0] + progress[rows] * np.cos(heading)) * np.cos(heading)
+                     + (pose[rows, 1] - ref[:, 1] + progress[rows] * np.sin(heading)) * np.sin(heading))
+            progress[rows] = np.minimum(progress[rows] + self.pop_speed_m_s * cfg.dt_s, along + self.reference_lead_m)
         rows = np.flatnonzero(phase == Mode.TURN_TO_POP)
         if len(rows):
             # Turning in place: feed-forward by the remaining angle, completed within the limit.

@@ -1,0 +1,107 @@
+"""Benchmark: learned policies against the expert, on fixed budgets.
+
+    .venv/bin/python benchmarks/learning.py [--out runs/learning] [--ppo-timesteps 3000000]
+        [--finetune-timesteps 1000000] [--eval-episodes 200] [--observe-plan]
+
+Trains BC (200 expert episodes), DAgger (10 iterations), PPO from scratch and PPO
+fine-tuned from the DAgger model on the default config (``--observe-plan`` adds
+the cascade plan to observations), scores each on the same seeded episodes as
+the expert, prints a table and writes ``results.json`` and learning curves
+(``curves_dagger.png``, ``curves_ppo.png``). Targets (issue 5): BC >= 80 % of the
+expert's success rate; DAgger >= 95 % of it with collision rate <= 1 %; PPO from
+scratch >= 70 % success; PPO fine-tuned >= the expert's success with a shorter
+mean time to formation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from pathlib import Path
+
+from cascade_env import CascadeFormationConfig
+from training.evaluation import evaluate_batched
+from training.figures import plot_learning_curves
+from training.imitation import train_bc, train_dagger
+from training.models import load_model
+from training.ppo import train_ppo
+
+
+def _read_csv(path: Path) -> list[dict]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default="runs/learning")
+    parser.add_argument("--ppo-timesteps", type=int, default=3_000_000)
+    parser.add_argument("--finetune-timesteps", type=int, default=1_000_000)
+    parser.add_argument("--eval-episodes", type=int, default=200)
+    parser.add_argument("--observe-plan", action="store_true")
+    parser.add_argument("--skip", nargs="*", default=[], choices=["bc", "dagger", "ppo", "finetune"])
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    config = CascadeFormationConfig(observe_plan=args.observe_plan)
+    eval_seed = 50_000  # held-out episodes, the same for every policy
+    results: dict = {"config": {"observe_plan": args.observe_plan}, "policies": {}}
+
+    def score(name: str, model_path: str | None, wall: float, extra: dict | None = None) -> None:
+        policy = "expert" if model_path is None else load_model(model_path)
+        summary = evaluate_batched(config, policy, args.eval_episodes, seed=eval_seed, label=name)["summary"]
+        results["policies"][name] = {**summary, "train_wall_s": wall, **(extra or {})}
+        (out / "results.json").write_text(json.dumps(results, indent=2))
+        print(f"{name:<14} success {summary['success_rate']:.3f}  collision {summary['collision_rate']:.3f}  "
+              f"t_form {summary['mean_time_to_formation_s']}  wall {wall:.0f} s", flush=True)
+
+    score("expert", None, 0.0)
+    if "bc" not in args.skip:
+        t0 = time.perf_counter()
+        bc = train_bc(config, out / "bc", episodes=200, seed=args.seed, eval_episodes=0)
+        score("bc", bc["model"], time.perf_counter() - t0, {"samples": bc["samples"]})
+    if "dagger" not in args.skip:
+        t0 = time.perf_counter()
+        dagger = train_dagger(config, out / "dagger", iterations=10, seed=args.seed, eval_episodes=50)
+        score("dagger", dagger["model"], time.perf_counter() - t0, {"samples": dagger["samples"]})
+        rows = _read_csv(out / "dagger" / "curve.csv")
+        plot_learning_curves({"success (50 episodes)": ([int(r["iteration"]) for r in rows],
+                                                        [float(r["success_rate"]) for r in rows]),
+                              "collision": ([int(r["iteration"]) for r in rows],
+                                            [float(r["collision_rate"]) for r in rows])},
+                             out / "curves_dagger.png", "DAgger iteration", "rate", "DAgger against the expert")
+    curves = {}
+    if "ppo" not in args.skip:
+        t0 = time.perf_counter()
+        ppo = train_ppo(config, out / "ppo", args.ppo_timesteps, seed=args.seed, progress_bar=False, eval_episodes=0)
+        score("ppo", ppo["model"], time.perf_counter() - t0, {"timesteps": ppo["timesteps"]})
+        rows = _read_csv(out / "ppo" / "progress.csv")
+        rows = [r for r in rows if r.get("rollout/ep_rew_mean")]
+        curves["from scratch"] = ([int(r["time/total_timesteps"]) for r in rows],
+                                  [float(r["rollout/ep_rew_mean"]) for r in rows])
+    if "finetune" not in args.skip and (out / "dagger" / "model.zip").exists():
+        t0 = time.perf_counter()
+        tuned = train_ppo(config, out / "ppo_finetune", args.finetune_timesteps, seed=args.seed,
+                          init=str(out / "dagger" / "model.zip"), progress_bar=False, eval_episodes=0,
+                          learning_rate=1e-4)
+        score("ppo_finetune", tuned["model"], time.perf_counter() - t0, {"timesteps": tuned["timesteps"]})
+        rows = [r for r in _read_csv(out / "ppo_finetune" / "progress.csv") if r.get("rollout/ep_rew_mean")]
+        curves["fine-tuned from DAgger"] = ([int(r["time/total_timesteps"]) for r in rows],
+                                            [float(r["rollout/ep_rew_mean"]) for r in rows])
+    if curves:
+        plot_learning_curves(curves, out / "curves_ppo.png", "SB3 timesteps (agent-steps)", "mean episode return",
+                             "PPO, shared policy")
+    expert = results["policies"]["expert"]
+    print("\npolicy          success  vs expert  collision  t_form [s]  train wall [s]")
+    for name, s in results["policies"].items():
+        ratio = s["success_rate"] / expert["success_rate"] if expert["success_rate"] else float("nan")
+        ttf = s["mean_time_to_formation_s"]
+        print(f"{name:<14} {s['success_rate']:>8.3f} {ratio:>10.3f} {s['collision_rate']:>10.3f} "
+              f"{'-' if ttf is None else f'{ttf:.1f}':>11} {s['train_wall_s']:>15.0f}")
+
+
+if __name__ == "__main__":
+    main()
