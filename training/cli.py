@@ -38,9 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     roll.add_argument("--record", default=None, help="write the episodes to FILE.mp4 or FILE.gif")
     roll.add_argument("--json", default=None, help="write {'episodes': [...], 'summary': {...}} to FILE")
     train = sub.add_parser("train", help="train a policy: PPO, behaviour cloning or DAgger against the expert")
-    train.add_argument("algo", choices=["ppo", "bc", "dagger"])
+    train.add_argument("algo", choices=["ppo", "bc", "dagger", "rllib"])
     budget = train.add_mutually_exclusive_group()
-    budget.add_argument("--timesteps", type=_positive_int, default=None, help="PPO: SB3 timesteps (default 1e6)")
+    budget.add_argument("--timesteps", type=_positive_int, default=None,
+                        help="PPO: SB3 timesteps (default 1e6); rllib: env steps sampled (default 1e6)")
     budget.add_argument("--episodes", type=_positive_int, default=None, help="BC: expert episodes (default 200)")
     budget.add_argument("--iterations", type=_positive_int, default=None, help="DAgger: iterations (default 10)")
     train.add_argument("--init", default=None, help="saved model to start from (fine-tuning)")
@@ -52,9 +53,14 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--formation", default=None)
     train.add_argument("--trajectory", default=None)
     train.add_argument("--no-progress", action="store_true", help="hide SB3's progress bar")
+    train.add_argument("--env-runners", type=int, default=2, help="rllib: env runner processes (default 2)")
+    train.add_argument("--learners", type=int, default=0, help="rllib: remote learners (0: one local learner)")
+    train.add_argument("--address", default=None, help="rllib: Ray cluster to join ('auto', 'ray://host:10001'); "
+                                                       "none starts a local instance")
 
     ev = sub.add_parser("evaluate", help="score a policy on seeded episodes, against the expert on the same ones")
-    ev.add_argument("--policy", default="expert", help="expert | hybrid | vr | random | PATH of a saved model")
+    ev.add_argument("--policy", default="expert",
+                    help="expert | hybrid | vr | random | PATH of a saved SB3 model | rllib:PATH of an RLlib checkpoint")
     ev.add_argument("--episodes", type=_positive_int, default=20)
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--record", default=None, help="folder for episode_<i>.mp4 of the first episode and "
@@ -111,7 +117,15 @@ def _train(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     out = args.out or f"runs/{args.algo}"
     view = {} if args.view is None else {"view": args.view}
-    if args.algo == "ppo":
+    if args.algo == "rllib":
+        if args.episodes or args.iterations:
+            raise ValueError("train rllib takes --timesteps, not --episodes or --iterations")
+        from .rllib_ppo import train_rllib
+
+        result = train_rllib(config, out, args.timesteps or 1_000_000, env_runners=args.env_runners,
+                             learners=args.learners, address=args.address, seed=args.seed)
+        result.pop("history", None)
+    elif args.algo == "ppo":
         if args.episodes or args.iterations:
             raise ValueError("train ppo takes --timesteps, not --episodes or --iterations")
         from .ppo import train_ppo

@@ -47,6 +47,11 @@ def make_policy(spec: str, env: gym.Env, seed: int = 0) -> Callable[[np.ndarray]
         space = env.action_space
         space.seed(seed)
         return lambda obs: space.sample()
+    if spec.startswith("rllib:"):
+        from .rllib_ppo import load_rllib_policy
+
+        task = env.unwrapped.task
+        return load_rllib_policy(spec[len("rllib:"):], task.config, task.obs_dim)
     path = Path(spec)
     if not (path.exists() or path.with_suffix(".zip").exists()):
         raise ValueError(f"policy must be one of {BUILTIN_POLICIES} or the path of a saved model, got {spec!r}")
