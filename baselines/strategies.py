@@ -172,7 +172,7 @@ class FormationStrategy:
         With equal speed limits a lower-priority robot cannot always outrun a
         higher-priority one that drives at it; this keeps the latter from doing so.
         """
-        cfg, n = self.config, self.config.n_followers
+        cfg = self.config
         dx_all, dy_all, _ = fleet.pair_geometry()
         r = cfg.n_robots
         dx = dx_all[:, 1:].reshape(-1, r)[rows]
@@ -186,7 +186,6 @@ class FormationStrategy:
         allowed = self.brake_gain_per_s * np.maximum(dist - 2.0 * cfg.body_radius_m - self.avoid_hysteresis_m, 0.0)
         scale = np.where(near, np.minimum(allowed / np.where(near, closing, 1.0), 1.0), 1.0).min(axis=-1)
         v[rows] = vr * scale
-        _ = n
 
     def _avoid(self, fleet: Fleet, rows: np.ndarray, dist: np.ndarray, vel, v, w, goal, mode) -> None:
         """The paper's detection and avoidance for followers ``rows``; writes ``v, w, mode`` in place."""

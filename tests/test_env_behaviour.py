@@ -215,3 +215,16 @@ def test_state_has_its_space():
     env = cascade_formation_v0.parallel_env()
     env.reset(seed=0)
     assert env.state_space.contains(env.state())
+
+
+def test_human_mode_opens_a_window_on_the_dummy_driver():
+    env = gym.make("CascadeFormation-v0", render_mode="human", max_steps=3, max_episode_steps=3)
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(env.action_space.sample())  # each step renders into the window at render_fps
+    import pygame
+
+    assert pygame.display.get_surface() is not None
+    assert pygame.display.get_surface().get_size() == (512, 512)
+    env.close()
+    assert pygame.display.get_surface() is None

@@ -23,7 +23,8 @@ def test_rllib_trains_two_env_runners_checkpoints_reloads_and_evaluates(tmp_path
     scored = evaluate(cfg, f"rllib:{result['checkpoint']}", episodes=2, seed=0)
     assert scored["summary"]["episodes"] == 2
     out = tmp_path / "ev.json"
-    assert main(["evaluate", "--policy", f"rllib:{result['checkpoint']}", "--episodes", "1", "--json", str(out)]) == 0
+    assert main(["evaluate", "--policy", f"rllib:{result['checkpoint']}", "--episodes", "1", "--max-steps", "100",
+                 "--json", str(out)]) == 0
     assert json.loads(out.read_text())["summary"]["episodes"] == 1
     assert "against the expert" in capsys.readouterr().out
     with pytest.raises(ValueError, match="no RLlib checkpoint"):

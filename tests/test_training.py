@@ -71,8 +71,9 @@ def test_model_for_another_config_is_a_clear_error(tmp_path):
 def test_evaluate_command_matches_rollout_and_scores_against_the_expert(tmp_path, capsys):
     ev_json, ro_json = tmp_path / "ev.json", tmp_path / "ro.json"
     assert main(["evaluate", "--policy", "expert", "--episodes", "2", "--seed", "4", "--json", str(ev_json),
-                 "--record", str(tmp_path / "rec")]) == 0
-    assert main(["rollout", "--policy", "expert", "--episodes", "2", "--seed", "4", "--json", str(ro_json)]) == 0
+                 "--max-steps", "300", "--record", str(tmp_path / "rec")]) == 0
+    assert main(["rollout", "--policy", "expert", "--episodes", "2", "--seed", "4", "--max-steps", "300",
+                 "--json", str(ro_json)]) == 0
     ev, ro = json.loads(ev_json.read_text()), json.loads(ro_json.read_text())
     assert ev["episodes"] == ro["episodes"] and ev["summary"] == ro["summary"]
     assert ev["normalized"]["success_vs_expert"] == 1.0

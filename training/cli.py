@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     roll.add_argument("--seed", type=int, default=0, help="episode i starts from reset(seed=SEED + i)")
     roll.add_argument("--n-followers", type=_positive_int, default=None, help="followers N (default: 4)")
     roll.add_argument("--formation", default=None, help="formation name (default: grid, the paper's for N = 4)")
+    roll.add_argument("--max-steps", type=_positive_int, default=None, help="episode length (default 1200)")
     roll.add_argument("--trajectory", default=None, help="leader trajectory (default: straight)")
     roll.add_argument("--record", default=None, help="write the episodes to FILE.mp4 or FILE.gif")
     roll.add_argument("--json", default=None, help="write {'episodes': [...], 'summary': {...}} to FILE")
@@ -51,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="one policy shared by all followers, or one centralized policy (default: shared)")
     train.add_argument("--n-followers", type=_positive_int, default=None)
     train.add_argument("--formation", default=None)
+    train.add_argument("--max-steps", type=_positive_int, default=None, help="episode length (default 1200)")
     train.add_argument("--trajectory", default=None)
     train.add_argument("--no-progress", action="store_true", help="hide SB3's progress bar")
     train.add_argument("--env-runners", type=int, default=2, help="rllib: env runner processes (default 2)")
@@ -68,6 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", default=None, help="write {'episodes', 'summary', 'normalized'} to FILE")
     ev.add_argument("--n-followers", type=_positive_int, default=None)
     ev.add_argument("--formation", default=None)
+    ev.add_argument("--max-steps", type=_positive_int, default=None, help="episode length (default 1200)")
     ev.add_argument("--trajectory", default=None)
 
     bench = sub.add_parser("bench", help="agent-steps/s of the envs and experts, frames/s of rendering")
@@ -94,7 +97,8 @@ def config_from_args(args: argparse.Namespace):
 
     kwargs = {k: v for k, v in (("n_followers", getattr(args, "n_followers", None)),
                                 ("formation", getattr(args, "formation", None)),
-                                ("trajectory", getattr(args, "trajectory", None))) if v is not None}
+                                ("trajectory", getattr(args, "trajectory", None)),
+                                ("max_steps", getattr(args, "max_steps", None))) if v is not None}
     return CascadeFormationConfig(**kwargs)
 
 

@@ -205,24 +205,15 @@ class Fleet:
         cmd = self.clip_command(follower_command)
         dt = self.scenario.config.dt_s
         self.command[:, 1:] = cmd
-        self.command[:, 0] = self.scenario.leader.command[self._leader_index(self.step_count)]
+        leader = self.scenario.leader
+        leader.ensure(int(self.step_count.max()) + 1)
+        self.command[:, 0] = leader.command[self.step_count]
         self.pose[:, 1:] = unicycle_step(self.pose[:, 1:], cmd, dt)
         self.step_count += 1
         # The leader comes from its table, integrated once with the same arc step.
-        self.pose[:, 0] = self.scenario.leader.pose[self._leader_index(self.step_count)]
+        self.pose[:, 0] = leader.pose[self.step_count]
         self._version += 1
         return cmd
-
-    def _leader_index(self, step: np.ndarray) -> np.ndarray:
-        self.scenario.leader.ensure(int(step.max()))
-        return step
-
-    def slot_pose(self) -> np.ndarray:
-        """Each follower's slot posture ``(B, N, 3)`` now: slot position, leader's heading."""
-        out = np.empty((self.batch_size, self.scenario.n_followers, 3))
-        out[..., :2] = self.scenario.slot_positions(self.leader_pose, self.slot_of)
-        out[..., 2] = self.leader_pose[:, None, 2]
-        return out
 
     def pair_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(dx, dy, dist)``, each ``(B, R, R)``: ``dx[b, i, k] = x_k - x_i``; ``dist`` is ``inf`` on the diagonal.

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["pairwise_distances", "contact_mask", "upper_pairs"]
+__all__ = ["pairwise_distances", "upper_pairs"]
 
 
 def pairwise_distances(position_xy: np.ndarray) -> np.ndarray:
@@ -21,11 +21,6 @@ def pairwise_distances(position_xy: np.ndarray) -> np.ndarray:
     r = position_xy.shape[-2]
     dist[..., np.arange(r), np.arange(r)] = np.inf
     return dist
-
-
-def contact_mask(distance_m: np.ndarray, radius_m: float) -> np.ndarray:
-    """Pairs whose discs of ``radius_m`` overlap: ``distance < 2 radius``."""
-    return distance_m < 2.0 * radius_m
 
 
 def upper_pairs(n_robots: int) -> tuple[np.ndarray, np.ndarray]:
