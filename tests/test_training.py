@@ -76,7 +76,7 @@ def test_evaluate_command_matches_rollout_and_scores_against_the_expert(tmp_path
                  "--json", str(ro_json)]) == 0
     ev, ro = json.loads(ev_json.read_text()), json.loads(ro_json.read_text())
     assert ev["episodes"] == ro["episodes"] and ev["summary"] == ro["summary"]
-    assert ev["normalized"]["success_vs_expert"] == 1.0
+    assert abs(ev["normalized"]["return_vs_expert"] - 1.0) < 1e-9  # the expert scored against itself
     assert (tmp_path / "rec" / "episode_0.mp4").exists() and (tmp_path / "rec" / "trajectories.png").exists()
     assert "against the expert" in capsys.readouterr().out
 
