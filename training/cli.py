@@ -34,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     roll.add_argument("--seed", type=int, default=0, help="episode i starts from reset(seed=SEED + i)")
     roll.add_argument("--n-followers", type=_positive_int, default=None, help="followers N (default: 4)")
     roll.add_argument("--formation", default=None, help="formation name (default: grid, the paper's for N = 4)")
+    roll.add_argument("--observe-plan", action="store_true",
+                        help="add the cascade plan (P.O.P, role, predecessor) to observations")
     roll.add_argument("--max-steps", type=_positive_int, default=None, help="episode length (default 1200)")
     roll.add_argument("--trajectory", default=None, help="leader trajectory (default: straight)")
     roll.add_argument("--record", default=None, help="write the episodes to FILE.mp4 or FILE.gif")
@@ -52,6 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="one policy shared by all followers, or one centralized policy (default: shared)")
     train.add_argument("--n-followers", type=_positive_int, default=None)
     train.add_argument("--formation", default=None)
+    train.add_argument("--observe-plan", action="store_true",
+                        help="add the cascade plan (P.O.P, role, predecessor) to observations")
     train.add_argument("--max-steps", type=_positive_int, default=None, help="episode length (default 1200)")
     train.add_argument("--trajectory", default=None)
     train.add_argument("--no-progress", action="store_true", help="hide SB3's progress bar")
@@ -70,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", default=None, help="write {'episodes', 'summary', 'normalized'} to FILE")
     ev.add_argument("--n-followers", type=_positive_int, default=None)
     ev.add_argument("--formation", default=None)
+    ev.add_argument("--observe-plan", action="store_true",
+                        help="add the cascade plan (P.O.P, role, predecessor) to observations")
     ev.add_argument("--max-steps", type=_positive_int, default=None, help="episode length (default 1200)")
     ev.add_argument("--trajectory", default=None)
 
@@ -98,7 +104,8 @@ def config_from_args(args: argparse.Namespace):
     kwargs = {k: v for k, v in (("n_followers", getattr(args, "n_followers", None)),
                                 ("formation", getattr(args, "formation", None)),
                                 ("trajectory", getattr(args, "trajectory", None)),
-                                ("max_steps", getattr(args, "max_steps", None))) if v is not None}
+                                ("max_steps", getattr(args, "max_steps", None)),
+                                ("observe_plan", getattr(args, "observe_plan", None) or None)) if v is not None}
     return CascadeFormationConfig(**kwargs)
 
 
