@@ -172,11 +172,10 @@ class FormationStrategy:
         With equal speed limits a lower-priority robot cannot always outrun a
         higher-priority one that drives at it; this keeps the latter from doing so.
         """
-        cfg = self.config
+        cfg, n = self.config, self.config.n_followers
         dx_all, dy_all, _ = fleet.pair_geometry()
-        r = cfg.n_robots
-        dx = dx_all[:, 1:].reshape(-1, r)[rows]
-        dy = dy_all[:, 1:].reshape(-1, r)[rows]
+        env, robot = rows // n, rows % n + 1
+        dx, dy = dx_all[env, robot], dy_all[env, robot]  # (rows, R), gathered without copying the batch
         theta = fleet.follower_pose.reshape(-1, 3)[rows, 2:3]
         vr = v[rows]
         closing = vr[:, None] * (np.cos(theta) * dx + np.sin(theta) * dy) / dist
