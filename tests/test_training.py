@@ -33,7 +33,7 @@ def test_each_trainer_runs_and_saves_a_ppo_model(tmp_path):
     dagger = train_dagger(SHORT, tmp_path / "dagger", iterations=2, episodes_per_iteration=2,
                           epochs_per_iteration=1, eval_episodes=2, net_arch=[32, 32])
     assert [row["iteration"] for row in dagger["curve"]] == [1, 2]
-    assert dagger["curve"][0]["beta"] == 1.0 and dagger["curve"][1]["beta"] == 0.5
+    assert dagger["curve"][0]["beta"] == 1.0 and abs(dagger["curve"][1]["beta"] - 0.8) < 1e-12
     ppo = train_ppo(SHORT, tmp_path / "ppo", 300, n_fleets=2, n_steps=32, batch_size=64, progress_bar=False,
                     eval_episodes=2, net_arch=[32, 32])
     assert ppo["timesteps"] >= 300
