@@ -16,6 +16,16 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _add_config_options(parser: argparse.ArgumentParser) -> None:
+    """The scenario options every env-driving command takes (see :func:`config_from_args`)."""
+    parser.add_argument("--n-followers", type=_positive_int, default=None, help="followers N (default: 4)")
+    parser.add_argument("--formation", default=None, help="formation name (default: grid, the paper's for N = 4)")
+    parser.add_argument("--trajectory", default=None, help="leader trajectory (default: straight)")
+    parser.add_argument("--max-steps", type=_positive_int, default=None, help="episode length (default 1200)")
+    parser.add_argument("--observe-plan", action="store_true",
+                        help="add the cascade plan (P.O.P, role, predecessor) to observations")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cascade-formation", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -32,12 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                          "(default: %(default)s)")
     roll.add_argument("--episodes", type=_positive_int, default=5, help="episodes (default: %(default)s)")
     roll.add_argument("--seed", type=int, default=0, help="episode i starts from reset(seed=SEED + i)")
-    roll.add_argument("--n-followers", type=_positive_int, default=None, help="followers N (default: 4)")
-    roll.add_argument("--formation", default=None, help="formation name (default: grid, the paper's for N = 4)")
-    roll.add_argument("--observe-plan", action="store_true",
-                        help="add the cascade plan (P.O.P, role, predecessor) to observations")
-    roll.add_argument("--max-steps", type=_positive_int, default=None, help="episode length (default 1200)")
-    roll.add_argument("--trajectory", default=None, help="leader trajectory (default: straight)")
+    _add_config_options(roll)
     roll.add_argument("--record", default=None, help="write the episodes to FILE.mp4 or FILE.gif")
     roll.add_argument("--json", default=None, help="write {'episodes': [...], 'summary': {...}} to FILE")
     train = sub.add_parser("train", help="train a policy: PPO, behaviour cloning or DAgger against the expert")
@@ -52,12 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--view", choices=["shared", "central"], default=None,
                        help="one policy shared by all followers, or one centralized policy (default: shared)")
-    train.add_argument("--n-followers", type=_positive_int, default=None)
-    train.add_argument("--formation", default=None)
-    train.add_argument("--observe-plan", action="store_true",
-                        help="add the cascade plan (P.O.P, role, predecessor) to observations")
-    train.add_argument("--max-steps", type=_positive_int, default=None, help="episode length (default 1200)")
-    train.add_argument("--trajectory", default=None)
+    _add_config_options(train)
     train.add_argument("--no-progress", action="store_true", help="hide SB3's progress bar")
     train.add_argument("--env-runners", type=int, default=2, help="rllib: env runner processes (default 2)")
     train.add_argument("--learners", type=int, default=0, help="rllib: remote learners (0: one local learner)")
@@ -72,12 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--record", default=None, help="folder for episode_<i>.mp4 of the first episode and "
                                                    "trajectories.png")
     ev.add_argument("--json", default=None, help="write {'episodes', 'summary', 'normalized'} to FILE")
-    ev.add_argument("--n-followers", type=_positive_int, default=None)
-    ev.add_argument("--formation", default=None)
-    ev.add_argument("--observe-plan", action="store_true",
-                        help="add the cascade plan (P.O.P, role, predecessor) to observations")
-    ev.add_argument("--max-steps", type=_positive_int, default=None, help="episode length (default 1200)")
-    ev.add_argument("--trajectory", default=None)
+    _add_config_options(ev)
 
     bench = sub.add_parser("bench", help="agent-steps/s of the envs and experts, frames/s of rendering")
     bench.add_argument("--json", default=None, help="write the figures to FILE")
