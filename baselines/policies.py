@@ -95,10 +95,6 @@ class StrategyPolicy:
         act = self.actions()[0]
         return {f"follower_{j}": act[j] for j in range(act.shape[0])}
 
-    def act_dict(self, agents: list[str]) -> dict[str, np.ndarray]:
-        act = self.actions()[0]
-        return {a: act[int(a.rsplit("_", 1)[1])] for a in agents}
-
 
 def expert_policy(env: Any, **kwargs: Any) -> StrategyPolicy:
     """The cascade formation controller as the expert of ``env``."""

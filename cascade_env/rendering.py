@@ -21,7 +21,7 @@ import pygame  # noqa: E402
 
 from .core.config import CascadeFormationConfig  # noqa: E402
 
-__all__ = ["FleetRenderer", "MODE_RGB", "MODE_NAMES"]
+__all__ = ["FleetRenderer", "MODE_RGB"]
 
 #: Colours by follower mode (values of ``baselines.Mode``); -1: no expert driving.
 MODE_RGB = {
@@ -33,7 +33,6 @@ MODE_RGB = {
     4: (255, 127, 14),  # l-phi
     5: (214, 39, 40),  # l-l
 }
-MODE_NAMES = {0: "turn", 1: "go P.O.P", 2: "follow pred.", 3: "follow leader", 4: "l-phi", 5: "l-l"}
 LEADER_RGB = (20, 20, 20)
 
 

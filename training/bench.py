@@ -15,7 +15,6 @@ from typing import Callable
 
 import numpy as np
 
-from cascade_env import CascadeFormationConfig
 
 __all__ = ["run_benchmarks", "format_results"]
 

@@ -120,12 +120,8 @@ def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, se
             done = terminated or truncated
         if writer is not None and writer is not shared_writer:
             writer.close()
-        rows.append({
-            "episode": i, "seed": seed + i, "return": float(ret), "length": steps, "success": bool(info["success"]),
-            "collision": bool(info["collided"]), "time_to_formation_s": info["time_to_formation_s"],
-            "final_formation_error_m": float(info["mean_formation_error_m"]), "min_pair_distance_m": float(min_dist),
-            "control_total_variation": tv, "avoidance_switches": switches if strategy is not None else None,
-        })
+        rows.append(_episode_row(i, seed + i, ret, steps, info, min_dist, tv,
+                                 switches if strategy is not None else None))
     if shared_writer is not None:
         shared_writer.close()
     env.close()
@@ -208,14 +204,8 @@ def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int 
     rows = []
     for i in range(b):
         info = final[i]
-        rows.append({
-            "episode": i, "seed": seed + i, "return": float(ret[i]), "length": int(length[i]),
-            "success": bool(info["success"]), "collision": bool(info["collided"]),
-            "time_to_formation_s": info["time_to_formation_s"],
-            "final_formation_error_m": float(info["mean_formation_error_m"]),
-            "min_pair_distance_m": float(min_dist[i]), "control_total_variation": float(tv[i]),
-            "avoidance_switches": int(switches[i]) if strategy is not None else None,
-        })
+        rows.append(_episode_row(i, seed + i, ret[i], length[i], info, min_dist[i], tv[i],
+                                 switches[i] if strategy is not None else None))
     return {"policy": label, "episodes": rows, "summary": summarize_episodes(rows)}
 
 
@@ -227,6 +217,18 @@ def normalize_by_expert(summary: dict, expert_summary: dict) -> dict[str, float 
     if summary["mean_return"] < 0 and expert_summary["mean_return"] < 0:
         ret = expert_summary["mean_return"] / summary["mean_return"]
     return {"success_vs_expert": success, "return_vs_expert": ret}
+
+
+def _episode_row(episode: int, seed: int, ret: float, length: int, info: dict, min_dist: float, tv: float,
+                 switches: int | None) -> dict[str, Any]:
+    """One episode's figures, as both evaluation paths report them."""
+    return {
+        "episode": episode, "seed": seed, "return": float(ret), "length": int(length),
+        "success": bool(info["success"]), "collision": bool(info["collided"]),
+        "time_to_formation_s": info["time_to_formation_s"],
+        "final_formation_error_m": float(info["mean_formation_error_m"]), "min_pair_distance_m": float(min_dist),
+        "control_total_variation": float(tv), "avoidance_switches": None if switches is None else int(switches),
+    }
 
 
 def summarize_episodes(rows: list[dict]) -> dict[str, Any]:

@@ -14,7 +14,7 @@ import numpy as np
 
 from .config import CascadeFormationConfig
 from .fleet import Fleet, Scenario
-from .kinematics import wrap_angle
+from .kinematics import to_local, wrap_angle
 from .planning import PopPlan
 
 __all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "observation_layout"]
@@ -229,13 +229,13 @@ class FormationTask:
         if cfg.observe_plan:
             start = 8 + 7 * cfg.n_neighbours
             me = fleet.follower_pose
-            obs[..., start:start + 2] = _in_frame(self.pop_xy - me[..., :2], me[..., 2]) * scale
+            obs[..., start:start + 2] = to_local(self.pop_xy, me) * scale
             parent_slot = self.scenario.platoons.parent[fleet.slot_of]
             robot_of_slot = np.argsort(fleet.slot_of, axis=1)
             pred = np.where(parent_slot >= 0, np.take_along_axis(robot_of_slot, np.maximum(parent_slot, 0), 1) + 1, 0)
             obs[..., start + 2] = parent_slot < 0
             p = fleet.pose[np.arange(b)[:, None], pred]
-            obs[..., start + 3:start + 5] = _in_frame(p[..., :2] - me[..., :2], me[..., 2]) * scale
+            obs[..., start + 3:start + 5] = to_local(p[..., :2], me) * scale
             obs[..., start + 5] = np.sin(p[..., 2] - me[..., 2])
             obs[..., start + 6] = np.cos(p[..., 2] - me[..., 2])
         return np.clip(obs, -OBS_CLIP, OBS_CLIP, out=obs)
@@ -249,7 +249,7 @@ class FormationTask:
         """
         cfg, fleet = self.config, self.fleet
         leader = fleet.leader_pose
-        rel = _in_frame(fleet.pose[..., :2] - leader[:, None, :2], leader[:, None, 2]) / cfg.obs_distance_scale_m
+        rel = to_local(fleet.pose[..., :2], leader[:, None, :]) / cfg.obs_distance_scale_m
         dth = fleet.pose[..., 2] - leader[:, None, 2]
         per_robot = np.concatenate((rel, np.sin(dth)[..., None], np.cos(dth)[..., None], fleet.command / self._limit),
                                    axis=-1)
@@ -280,13 +280,3 @@ class FormationTask:
             "success": bool(all_in and not self.collided[b]),
             "time_to_formation_s": since * self.config.dt_s if since >= 0 else None,
         }
-
-
-def _in_frame(vec_xy: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """Rotate world vectors ``(..., 2)`` into frames of heading ``theta`` ``(...)``."""
-    c, s = np.cos(theta), np.sin(theta)
-    return np.stack((c * vec_xy[..., 0] + s * vec_xy[..., 1], -s * vec_xy[..., 0] + c * vec_xy[..., 1]), axis=-1)
-
-
-def _velocity_xy(pose: np.ndarray, command: np.ndarray) -> np.ndarray:
-    return command[..., :1] * np.stack((np.cos(pose[..., 2]), np.sin(pose[..., 2])), axis=-1)
