@@ -142,13 +142,14 @@ class FormationStrategy:
         mode = self.phase.reshape(-1).copy()
         if self.avoidance:
             cfg = self.config
-            dist = fleet.distances()[:, 1:, :].reshape(-1, cfg.n_robots)  # (B N, R): follower to robot
-            near = (dist < 2.0 * cfg.clearance_radius_m + self.avoid_hysteresis_m).any(axis=-1)
+            dist = fleet.dist_m.reshape(cfg.n_robots, -1)  # (R, B N): robot to follower
+            near = fleet.dist_m.min(axis=0).reshape(-1) < 2.0 * cfg.clearance_radius_m + self.avoid_hysteresis_m
             rows = np.flatnonzero(near)
             if len(rows):
-                self._avoid(fleet, rows, dist[rows], vel, v, w, goal, mode)
+                near_dist = dist[:, rows].T  # (rows, R)
+                self._avoid(fleet, rows, near_dist, vel, v, w, goal, mode)
                 if self.brake_gain_per_s is not None:
-                    self._brake(fleet, rows, dist[rows], v)
+                    self._brake(fleet, rows, near_dist, v)
         b, n = fleet.batch_size, self.config.n_followers
         mode = mode.reshape(b, n)
         self._after_avoidance(mode)
@@ -173,9 +174,8 @@ class FormationStrategy:
         higher-priority one that drives at it; this keeps the latter from doing so.
         """
         cfg, n = self.config, self.config.n_followers
-        dx_all, dy_all, _ = fleet.pair_geometry()
-        env, robot = rows // n, rows % n + 1
-        dx, dy = dx_all[env, robot], dy_all[env, robot]  # (rows, R), gathered without copying the batch
+        r = cfg.n_robots
+        dx, dy = fleet.rel_x_m.reshape(r, -1)[:, rows].T, fleet.rel_y_m.reshape(r, -1)[:, rows].T  # (rows, R)
         theta = fleet.follower_pose.reshape(-1, 3)[rows, 2:3]
         vr = v[rows]
         closing = vr[:, None] * (np.cos(theta) * dx + np.sin(theta) * dy) / dist

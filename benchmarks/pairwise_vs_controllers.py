@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/pairwise_vs_controllers.py
 
 For N followers per fleet and B = 4096 // N fleets: the time of one pairwise
-geometry computation (B, R, R) and of one cascade-expert decision without it.
+geometry computation (R, B, N) and of one cascade-expert decision without it.
 """
 
 from __future__ import annotations
@@ -39,15 +39,13 @@ def main() -> None:
         fleet = task.fleet
 
         def geometry() -> None:
-            fleet._version += 1  # force a recomputation
-            fleet.pair_geometry()
+            fleet._pair_geometry(fleet.pose)
 
         def decide() -> None:
-            fleet._version += 1
             policy.strategy.act(fleet)
 
         geo = _time(geometry)
-        controllers = _time(decide) - geo  # a decision computes the geometry once
+        controllers = _time(decide)  # reads the geometry the fleet keeps
         print(f"{n:>5} {b:>5} {geo * 1e3:>19.2f} {controllers * 1e3:>17.2f} {geo / controllers:>6.2f}", flush=True)
 
 

@@ -180,7 +180,7 @@ def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int 
     length = np.zeros(b, dtype=int)
     tv = np.zeros(b)
     switches = np.zeros(b, dtype=int)
-    min_dist = task.dist.reshape(b, -1).min(axis=1)
+    min_dist = task.min_dist_m.min(axis=1)
     prev_cmd = np.zeros((b, n, 2))
     prev_mode = np.full((b, n), -1)
     live = np.ones(b, dtype=bool)
@@ -196,7 +196,7 @@ def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int 
             mode = strategy.mode.copy()
             switches += np.where(live, ((mode >= 4) & (mode != prev_mode)).sum(axis=1), 0)
             prev_mode = mode
-        min_dist = np.where(live, np.minimum(min_dist, task.dist.reshape(b, -1).min(axis=1)), min_dist)
+        min_dist = np.where(live, np.minimum(min_dist, task.min_dist_m.min(axis=1)), min_dist)
         prev_cmd = cmd.copy()
         for e in np.flatnonzero(live & (terminated | truncated)):  # once per episode end
             final[e] = task.episode_info(e)

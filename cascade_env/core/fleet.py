@@ -135,27 +135,45 @@ class Scenario:
 
 
 class Fleet:
-    """Batched fleet state: ``pose (B, R, 3)``, last applied ``command (B, R, 2)``, ``step (B,)``."""
+    """Batched fleet state and the geometry every consumer reads, kept current on every change.
+
+    State, ``(batch, robots, ...)``: ``pose (B, R, 3)``, last applied
+    ``command (B, R, 2)``, ``step_count (B,)``, ``slot_of (B, N)``.
+
+    Derived, refreshed by :meth:`reset` and :meth:`step` (treat as read-only):
+
+    * ``heading_cos``, ``heading_sin`` ``(B, R)``: of every robot's heading, and
+      contiguous copies of the followers' part, ``follower_cos``, ``follower_sin``
+      ``(B, N)`` (numpy broadcasts a strided operand several times slower);
+    * ``slot_x_m``, ``slot_y_m`` ``(B, N)``: the offset of the slot each follower
+      holds, in the leader's frame;
+    * ``rel_x_m``, ``rel_y_m``, ``dist_m`` ``(R, B, N)``: robot ``i`` relative to
+      follower ``j`` (robot ``j + 1``) in the world frame, ``x_i - x_{j+1}``, and the
+      distance, ``inf`` for the follower itself. This is robot-major so that
+      reductions over the other robot are whole-batch row operations.
+    """
 
     def __init__(self, scenario: Scenario, batch_size: int) -> None:
         if not isinstance(batch_size, (int, np.integer)) or isinstance(batch_size, bool) or batch_size < 1:
             raise ValueError(f"batch_size (num_envs) must be an integer >= 1, got {batch_size!r}")
         self.scenario = scenario
-        self.batch_size = int(batch_size)
-        r = scenario.n_followers + 1
-        self.pose = np.zeros((batch_size, r, 3))
-        self.command = np.zeros((batch_size, r, 2))
-        self.step_count = np.zeros(batch_size, dtype=np.int64)
+        self.batch_size = b = int(batch_size)
+        n = scenario.n_followers
+        r = n + 1
+        self.pose = np.zeros((b, r, 3))
+        self.command = np.zeros((b, r, 2))
+        self.step_count = np.zeros(b, dtype=np.int64)
         # Counts the episodes each env has started; a policy with per-episode plans
         # (the cascade expert) re-plans where it changed.
-        self.episode_id = np.zeros(batch_size, dtype=np.int64)
-        self.slot_of = np.broadcast_to(np.arange(r - 1), (batch_size, r - 1)).copy()
-        # Pairwise geometry is asked for by the task and the experts on the same
-        # state; it is computed once per state (``_version`` moves on every change).
-        self._version = 0
-        self._geometry_version = -1
-        self._geometry: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._diag = np.arange(r)
+        self.episode_id = np.zeros(b, dtype=np.int64)
+        self.slot_of = np.broadcast_to(np.arange(n), (b, n)).copy()
+        self.slot_x_m = np.broadcast_to(scenario.slots[:, 0], (b, n)).copy()
+        self.slot_y_m = np.broadcast_to(scenario.slots[:, 1], (b, n)).copy()
+        self.heading_cos, self.heading_sin = np.ones((b, r)), np.zeros((b, r))
+        self.follower_cos, self.follower_sin = np.ones((b, n)), np.zeros((b, n))
+        self.rel_x_m, self.rel_y_m = np.zeros((r, b, n)), np.zeros((r, b, n))
+        self.dist_m = np.full((r, b, n), np.inf)
+        self._self_robot, self._self_follower = np.arange(1, r), np.arange(n)
         cfg = scenario.config
         self._limit = np.array([cfg.v_max_m_s, cfg.omega_max_rad_s])
 
@@ -176,22 +194,32 @@ class Fleet:
         """Start episodes: leader at its trajectory's start, followers at ``follower_pose``.
 
         ``follower_pose`` is ``(k, N, 3)`` for the ``k`` envs selected by ``env_mask``
-        (all envs when ``None``). Slots are assigned by the config's
-        ``slot_assignment`` unless ``slot_of`` ``(k, N)`` is given.
+        (indices or a boolean mask; all envs when ``None``). Headings are wrapped to
+        ``(-pi, pi]``. Slots are assigned by the config's ``slot_assignment`` unless
+        ``slot_of`` ``(k, N)`` is given.
         """
-        idx = slice(None) if env_mask is None else np.asarray(env_mask)
+        idx = np.arange(self.batch_size) if env_mask is None else np.asarray(env_mask)
+        if idx.dtype == bool:
+            idx = np.flatnonzero(idx)
         follower_pose = np.asarray(follower_pose, dtype=float)
         if slot_of is None:
             slot_of = assign_slots(self.scenario, follower_pose, self.scenario.config.slot_assignment)
         self.slot_of[idx] = slot_of
+        offset = self.scenario.slots[self.slot_of[idx]]
+        self.slot_x_m[idx], self.slot_y_m[idx] = offset[..., 0], offset[..., 1]
         leader_pose, leader_cmd = self.scenario.leader.at(np.zeros((), dtype=int))
         self.pose[idx, 0] = leader_pose
-        self.pose[idx, 1:] = follower_pose
+        self.pose[idx, 1:, :2] = follower_pose[..., :2]
+        self.pose[idx, 1:, 2] = wrap_angle(follower_pose[..., 2])
         self.command[idx, 0] = leader_cmd
         self.command[idx, 1:] = 0.0
         self.step_count[idx] = 0
         self.episode_id[idx] += 1
-        self._version += 1
+        theta = self.pose[idx, :, 2]
+        self.heading_cos[idx], self.heading_sin[idx] = np.cos(theta), np.sin(theta)
+        self.follower_cos[idx], self.follower_sin[idx] = self.heading_cos[idx, 1:], self.heading_sin[idx, 1:]
+        rel_x, rel_y, dist = self._pair_geometry(self.pose[idx])
+        self.rel_x_m[:, idx], self.rel_y_m[:, idx], self.dist_m[:, idx] = rel_x, rel_y, dist
 
     def clip_command(self, follower_command: np.ndarray) -> np.ndarray:
         """Clip each component to the robot limits ``|v| <= v_max``, ``|omega| <= omega_max``."""
@@ -208,28 +236,32 @@ class Fleet:
         leader = self.scenario.leader
         leader.ensure(int(self.step_count.max()) + 1)
         self.command[:, 0] = leader.command[self.step_count]
-        self.pose[:, 1:] = unicycle_step(self.pose[:, 1:], cmd, dt)
+        follower = unicycle_step(self.pose[:, 1:], cmd, dt, self.follower_cos, self.follower_sin)
+        self.pose[:, 1:] = follower
         self.step_count += 1
         # The leader comes from its table, integrated once with the same arc step.
         self.pose[:, 0] = leader.pose[self.step_count]
-        self._version += 1
+        self.heading_cos[:, 0] = leader.heading_cos[self.step_count]
+        self.heading_sin[:, 0] = leader.heading_sin[self.step_count]
+        self.follower_cos, self.follower_sin = np.cos(follower[..., 2]), np.sin(follower[..., 2])
+        self.heading_cos[:, 1:], self.heading_sin[:, 1:] = self.follower_cos, self.follower_sin
+        self._pair_geometry(self.pose, out=(self.rel_x_m, self.rel_y_m, self.dist_m))
         return cmd
 
-    def pair_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(dx, dy, dist)``, each ``(B, R, R)``: ``dx[b, i, k] = x_k - x_i``; ``dist`` is ``inf`` on the diagonal.
+    def _pair_geometry(self, pose: np.ndarray, out: tuple[np.ndarray, ...] | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(rel_x, rel_y, dist)`` ``(R, k, N)`` of poses ``(k, R, 3)``; see the class docstring.
 
-        Cached for the current state; treat the arrays as read-only.
+        With ``out`` the three arrays are written in place: the per-step path reuses
+        its buffers, since fresh ones cost as much in page faults as the arithmetic.
         """
-        if self._geometry_version != self._version:
-            x, y = self.pose[..., 0], self.pose[..., 1]
-            dx = x[:, None, :] - x[:, :, None]
-            dy = y[:, None, :] - y[:, :, None]
-            dist = np.sqrt(dx * dx + dy * dy)
-            dist[:, self._diag, self._diag] = np.inf
-            self._geometry = (dx, dy, dist)
-            self._geometry_version = self._version
-        return self._geometry
-
-    def distances(self) -> np.ndarray:
-        """Pairwise distances ``(B, R, R)`` between robot centres (``inf`` on the diagonal; read-only)."""
-        return self.pair_geometry()[2]
+        x, y = pose[..., 0], pose[..., 1]
+        shape = (x.shape[1], x.shape[0], x.shape[1] - 1)
+        rel_x, rel_y, dist = out if out is not None else (np.empty(shape), np.empty(shape), np.empty(shape))
+        np.subtract(x.T[:, :, None], x[None, :, 1:], out=rel_x)
+        np.subtract(y.T[:, :, None], y[None, :, 1:], out=rel_y)
+        np.multiply(rel_x, rel_x, out=dist)
+        dist += rel_y * rel_y
+        np.sqrt(dist, out=dist)
+        dist[self._self_robot, :, self._self_follower] = np.inf
+        return rel_x, rel_y, dist

@@ -10,10 +10,21 @@ import numpy as np
 
 __all__ = ["wrap_angle", "unicycle_step", "heading_vector", "to_local", "compose"]
 
+_TWO_PI = 2.0 * np.pi
+_INV_TWO_PI = 1.0 / _TWO_PI
+
 
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to ``(-pi, pi]`` (the convention of CONTROL_NOTES.md)."""
-    return np.pi - np.mod(np.pi - np.asarray(angle_rad, dtype=float), 2.0 * np.pi)
+    """Wrap angles to ``(-pi, pi]`` (the convention of CONTROL_NOTES.md).
+
+    Rounding to the nearest turn, then folding the two edges, costs a fraction of
+    ``np.mod``'s float modulo on the hot paths; the error is a few ulp of the
+    input (1e-14 rad at 50 rad).
+    """
+    angle = np.asarray(angle_rad, dtype=float)
+    wrapped = angle - _TWO_PI * np.rint(angle * _INV_TWO_PI)
+    wrapped = np.where(wrapped > np.pi, wrapped - _TWO_PI, wrapped)
+    return np.where(wrapped <= -np.pi, wrapped + _TWO_PI, wrapped)
 
 
 def heading_vector(theta_rad: np.ndarray) -> np.ndarray:
@@ -21,18 +32,23 @@ def heading_vector(theta_rad: np.ndarray) -> np.ndarray:
     return np.stack((np.cos(theta_rad), np.sin(theta_rad)), axis=-1)
 
 
-def unicycle_step(pose: np.ndarray, command: np.ndarray, dt_s: float) -> np.ndarray:
+def unicycle_step(pose: np.ndarray, command: np.ndarray, dt_s: float, cos_theta: np.ndarray | None = None,
+                  sin_theta: np.ndarray | None = None) -> np.ndarray:
     """Advance unicycles by ``dt_s`` with ``(v, omega)`` held constant: the exact arc.
 
     The chord of an arc of turn ``dtheta = omega dt`` has length
-    ``v dt sinc(dtheta / 2)`` and points along the mid-step heading. Written with
-    ``np.sinc`` it has no branch at ``omega = 0``, so the non-slip constraint
-    (paper eq. 2) holds at every sample to rounding error, which Euler does not.
+    ``v dt sin(h) / h`` with ``h = dtheta / 2`` and points along the mid-step
+    heading ``theta + h``. Its direction comes from the heading's own cosine and
+    sine by the angle-addition formulas, so a caller that holds them (the fleet
+    does) spends its trigonometry on ``h`` alone. There is no branch at
+    ``omega = 0`` (``sin(h) / h = 1`` there), so the non-slip constraint (paper
+    eq. 2) holds at every sample to rounding error, which Euler does not.
 
     Args:
         pose: ``(..., 3)`` poses ``(x_m, y_m, theta_rad)``.
         command: ``(..., 2)`` commands ``(v_m_s, omega_rad_s)``, broadcastable to ``pose``.
         dt_s: hold time in seconds.
+        cos_theta, sin_theta: ``cos`` and ``sin`` of ``pose[..., 2]`` if the caller has them.
 
     Returns:
         New ``(..., 3)`` poses with the heading wrapped to ``(-pi, pi]``.
@@ -40,12 +56,15 @@ def unicycle_step(pose: np.ndarray, command: np.ndarray, dt_s: float) -> np.ndar
     theta = pose[..., 2]
     v = command[..., 0]
     dtheta = command[..., 1] * dt_s
-    mid = theta + 0.5 * dtheta
-    # np.sinc(x) = sin(pi x) / (pi x), so this is sin(dtheta/2) / (dtheta/2).
-    chord = v * dt_s * np.sinc(dtheta / (2.0 * np.pi))
+    half = 0.5 * dtheta
+    sin_half, cos_half = np.sin(half), np.cos(half)
+    sinc_half = np.divide(sin_half, half, out=np.ones(np.shape(half)), where=half != 0.0)
+    c = np.cos(theta) if cos_theta is None else cos_theta
+    s = np.sin(theta) if sin_theta is None else sin_theta
+    chord = v * dt_s * sinc_half
     out = np.empty(np.broadcast_shapes(pose.shape, command.shape[:-1] + (3,)))
-    out[..., 0] = pose[..., 0] + chord * np.cos(mid)
-    out[..., 1] = pose[..., 1] + chord * np.sin(mid)
+    out[..., 0] = pose[..., 0] + chord * (c * cos_half - s * sin_half)
+    out[..., 1] = pose[..., 1] + chord * (s * cos_half + c * sin_half)
     out[..., 2] = wrap_angle(theta + dtheta)
     return out
 

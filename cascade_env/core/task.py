@@ -65,19 +65,18 @@ class FormationTask:
         self.obs_dim = len(observation_layout(config))
         self.state_dim = 6 * config.n_robots + 3
         self._k = min(config.n_neighbours, n)
-        r = config.n_robots
         self.slot_error = np.zeros((b, n, 2))
         self.slot_heading_error = np.zeros((b, n))
+        self._sin_head, self._cos_head = np.zeros((b, n)), np.ones((b, n))
         self.pos_err_m = np.zeros((b, n))
         self.head_err_rad = np.zeros((b, n))
-        self.dx, self.dy = np.zeros((b, n, r)), np.zeros((b, n, r))
-        self.dist = np.full((b, n, r), np.inf)  # follower j to robot i (leader 0); inf for itself
+        self.min_dist_m = np.full((b, n), np.inf)
         self.intrusion = np.zeros((b, n))
         self.clearance_contacts = np.zeros((b, n), dtype=np.int64)
         self.body_contact = np.zeros((b, n), dtype=bool)
         self.in_formation = np.zeros((b, n), dtype=bool)
-        self._cos, self._sin = np.ones((b, r)), np.zeros((b, r))
-        self._sin_head, self._cos_head = np.zeros((b, n)), np.ones((b, n))
+        self._neighbour_key_bits = max(int(config.n_robots - 1).bit_length(), 1)
+        self._obs_columns = np.empty((self.obs_dim, b, n), dtype=np.float32)
 
     # -- episodes -------------------------------------------------------------------
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None, seeds: Sequence[int | None] | None = None,
@@ -115,19 +114,23 @@ class FormationTask:
 
         Returns ``reward (B, N)``, ``terminated (B,)``, ``truncated (B,)``.
         """
-        action = np.minimum(np.maximum(action, -1.0), 1.0)
+        action = np.clip(action, -1.0, 1.0)
         previous = self.last_action
         self.fleet.step(action * self._limit)
         self.last_action = action
         self._update_status()
         cfg = self.config
+        change = action - previous
+        # Sums over the two action components written out: an axis of length 2 is slow to reduce.
+        effort = action[..., 0] * action[..., 0] + action[..., 1] * action[..., 1]
+        smoothness = change[..., 0] * change[..., 0] + change[..., 1] * change[..., 1]
         reward = (
             -cfg.reward_formation_per_m * self.pos_err_m
             - cfg.reward_heading_per_rad * self.head_err_rad
             - cfg.reward_clearance * self.intrusion
             - cfg.reward_collision * self.body_contact
-            - cfg.reward_effort * np.sum(action * action, axis=-1)
-            - cfg.reward_smoothness * np.sum((action - previous) ** 2, axis=-1)
+            - cfg.reward_effort * effort
+            - cfg.reward_smoothness * smoothness
             + cfg.reward_in_formation * self.in_formation
         )
         if cfg.team_reward:
@@ -137,56 +140,69 @@ class FormationTask:
         return reward, terminated, truncated
 
     def _update_status(self, ids: np.ndarray | None = None) -> None:
-        """Per-step geometry every consumer reads: errors, contacts, formation.
+        """Per-step figures every consumer reads: errors, contacts, formation.
 
         With ``ids`` only those envs are recomputed (after a partial reset), so an
         autoreset of a few envs costs a few envs' work.
         """
         cfg, fleet = self.config, self.fleet
-        if ids is None:
-            sel = slice(None)
-            pose, slot_of = fleet.pose, fleet.slot_of
-            dx, dy, dist = (g[:, 1:] for g in fleet.pair_geometry())
-        else:
-            sel = ids
-            pose, slot_of = fleet.pose[ids], fleet.slot_of[ids]
-            x, y = pose[..., 0], pose[..., 1]
-            dx = x[:, None, :] - x[:, 1:, None]
-            dy = y[:, None, :] - y[:, 1:, None]
-            dist = np.sqrt(dx * dx + dy * dy)
-            n = cfg.n_followers
-            dist[:, np.arange(n), np.arange(1, n + 1)] = np.inf
-        me, leader = pose[:, 1:], pose[:, 0]
-        offsets = self.scenario.slots[slot_of]
-        cl, sl = np.cos(leader[:, 2:3]), np.sin(leader[:, 2:3])
+        sel = slice(None) if ids is None else ids
+        pose, dist = fleet.pose[sel], fleet.dist_m[:, sel]
+        cl, sl = fleet.heading_cos[sel, :1], fleet.heading_sin[sel, :1]
+        c, s = fleet.follower_cos[sel], fleet.follower_sin[sel]
+        ox, oy = fleet.slot_x_m[sel], fleet.slot_y_m[sel]
         # Slot minus robot, in world then in the robot's frame (paper eq. 5).
-        ex = leader[:, 0:1] + cl * offsets[..., 0] - sl * offsets[..., 1] - me[..., 0]
-        ey = leader[:, 1:2] + sl * offsets[..., 0] + cl * offsets[..., 1] - me[..., 1]
-        c_all, s_all = np.cos(pose[..., 2]), np.sin(pose[..., 2])  # (b, R), reused by observe()
-        self._cos[sel], self._sin[sel] = c_all, s_all
-        c, s = c_all[:, 1:], s_all[:, 1:]
+        ex = pose[:, :1, 0] + cl * ox - sl * oy - pose[:, 1:, 0]
+        ey = pose[:, :1, 1] + sl * ox + cl * oy - pose[:, 1:, 1]
         self.slot_error[sel, :, 0] = c * ex + s * ey
         self.slot_error[sel, :, 1] = c * ey - s * ex
-        head = wrap_angle(leader[:, 2:3] - me[..., 2])
+        head = wrap_angle(pose[:, :1, 2] - pose[:, 1:, 2])
         self.slot_heading_error[sel] = head
-        self._sin_head[sel] = s_all[:, :1] * c - c_all[:, :1] * s  # sin(theta_L - theta)
-        self._cos_head[sel] = c_all[:, :1] * c + s_all[:, :1] * s
+        self._sin_head[sel] = sl * c - cl * s  # sin(theta_L - theta), without new trigonometry
+        self._cos_head[sel] = cl * c + sl * s
         pos_err = np.sqrt(ex * ex + ey * ey)
+        abs_head = np.abs(head)
         self.pos_err_m[sel] = pos_err
-        self.head_err_rad[sel] = np.abs(head)
-        self.dx[sel], self.dy[sel], self.dist[sel] = dx, dy, dist
+        self.head_err_rad[sel] = abs_head
         r_c, r_b = cfg.clearance_radius_m, cfg.body_radius_m
-        self.intrusion[sel] = np.clip((2.0 * r_c - dist) * (1.0 / (2.0 * (r_c - r_b))), 0.0, 1.0).sum(axis=-1)
-        self.clearance_contacts[sel] = (dist < 2.0 * r_c).sum(axis=-1)
-        body = self.intrusion[sel] > 0.0
-        if body.any():  # bodies can only touch inside clearance contact, which is rare
-            body &= (dist < 2.0 * r_b).any(axis=-1)
+        # Reductions over the other robot run along the geometry's leading axis: row operations.
+        self.min_dist_m[sel] = dist.min(axis=0)
+        self.intrusion[sel] = np.clip((2.0 * r_c - dist) * (1.0 / (2.0 * (r_c - r_b))), 0.0, 1.0).sum(axis=0)
+        self.clearance_contacts[sel] = (dist < 2.0 * r_c).sum(axis=0)
+        body = self.min_dist_m[sel] < 2.0 * r_b
         self.body_contact[sel] = body
-        in_form = (pos_err < cfg.formation_tolerance_m) & (np.abs(head) < cfg.formation_tolerance_rad)
+        in_form = (pos_err < cfg.formation_tolerance_m) & (abs_head < cfg.formation_tolerance_rad)
         self.in_formation[sel] = in_form
         self.collided[sel] |= body.any(axis=1)
         since = self.formed_since[sel]
         self.formed_since[sel] = np.where(in_form.all(axis=1), np.where(since < 0, fleet.step_count[sel], since), -1)
+
+    def _nearest(self) -> np.ndarray:
+        """Robot index ``(K, B, N)`` of each follower's ``K`` nearest other robots, nearest first.
+
+        A partial sorting network over the robots (the geometry's leading axis):
+        each pass bubbles the next smallest distance forward with whole-batch
+        ``minimum``/``maximum``. The robot's index rides in the low bits of the
+        distance's IEEE-754 pattern (which orders like the distance for
+        non-negative floats), so the swaps need no index bookkeeping; the change
+        to the distance is a few ulp, and ties go to the lower index. Past ~64
+        comparators ``np.partition`` along the leading axis is cheaper.
+        """
+        dist = self.fleet.dist_m
+        r, k = dist.shape[0], self._k
+        bits = self._neighbour_key_bits
+        low = (1 << bits) - 1
+        key = np.minimum(dist, 1e300).view(np.int64) & ~low  # finite: an inf pattern with index bits would be NaN
+        key |= np.arange(r).reshape(r, 1, 1)
+        if k * (r - 1) <= 64:
+            rows = list(key)
+            for p in range(k):
+                for i in range(r - 1, p, -1):
+                    rows[i - 1], rows[i] = np.minimum(rows[i - 1], rows[i]), np.maximum(rows[i - 1], rows[i])
+            first = np.stack(rows[:k])
+        else:
+            first = np.partition(key, np.arange(k), axis=0)[:k]
+        return first & low
 
     # -- what agents see --------------------------------------------------------------
     def observe(self) -> np.ndarray:
@@ -194,51 +210,64 @@ class FormationTask:
         cfg, fleet = self.config, self.fleet
         b, n = self.batch_size, cfg.n_followers
         scale = 1.0 / cfg.obs_distance_scale_m
-        obs = np.zeros((b, n, self.obs_dim), dtype=np.float32)
-        obs[..., 0:2] = self.slot_error * scale
-        obs[..., 2] = self._sin_head
-        obs[..., 3] = self._cos_head
-        obs[..., 4:6] = (self.scenario.leader.command[fleet.step_count] / self._limit)[:, None, :]
-        obs[..., 6:8] = self.last_action
+        # Built feature-major, (obs_dim, B, N): every write is one contiguous row and the
+        # layout change is a single transposing copy at the end; writing columns of
+        # (B, N, obs_dim) directly costs several times more. The buffer is kept: fresh
+        # megabytes per step cost as much again in page faults.
+        cols = self._obs_columns
+        # Only distances can leave [-OBS_CLIP, OBS_CLIP]; they are clipped where written.
+        np.clip(self.slot_error[..., 0] * scale, -OBS_CLIP, OBS_CLIP, out=cols[0])
+        np.clip(self.slot_error[..., 1] * scale, -OBS_CLIP, OBS_CLIP, out=cols[1])
+        cols[2] = self._sin_head
+        cols[3] = self._cos_head
+        leader_cmd = self.scenario.leader.command[fleet.step_count]
+        cols[4] = (leader_cmd[:, 0] * (1.0 / cfg.v_max_m_s))[:, None]
+        cols[5] = (leader_cmd[:, 1] * (1.0 / cfg.omega_max_rad_s))[:, None]
+        cols[6] = self.last_action[..., 0]
+        cols[7] = self.last_action[..., 1]
         k = self._k
         if k > 0:
             r = cfg.n_robots
-            order = np.argsort(self.dist, axis=-1)[..., :k]  # (B, N, K), nearest first
-            pair = (order + (np.arange(b * n) * r).reshape(b, n, 1)).reshape(-1)
-            robot = (order + (np.arange(b) * r).reshape(b, 1, 1)).reshape(-1)
-            gdx = self.dx.reshape(-1)[pair].reshape(b, n, k)
-            gdy = self.dy.reshape(-1)[pair].reshape(b, n, k)
-            c_all, s_all = self._cos, self._sin  # (B, R) of every robot's heading
-            v = fleet.command[..., 0]
-            vx_all, vy_all = v * c_all, v * s_all
-            vx = vx_all.reshape(-1)[robot].reshape(b, n, k) - vx_all[:, 1:, None]
-            vy = vy_all.reshape(-1)[robot].reshape(b, n, k) - vy_all[:, 1:, None]
-            ck = c_all.reshape(-1)[robot].reshape(b, n, k)
-            sk = s_all.reshape(-1)[robot].reshape(b, n, k)
-            c3, s3 = c_all[:, 1:, None], s_all[:, 1:, None]
-            nb = obs[..., 8:8 + 7 * k].reshape(b, n, k, 7)  # a view into obs
-            nb[..., 0] = 1.0
-            nb[..., 1] = (c3 * gdx + s3 * gdy) * scale
-            nb[..., 2] = (c3 * gdy - s3 * gdx) * scale
-            # sin and cos of theta_k - theta_j from the headings' own, without new trigonometry.
-            nb[..., 3] = sk * c3 - ck * s3
-            nb[..., 4] = ck * c3 + sk * s3
+            near = self._nearest()  # (K, B, N) robot indices
+            pair = near * (b * n) + np.arange(b * n).reshape(b, n)
+            robot = near + np.arange(0, b * r, r).reshape(b, 1)
+            gdx, gdy = fleet.rel_x_m.reshape(-1).take(pair), fleet.rel_y_m.reshape(-1).take(pair)
+            c_all, s_all = fleet.heading_cos, fleet.heading_sin
+            ck, sk = c_all.reshape(-1).take(robot), s_all.reshape(-1).take(robot)
             inv_v = 1.0 / cfg.v_max_m_s
-            nb[..., 5] = (c3 * vx + s3 * vy) * inv_v
-            nb[..., 6] = (c3 * vy - s3 * vx) * inv_v
+            vk = fleet.command[..., 0].reshape(-1).take(robot) * inv_v
+            c, s = fleet.follower_cos, fleet.follower_sin
+            cs, ss = c * scale, s * scale
+            nb = cols[8:8 + 7 * k].reshape(k, 7, b, n)  # per neighbour, its 7 features
+            nb[:, 0] = 1.0
+            np.clip(cs * gdx + ss * gdy, -OBS_CLIP, OBS_CLIP, out=nb[:, 1])
+            np.clip(cs * gdy - ss * gdx, -OBS_CLIP, OBS_CLIP, out=nb[:, 2])
+            # Relative heading from the headings' own sines and cosines: no new trigonometry.
+            sin_rel = sk * c - ck * s
+            cos_rel = ck * c + sk * s
+            nb[:, 3] = sin_rel
+            nb[:, 4] = cos_rel
+            # The other's velocity v_k (cos, sin)(theta_k - theta_j) minus one's own (v_j, 0), over v_max.
+            nb[:, 5] = vk * cos_rel - fleet.command[:, 1:, 0] * inv_v
+            nb[:, 6] = vk * sin_rel
+        cols[8 + 7 * k:8 + 7 * cfg.n_neighbours] = 0.0  # absent neighbours
         if cfg.observe_plan:
             start = 8 + 7 * cfg.n_neighbours
             me = fleet.follower_pose
-            obs[..., start:start + 2] = to_local(self.pop_xy, me) * scale
+            pop = to_local(self.pop_xy, me) * scale
+            np.clip(pop[..., 0], -OBS_CLIP, OBS_CLIP, out=cols[start])
+            np.clip(pop[..., 1], -OBS_CLIP, OBS_CLIP, out=cols[start + 1])
             parent_slot = self.scenario.platoons.parent[fleet.slot_of]
             robot_of_slot = np.argsort(fleet.slot_of, axis=1)
             pred = np.where(parent_slot >= 0, np.take_along_axis(robot_of_slot, np.maximum(parent_slot, 0), 1) + 1, 0)
-            obs[..., start + 2] = parent_slot < 0
+            cols[start + 2] = parent_slot < 0
             p = fleet.pose[np.arange(b)[:, None], pred]
-            obs[..., start + 3:start + 5] = to_local(p[..., :2], me) * scale
-            obs[..., start + 5] = np.sin(p[..., 2] - me[..., 2])
-            obs[..., start + 6] = np.cos(p[..., 2] - me[..., 2])
-        return np.clip(obs, -OBS_CLIP, OBS_CLIP, out=obs)
+            rel = to_local(p[..., :2], me) * scale
+            np.clip(rel[..., 0], -OBS_CLIP, OBS_CLIP, out=cols[start + 3])
+            np.clip(rel[..., 1], -OBS_CLIP, OBS_CLIP, out=cols[start + 4])
+            cols[start + 5] = np.sin(p[..., 2] - me[..., 2])
+            cols[start + 6] = np.cos(p[..., 2] - me[..., 2])
+        return np.ascontiguousarray(cols.reshape(self.obs_dim, b * n).T).reshape(b, n, self.obs_dim)
 
     def state(self) -> np.ndarray:
         """Global state ``(B, 6 R + 3)`` float32 for centralized critics.
@@ -275,7 +304,7 @@ class FormationTask:
         return {
             "time_s": float(self.fleet.time_s[b]),
             "mean_formation_error_m": float(self.pos_err_m[b].mean()),
-            "min_pair_distance_m": float(self.dist[b].min()),
+            "min_pair_distance_m": float(self.min_dist_m[b].min()),
             "collided": bool(self.collided[b]),
             "success": bool(all_in and not self.collided[b]),
             "time_to_formation_s": since * self.config.dt_s if since >= 0 else None,

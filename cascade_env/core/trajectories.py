@@ -211,7 +211,8 @@ class LeaderPlan:
 
     Every environment of a batch runs the same deterministic leader, so the
     poses are a table indexed by step: ``pose[k]`` at ``t = k dt``, and
-    ``command[k]`` is held over ``[k dt, (k+1) dt)``. The table grows on demand.
+    ``command[k]`` is held over ``[k dt, (k+1) dt)``; ``heading_cos[k]`` and
+    ``heading_sin[k]`` are those of ``pose[k]``. The table grows on demand.
     """
 
     def __init__(self, trajectory: LeaderTrajectory, dt_s: float, n_steps: int) -> None:
@@ -236,6 +237,7 @@ class LeaderPlan:
             poses[k] = pose
         self.pose = np.concatenate((self.pose, poses))
         self.command = np.concatenate((self.command, cmd))
+        self.heading_cos, self.heading_sin = np.cos(self.pose[:, 2]), np.sin(self.pose[:, 2])
 
     def ensure(self, step: int) -> None:
         """Make sure ``pose[step]`` and ``command[step]`` exist."""
