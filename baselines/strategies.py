@@ -142,11 +142,11 @@ class FormationStrategy:
         mode = self.phase.reshape(-1).copy()
         if self.avoidance:
             cfg = self.config
-            dist = fleet.dist_m.reshape(cfg.n_robots, -1)  # (R, B N): robot to follower
-            near = fleet.dist_m.min(axis=0).reshape(-1) < 2.0 * cfg.clearance_radius_m + self.avoid_hysteresis_m
+            # (B N,) in env-major order, like the flat rows below.
+            near = fleet.dist_rnb.min(axis=0).T.reshape(-1) < 2.0 * cfg.clearance_radius_m + self.avoid_hysteresis_m
             rows = np.flatnonzero(near)
             if len(rows):
-                near_dist = dist[:, rows].T  # (rows, R)
+                near_dist = fleet.dist_rnb[:, rows % cfg.n_followers, rows // cfg.n_followers].T  # (rows, R)
                 self._avoid(fleet, rows, near_dist, vel, v, w, goal, mode)
                 if self.brake_gain_per_s is not None:
                     self._brake(fleet, rows, near_dist, v)
@@ -174,8 +174,8 @@ class FormationStrategy:
         higher-priority one that drives at it; this keeps the latter from doing so.
         """
         cfg, n = self.config, self.config.n_followers
-        r = cfg.n_robots
-        dx, dy = fleet.rel_x_m.reshape(r, -1)[:, rows].T, fleet.rel_y_m.reshape(r, -1)[:, rows].T  # (rows, R)
+        j, env = rows % n, rows // n
+        dx, dy = fleet.rel_x_rnb[:, j, env].T, fleet.rel_y_rnb[:, j, env].T  # (rows, R)
         theta = fleet.follower_pose.reshape(-1, 3)[rows, 2:3]
         vr = v[rows]
         closing = vr[:, None] * (np.cos(theta) * dx + np.sin(theta) * dy) / dist

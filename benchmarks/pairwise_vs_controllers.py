@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/pairwise_vs_controllers.py
 
 For N followers per fleet and B = 4096 // N fleets: the time of one pairwise
-geometry computation (R, B, N) and of one cascade-expert decision without it.
+geometry computation (R, N, B) and of one cascade-expert decision without it.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def main() -> None:
         fleet = task.fleet
 
         def geometry() -> None:
-            fleet._pair_geometry(fleet.pose)
+            fleet._pair_geometry(fleet.pose_rb[0], fleet.pose_rb[1])
 
         def decide() -> None:
             policy.strategy.act(fleet)

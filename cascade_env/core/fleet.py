@@ -13,7 +13,7 @@ import numpy as np
 from .config import CascadeFormationConfig
 from .formations import Platoons, decompose_platoons
 from .geometry import pairwise_distances
-from .kinematics import compose, unicycle_step, wrap_angle
+from .kinematics import compose, unicycle_arc, wrap_angle
 from .trajectories import LeaderPlan, make_trajectory
 
 __all__ = ["Scenario", "Fleet", "assign_slots"]
@@ -33,11 +33,11 @@ def assign_slots(scenario: "Scenario", follower_pose: np.ndarray, rule: str) -> 
         return np.broadcast_to(np.arange(n), (b, n)).copy()
     from scipy.optimize import linear_sum_assignment
 
-    slot_xy = scenario.slot_positions(scenario.leader.pose[0])
-    cost = np.sum((follower_pose[:, :, None, :2] - slot_xy[None, None]) ** 2, axis=-1)
+    slot_xy = scenario.start_slot_xy
+    diff = follower_pose[:, :, None, :2] - slot_xy[None, None]
+    cost = diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]
     slot_of = np.empty((b, n), dtype=np.int64)
     platoons = scenario.platoons
-    # Rank of each slot inside its platoon, and the platoon's slots front to back.
     for e in range(b):  # once per reset of env e; linear_sum_assignment has no batched form
         _, cols = linear_sum_assignment(cost[e])
         slot_of[e] = cols
@@ -45,7 +45,7 @@ def assign_slots(scenario: "Scenario", follower_pose: np.ndarray, rule: str) -> 
         members = platoons.members(head)
         if len(members) < 2:
             continue
-        holds = np.isin(slot_of, members)  # (B, N): followers in this platoon
+        holds = platoons.head[slot_of] == head  # (B, N): followers in this platoon
         # Followers in the platoon, in index order, take its slots front to back.
         ranks = np.cumsum(holds, axis=1) - 1
         slot_of = np.where(holds, members[np.clip(ranks, 0, len(members) - 1)], slot_of)
@@ -61,6 +61,11 @@ class Scenario:
         self.platoons: Platoons = decompose_platoons(self.slots)
         self.leader = LeaderPlan(make_trajectory(config.trajectory, config.leader_speed_m_s),
                                  config.dt_s, config.max_steps)
+        self.start_slot_xy = self.slot_positions(self.leader.pose[0])  # (N, 2) at t = 0
+        n = config.n_followers
+        self._earlier = np.tril(np.ones((n + 1, n + 1), dtype=bool), k=-1)
+        self._spawn_lo = np.array([config.spawn_x_range_m[0], config.spawn_y_range_m[0]])
+        self._spawn_hi = np.array([config.spawn_x_range_m[1], config.spawn_y_range_m[1]])
 
     @property
     def n_followers(self) -> int:
@@ -84,12 +89,10 @@ class Scenario:
         """
         cfg = self.config
         n = cfg.n_followers
-        lo = np.array([cfg.spawn_x_range_m[0], cfg.spawn_y_range_m[0]])
-        hi = np.array([cfg.spawn_x_range_m[1], cfg.spawn_y_range_m[1]])
+        lo, hi, earlier = self._spawn_lo, self._spawn_hi, self._earlier
         sep = cfg.min_spawn_separation_m
         pts = np.zeros((batch_size, n + 1, 2))  # index 0: the leader at the origin
         pts[:, 1:] = rng.uniform(lo, hi, size=(batch_size, n, 2))
-        earlier = np.tril(np.ones((n + 1, n + 1), dtype=bool), k=-1)
         for _ in range(10_000):
             dist = pairwise_distances(pts)
             bad = ((dist < sep) & earlier).any(axis=-1)
@@ -135,22 +138,26 @@ class Scenario:
 
 
 class Fleet:
-    """Batched fleet state and the geometry every consumer reads, kept current on every change.
+    """Batched fleet state, stored robot-major and batch-minor, with the geometry every consumer reads.
 
-    State, ``(batch, robots, ...)``: ``pose (B, R, 3)``, last applied
-    ``command (B, R, 2)``, ``step_count (B,)``, ``slot_of (B, N)``.
+    The arrays are kept as ``(..., robots, batch)``: with the batch innermost every
+    numpy loop runs over the B envs, whatever N is, where ``(batch, robots)``
+    arrays leave numpy inner loops of N (or R) elements whenever a leader's value
+    is broadcast to the followers. The familiar ``(batch, robots, ...)`` arrays
+    are views of the same memory:
 
-    Derived, refreshed by :meth:`reset` and :meth:`step` (treat as read-only):
+    * ``pose (B, R, 3)`` of ``pose_rb (3, R, B)`` (x_m, y_m, theta_rad rows);
+      ``command (B, R, 2)`` of ``command_rb (2, R, B)``: the last applied
+      ``(v_m_s, omega_rad_s)``; robot 0 is the leader;
+    * ``step_count (B,)``, ``episode_id (B,)``, ``slot_of (B, N)``.
 
-    * ``heading_cos``, ``heading_sin`` ``(B, R)``: of every robot's heading, and
-      contiguous copies of the followers' part, ``follower_cos``, ``follower_sin``
-      ``(B, N)`` (numpy broadcasts a strided operand several times slower);
-    * ``slot_x_m``, ``slot_y_m`` ``(B, N)``: the offset of the slot each follower
-      holds, in the leader's frame;
-    * ``rel_x_m``, ``rel_y_m``, ``dist_m`` ``(R, B, N)``: robot ``i`` relative to
-      follower ``j`` (robot ``j + 1``) in the world frame, ``x_i - x_{j+1}``, and the
-      distance, ``inf`` for the follower itself. This is robot-major so that
-      reductions over the other robot are whole-batch row operations.
+    Derived, refreshed by :meth:`reset` and :meth:`step` in place (read-only for others):
+
+    * ``cos_rb``, ``sin_rb`` ``(R, B)``: of every robot's heading;
+    * ``slot_x_nb``, ``slot_y_nb`` ``(N, B)``: the held slot's offset in the leader's frame;
+    * ``rel_x_rnb``, ``rel_y_rnb``, ``dist_rnb`` ``(R, N, B)``: robot ``i`` relative
+      to follower ``j`` (robot ``j + 1``) in env ``b``, ``x_i - x_{j+1}`` in the world
+      frame, and the distance, ``inf`` for the follower itself.
     """
 
     def __init__(self, scenario: Scenario, batch_size: int) -> None:
@@ -160,29 +167,31 @@ class Fleet:
         self.batch_size = b = int(batch_size)
         n = scenario.n_followers
         r = n + 1
-        self.pose = np.zeros((b, r, 3))
-        self.command = np.zeros((b, r, 2))
+        self.pose_rb = np.zeros((3, r, b))
+        self.command_rb = np.zeros((2, r, b))
+        self.pose = self.pose_rb.transpose(2, 1, 0)
+        self.command = self.command_rb.transpose(2, 1, 0)
         self.step_count = np.zeros(b, dtype=np.int64)
         # Counts the episodes each env has started; a policy with per-episode plans
         # (the cascade expert) re-plans where it changed.
         self.episode_id = np.zeros(b, dtype=np.int64)
         self.slot_of = np.broadcast_to(np.arange(n), (b, n)).copy()
-        self.slot_x_m = np.broadcast_to(scenario.slots[:, 0], (b, n)).copy()
-        self.slot_y_m = np.broadcast_to(scenario.slots[:, 1], (b, n)).copy()
-        self.heading_cos, self.heading_sin = np.ones((b, r)), np.zeros((b, r))
-        self.follower_cos, self.follower_sin = np.ones((b, n)), np.zeros((b, n))
-        self.rel_x_m, self.rel_y_m = np.zeros((r, b, n)), np.zeros((r, b, n))
-        self.dist_m = np.full((r, b, n), np.inf)
+        self.slot_x_nb = np.repeat(scenario.slots[:, :1], b, axis=1)
+        self.slot_y_nb = np.repeat(scenario.slots[:, 1:], b, axis=1)
+        self.cos_rb, self.sin_rb = np.ones((r, b)), np.zeros((r, b))
+        self.rel_x_rnb, self.rel_y_rnb = np.zeros((r, n, b)), np.zeros((r, n, b))
+        self.dist_rnb = np.full((r, n, b), np.inf)
+        self._work = np.empty((r, n, b))
         self._self_robot, self._self_follower = np.arange(1, r), np.arange(n)
-        cfg = scenario.config
-        self._limit = np.array([cfg.v_max_m_s, cfg.omega_max_rad_s])
 
     @property
     def follower_pose(self) -> np.ndarray:
+        """``(B, N, 3)`` view."""
         return self.pose[:, 1:]
 
     @property
     def leader_pose(self) -> np.ndarray:
+        """``(B, 3)`` view."""
         return self.pose[:, 0]
 
     @property
@@ -205,63 +214,63 @@ class Fleet:
         if slot_of is None:
             slot_of = assign_slots(self.scenario, follower_pose, self.scenario.config.slot_assignment)
         self.slot_of[idx] = slot_of
-        offset = self.scenario.slots[self.slot_of[idx]]
-        self.slot_x_m[idx], self.slot_y_m[idx] = offset[..., 0], offset[..., 1]
+        offset = self.scenario.slots[self.slot_of[idx]]  # (k, N, 2)
+        self.slot_x_nb[:, idx], self.slot_y_nb[:, idx] = offset[..., 0].T, offset[..., 1].T
         leader_pose, leader_cmd = self.scenario.leader.at(np.zeros((), dtype=int))
-        self.pose[idx, 0] = leader_pose
-        self.pose[idx, 1:, :2] = follower_pose[..., :2]
-        self.pose[idx, 1:, 2] = wrap_angle(follower_pose[..., 2])
-        self.command[idx, 0] = leader_cmd
-        self.command[idx, 1:] = 0.0
+        x, y, theta = self.pose_rb
+        x[0, idx], y[0, idx], theta[0, idx] = leader_pose
+        x[1:, idx], y[1:, idx] = follower_pose[..., 0].T, follower_pose[..., 1].T
+        theta[1:, idx] = wrap_angle(follower_pose[..., 2]).T
+        v, omega = self.command_rb
+        v[0, idx], omega[0, idx] = leader_cmd
+        v[1:, idx], omega[1:, idx] = 0.0, 0.0
         self.step_count[idx] = 0
         self.episode_id[idx] += 1
-        theta = self.pose[idx, :, 2]
-        self.heading_cos[idx], self.heading_sin[idx] = np.cos(theta), np.sin(theta)
-        self.follower_cos[idx], self.follower_sin[idx] = self.heading_cos[idx, 1:], self.heading_sin[idx, 1:]
-        rel_x, rel_y, dist = self._pair_geometry(self.pose[idx])
-        self.rel_x_m[:, idx], self.rel_y_m[:, idx], self.dist_m[:, idx] = rel_x, rel_y, dist
-
-    def clip_command(self, follower_command: np.ndarray) -> np.ndarray:
-        """Clip each component to the robot limits ``|v| <= v_max``, ``|omega| <= omega_max``."""
-        return np.clip(follower_command, -self._limit, self._limit)
+        self.cos_rb[:, idx], self.sin_rb[:, idx] = np.cos(theta[:, idx]), np.sin(theta[:, idx])
+        rel_x, rel_y, dist = self._pair_geometry(x[:, idx], y[:, idx])
+        self.rel_x_rnb[..., idx], self.rel_y_rnb[..., idx], self.dist_rnb[..., idx] = rel_x, rel_y, dist
 
     def step(self, follower_command: np.ndarray) -> np.ndarray:
         """Hold ``follower_command`` ``(B, N, 2)`` (clipped to the limits) and the leader's for one ``dt``.
 
-        Returns the clipped follower commands that were applied.
+        Each component is clipped to ``|v| <= v_max``, ``|omega| <= omega_max``.
+        Returns the applied follower commands, a ``(B, N, 2)`` view of ``command``.
         """
-        cmd = self.clip_command(follower_command)
-        dt = self.scenario.config.dt_s
-        self.command[:, 1:] = cmd
+        cfg = self.scenario.config
         leader = self.scenario.leader
         leader.ensure(int(self.step_count.max()) + 1)
-        self.command[:, 0] = leader.command[self.step_count]
-        follower = unicycle_step(self.pose[:, 1:], cmd, dt, self.follower_cos, self.follower_sin)
-        self.pose[:, 1:] = follower
+        command, pose = self.command_rb, self.pose_rb
+        v, omega = command[0, 1:], command[1, 1:]
+        np.clip(follower_command[..., 0].T, -cfg.v_max_m_s, cfg.v_max_m_s, out=v)
+        np.clip(follower_command[..., 1].T, -cfg.omega_max_rad_s, cfg.omega_max_rad_s, out=omega)
+        command[:, 0] = leader.command[self.step_count].T
+        # The headings' cosines and sines are carried by rotation (see unicycle_arc):
+        # trigonometry of whole angles would cost more than the rest of the step.
+        x, y, theta, cos, sin = unicycle_arc(pose[0, 1:], pose[1, 1:], pose[2, 1:], v, omega, cfg.dt_s,
+                                             self.cos_rb[1:], self.sin_rb[1:])
+        pose[0, 1:], pose[1, 1:], pose[2, 1:] = x, y, theta
+        self.cos_rb[1:], self.sin_rb[1:] = cos, sin
         self.step_count += 1
         # The leader comes from its table, integrated once with the same arc step.
-        self.pose[:, 0] = leader.pose[self.step_count]
-        self.heading_cos[:, 0] = leader.heading_cos[self.step_count]
-        self.heading_sin[:, 0] = leader.heading_sin[self.step_count]
-        self.follower_cos, self.follower_sin = np.cos(follower[..., 2]), np.sin(follower[..., 2])
-        self.heading_cos[:, 1:], self.heading_sin[:, 1:] = self.follower_cos, self.follower_sin
-        self._pair_geometry(self.pose, out=(self.rel_x_m, self.rel_y_m, self.dist_m))
-        return cmd
+        pose[:, 0] = leader.pose[self.step_count].T
+        self.cos_rb[0], self.sin_rb[0] = leader.heading_cos[self.step_count], leader.heading_sin[self.step_count]
+        self._pair_geometry(pose[0], pose[1], out=(self.rel_x_rnb, self.rel_y_rnb, self.dist_rnb))
+        return self.command[:, 1:]
 
-    def _pair_geometry(self, pose: np.ndarray, out: tuple[np.ndarray, ...] | None = None
+    def _pair_geometry(self, x_rb: np.ndarray, y_rb: np.ndarray, out: tuple[np.ndarray, ...] | None = None
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(rel_x, rel_y, dist)`` ``(R, k, N)`` of poses ``(k, R, 3)``; see the class docstring.
+        """``(rel_x, rel_y, dist)`` ``(R, N, k)`` of positions ``(R, k)``; see the class docstring.
 
         With ``out`` the three arrays are written in place: the per-step path reuses
         its buffers, since fresh ones cost as much in page faults as the arithmetic.
         """
-        x, y = pose[..., 0], pose[..., 1]
-        shape = (x.shape[1], x.shape[0], x.shape[1] - 1)
+        r, k = x_rb.shape
+        shape = (r, r - 1, k)
         rel_x, rel_y, dist = out if out is not None else (np.empty(shape), np.empty(shape), np.empty(shape))
-        np.subtract(x.T[:, :, None], x[None, :, 1:], out=rel_x)
-        np.subtract(y.T[:, :, None], y[None, :, 1:], out=rel_y)
+        np.subtract(x_rb[:, None, :], x_rb[None, 1:, :], out=rel_x)
+        np.subtract(y_rb[:, None, :], y_rb[None, 1:, :], out=rel_y)
         np.multiply(rel_x, rel_x, out=dist)
-        dist += rel_y * rel_y
+        dist += np.multiply(rel_y, rel_y, out=None if out is None else self._work)
         np.sqrt(dist, out=dist)
-        dist[self._self_robot, :, self._self_follower] = np.inf
+        dist[self._self_robot, self._self_follower] = np.inf
         return rel_x, rel_y, dist

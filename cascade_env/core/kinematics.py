@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["wrap_angle", "unicycle_step", "heading_vector", "to_local", "compose"]
+__all__ = ["wrap_angle", "unicycle_arc", "unicycle_step", "heading_vector", "to_local", "compose"]
 
 _TWO_PI = 2.0 * np.pi
 _INV_TWO_PI = 1.0 / _TWO_PI
@@ -32,40 +32,54 @@ def heading_vector(theta_rad: np.ndarray) -> np.ndarray:
     return np.stack((np.cos(theta_rad), np.sin(theta_rad)), axis=-1)
 
 
-def unicycle_step(pose: np.ndarray, command: np.ndarray, dt_s: float, cos_theta: np.ndarray | None = None,
-                  sin_theta: np.ndarray | None = None) -> np.ndarray:
-    """Advance unicycles by ``dt_s`` with ``(v, omega)`` held constant: the exact arc.
+def unicycle_arc(x_m: np.ndarray, y_m: np.ndarray, theta_rad: np.ndarray, v_m_s: np.ndarray,
+                 omega_rad_s: np.ndarray, dt_s: float, cos_theta: np.ndarray | None = None,
+                 sin_theta: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+    """Advance unicycles by ``dt_s`` with ``(v, omega)`` held constant: the exact arc, one array per coordinate.
 
     The chord of an arc of turn ``dtheta = omega dt`` has length
     ``v dt sin(h) / h`` with ``h = dtheta / 2`` and points along the mid-step
     heading ``theta + h``. Its direction comes from the heading's own cosine and
-    sine by the angle-addition formulas, so a caller that holds them (the fleet
-    does) spends its trigonometry on ``h`` alone. There is no branch at
+    sine by the angle-addition formulas, and one more rotation by ``h`` gives the
+    new heading's, so a caller that carries them (the fleet does) spends its
+    trigonometry on the small angle ``h`` alone. There is no branch at
     ``omega = 0`` (``sin(h) / h = 1`` there), so the non-slip constraint (paper
     eq. 2) holds at every sample to rounding error, which Euler does not.
 
     Args:
-        pose: ``(..., 3)`` poses ``(x_m, y_m, theta_rad)``.
-        command: ``(..., 2)`` commands ``(v_m_s, omega_rad_s)``, broadcastable to ``pose``.
+        x_m, y_m, theta_rad: positions and headings, arrays of one shape.
+        v_m_s, omega_rad_s: the commands, broadcastable to it.
         dt_s: hold time in seconds.
-        cos_theta, sin_theta: ``cos`` and ``sin`` of ``pose[..., 2]`` if the caller has them.
+        cos_theta, sin_theta: ``cos`` and ``sin`` of ``theta_rad`` if the caller has them.
 
     Returns:
-        New ``(..., 3)`` poses with the heading wrapped to ``(-pi, pi]``.
+        ``(x, y, theta, cos_theta, sin_theta)`` after the step, the heading wrapped
+        to ``(-pi, pi]``; the cosine and sine, carried by rotation, agree with
+        ``np.cos(theta)``, ``np.sin(theta)`` to a few ulp per step.
     """
-    theta = pose[..., 2]
-    v = command[..., 0]
-    dtheta = command[..., 1] * dt_s
+    dtheta = omega_rad_s * dt_s
     half = 0.5 * dtheta
     sin_half, cos_half = np.sin(half), np.cos(half)
     sinc_half = np.divide(sin_half, half, out=np.ones(np.shape(half)), where=half != 0.0)
-    c = np.cos(theta) if cos_theta is None else cos_theta
-    s = np.sin(theta) if sin_theta is None else sin_theta
-    chord = v * dt_s * sinc_half
+    c = np.cos(theta_rad) if cos_theta is None else cos_theta
+    s = np.sin(theta_rad) if sin_theta is None else sin_theta
+    c_mid = c * cos_half - s * sin_half
+    s_mid = s * cos_half + c * sin_half
+    chord = v_m_s * dt_s * sinc_half
+    x = x_m + chord * c_mid
+    y = y_m + chord * s_mid
+    return x, y, wrap_angle(theta_rad + dtheta), c_mid * cos_half - s_mid * sin_half, s_mid * cos_half + c_mid * sin_half
+
+
+def unicycle_step(pose: np.ndarray, command: np.ndarray, dt_s: float) -> np.ndarray:
+    """:func:`unicycle_arc` on poses ``(..., 3)`` ``(x_m, y_m, theta_rad)`` and commands ``(..., 2)`` ``(v, omega)``.
+
+    Returns new ``(..., 3)`` poses with the heading wrapped to ``(-pi, pi]``.
+    """
+    pose, command = np.asarray(pose, dtype=float), np.asarray(command, dtype=float)
+    x, y, theta, _, _ = unicycle_arc(pose[..., 0], pose[..., 1], pose[..., 2], command[..., 0], command[..., 1], dt_s)
     out = np.empty(np.broadcast_shapes(pose.shape, command.shape[:-1] + (3,)))
-    out[..., 0] = pose[..., 0] + chord * (c * cos_half - s * sin_half)
-    out[..., 1] = pose[..., 1] + chord * (s * cos_half + c * sin_half)
-    out[..., 2] = wrap_angle(theta + dtheta)
+    out[..., 0], out[..., 1], out[..., 2] = x, y, theta
     return out
 
 

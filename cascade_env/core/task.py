@@ -39,6 +39,10 @@ def observation_layout(config: CascadeFormationConfig) -> list[str]:
 class FormationTask:
     """A batch of ``batch_size`` formation episodes sharing one config.
 
+    Per-follower figures are computed follower-major, ``(N, B)`` (the ``*_nb``
+    arrays, batch innermost, like the fleet's); the attributes below are
+    ``(B, N)`` views of them, updated in place every step.
+
     Attributes:
         fleet: the batched state (poses, commands, steps, slot assignment).
         last_action: ``(B, N, 2)`` the normalized actions applied last step.
@@ -46,6 +50,13 @@ class FormationTask:
         formed_since: ``(B,)`` step from which every follower has stayed in formation, -1 if not now.
         pop_xy: ``(B, N, 2)`` the cascade plan's P.O.P spots (with ``observe_plan``, or set by the expert).
         display_mode: ``(B, N)`` modes the renderer colours by, ``-1`` when unknown (the expert sets them).
+        slot_error: ``(B, N, 2)`` slot minus robot in the robot's frame, m.
+        slot_heading_error: ``(B, N)`` leader heading minus robot heading, wrapped, rad.
+        pos_err_m, head_err_rad: ``(B, N)`` distance to the slot and ``|slot_heading_error|``.
+        min_dist_m: ``(B, N)`` distance from each follower to the nearest other robot (leader included).
+        intrusion: ``(B, N)`` summed depth of clearance-circle overlaps, each in ``[0, 1]``.
+        clearance_contacts, body_contact: ``(B, N)`` robots within ``2 clearance_radius_m``; body overlap.
+        in_formation: ``(B, N)`` within both formation tolerances.
     """
 
     def __init__(self, config: CascadeFormationConfig, batch_size: int = 1) -> None:
@@ -65,18 +76,33 @@ class FormationTask:
         self.obs_dim = len(observation_layout(config))
         self.state_dim = 6 * config.n_robots + 3
         self._k = min(config.n_neighbours, n)
-        self.slot_error = np.zeros((b, n, 2))
-        self.slot_heading_error = np.zeros((b, n))
-        self._sin_head, self._cos_head = np.zeros((b, n)), np.ones((b, n))
-        self.pos_err_m = np.zeros((b, n))
-        self.head_err_rad = np.zeros((b, n))
-        self.min_dist_m = np.full((b, n), np.inf)
-        self.intrusion = np.zeros((b, n))
-        self.clearance_contacts = np.zeros((b, n), dtype=np.int64)
-        self.body_contact = np.zeros((b, n), dtype=bool)
-        self.in_formation = np.zeros((b, n), dtype=bool)
+        self.slot_error_nb = np.zeros((2, n, b))
+        self.slot_heading_error_nb = np.zeros((n, b))
+        self.sin_head_nb, self.cos_head_nb = np.zeros((n, b)), np.ones((n, b))
+        self.pos_err_nb = np.zeros((n, b))
+        self.head_err_nb = np.zeros((n, b))
+        self.min_dist_nb = np.full((n, b), np.inf)
+        self.intrusion_nb = np.zeros((n, b))
+        self.clearance_contacts_nb = np.zeros((n, b), dtype=np.int64)
+        self.body_contact_nb = np.zeros((n, b), dtype=bool)
+        self.in_formation_nb = np.zeros((n, b), dtype=bool)
+        self.slot_error = self.slot_error_nb.transpose(2, 1, 0)
+        self.slot_heading_error = self.slot_heading_error_nb.T
+        self.pos_err_m, self.head_err_rad = self.pos_err_nb.T, self.head_err_nb.T
+        self.min_dist_m, self.intrusion = self.min_dist_nb.T, self.intrusion_nb.T
+        self.clearance_contacts, self.body_contact = self.clearance_contacts_nb.T, self.body_contact_nb.T
+        self.in_formation = self.in_formation_nb.T
         self._neighbour_key_bits = max(int(config.n_robots - 1).bit_length(), 1)
-        self._obs_columns = np.empty((self.obs_dim, b, n), dtype=np.float32)
+        # Buffers of the per-step path. Fresh arrays of this size cost as much in page
+        # faults as the arithmetic on them (glibc returns freed blocks to the system).
+        r, k = config.n_robots, self._k
+        self._obs_columns = np.empty((self.obs_dim, n, b), dtype=np.float32)
+        self._robot_work = np.empty((r, n, b))
+        self._key = np.empty((r, n, b), dtype=np.int64)
+        self._key_spare = np.empty((n, b), dtype=np.int64)
+        self._pair_index, self._robot_index = np.empty((k, n, b), dtype=np.int64), np.empty((k, n, b), dtype=np.int64)
+        self._pair_base, self._robot_base = np.arange(n * b).reshape(n, b), np.arange(b)
+        self._neighbour_work = np.empty((7, k, n, b))
 
     # -- episodes -------------------------------------------------------------------
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None, seeds: Sequence[int | None] | None = None,
@@ -120,24 +146,22 @@ class FormationTask:
         self.last_action = action
         self._update_status()
         cfg = self.config
-        change = action - previous
-        # Sums over the two action components written out: an axis of length 2 is slow to reduce.
-        effort = action[..., 0] * action[..., 0] + action[..., 1] * action[..., 1]
-        smoothness = change[..., 0] * change[..., 0] + change[..., 1] * change[..., 1]
+        a_v, a_w = action[..., 0].T, action[..., 1].T
+        d_v, d_w = a_v - previous[..., 0].T, a_w - previous[..., 1].T
         reward = (
-            -cfg.reward_formation_per_m * self.pos_err_m
-            - cfg.reward_heading_per_rad * self.head_err_rad
-            - cfg.reward_clearance * self.intrusion
-            - cfg.reward_collision * self.body_contact
-            - cfg.reward_effort * effort
-            - cfg.reward_smoothness * smoothness
-            + cfg.reward_in_formation * self.in_formation
+            -cfg.reward_formation_per_m * self.pos_err_nb
+            - cfg.reward_heading_per_rad * self.head_err_nb
+            - cfg.reward_clearance * self.intrusion_nb
+            - cfg.reward_collision * self.body_contact_nb
+            - cfg.reward_effort * (a_v * a_v + a_w * a_w)
+            - cfg.reward_smoothness * (d_v * d_v + d_w * d_w)
+            + cfg.reward_in_formation * self.in_formation_nb
         )
         if cfg.team_reward:
-            reward = np.broadcast_to(reward.mean(axis=1, keepdims=True), reward.shape).copy()
+            reward = np.broadcast_to(reward.mean(axis=0), reward.shape)
         terminated = self.collided & cfg.terminate_on_collision
         truncated = (self.fleet.step_count >= cfg.max_steps) & ~terminated
-        return reward, terminated, truncated
+        return np.ascontiguousarray(reward.T), terminated, truncated
 
     def _update_status(self, ids: np.ndarray | None = None) -> None:
         """Per-step figures every consumer reads: errors, contacts, formation.
@@ -147,38 +171,42 @@ class FormationTask:
         """
         cfg, fleet = self.config, self.fleet
         sel = slice(None) if ids is None else ids
-        pose, dist = fleet.pose[sel], fleet.dist_m[:, sel]
-        cl, sl = fleet.heading_cos[sel, :1], fleet.heading_sin[sel, :1]
-        c, s = fleet.follower_cos[sel], fleet.follower_sin[sel]
-        ox, oy = fleet.slot_x_m[sel], fleet.slot_y_m[sel]
+        x, y, theta = fleet.pose_rb[0][:, sel], fleet.pose_rb[1][:, sel], fleet.pose_rb[2][:, sel]
+        cos, sin = fleet.cos_rb[:, sel], fleet.sin_rb[:, sel]
+        cl, sl, c, s = cos[0], sin[0], cos[1:], sin[1:]
+        ox, oy = fleet.slot_x_nb[:, sel], fleet.slot_y_nb[:, sel]
+        dist = fleet.dist_rnb[..., sel]
         # Slot minus robot, in world then in the robot's frame (paper eq. 5).
-        ex = pose[:, :1, 0] + cl * ox - sl * oy - pose[:, 1:, 0]
-        ey = pose[:, :1, 1] + sl * ox + cl * oy - pose[:, 1:, 1]
-        self.slot_error[sel, :, 0] = c * ex + s * ey
-        self.slot_error[sel, :, 1] = c * ey - s * ex
-        head = wrap_angle(pose[:, :1, 2] - pose[:, 1:, 2])
-        self.slot_heading_error[sel] = head
-        self._sin_head[sel] = sl * c - cl * s  # sin(theta_L - theta), without new trigonometry
-        self._cos_head[sel] = cl * c + sl * s
+        ex = x[0] + cl * ox - sl * oy - x[1:]
+        ey = y[0] + sl * ox + cl * oy - y[1:]
+        self.slot_error_nb[0][:, sel] = c * ex + s * ey
+        self.slot_error_nb[1][:, sel] = c * ey - s * ex
+        head = wrap_angle(theta[0] - theta[1:])
+        self.slot_heading_error_nb[:, sel] = head
+        self.sin_head_nb[:, sel] = sl * c - cl * s  # sin(theta_L - theta), without new trigonometry
+        self.cos_head_nb[:, sel] = cl * c + sl * s
         pos_err = np.sqrt(ex * ex + ey * ey)
         abs_head = np.abs(head)
-        self.pos_err_m[sel] = pos_err
-        self.head_err_rad[sel] = abs_head
+        self.pos_err_nb[:, sel] = pos_err
+        self.head_err_nb[:, sel] = abs_head
         r_c, r_b = cfg.clearance_radius_m, cfg.body_radius_m
         # Reductions over the other robot run along the geometry's leading axis: row operations.
-        self.min_dist_m[sel] = dist.min(axis=0)
-        self.intrusion[sel] = np.clip((2.0 * r_c - dist) * (1.0 / (2.0 * (r_c - r_b))), 0.0, 1.0).sum(axis=0)
-        self.clearance_contacts[sel] = (dist < 2.0 * r_c).sum(axis=0)
-        body = self.min_dist_m[sel] < 2.0 * r_b
-        self.body_contact[sel] = body
+        min_dist = dist.min(axis=0)
+        self.min_dist_nb[:, sel] = min_dist
+        depth = np.subtract(2.0 * r_c, dist, out=self._robot_work if ids is None else None)
+        depth *= 1.0 / (2.0 * (r_c - r_b))
+        self.intrusion_nb[:, sel] = np.clip(depth, 0.0, 1.0, out=depth).sum(axis=0)
+        self.clearance_contacts_nb[:, sel] = (dist < 2.0 * r_c).sum(axis=0)
+        body = min_dist < 2.0 * r_b
+        self.body_contact_nb[:, sel] = body
         in_form = (pos_err < cfg.formation_tolerance_m) & (abs_head < cfg.formation_tolerance_rad)
-        self.in_formation[sel] = in_form
-        self.collided[sel] |= body.any(axis=1)
+        self.in_formation_nb[:, sel] = in_form
+        self.collided[sel] |= body.any(axis=0)
         since = self.formed_since[sel]
-        self.formed_since[sel] = np.where(in_form.all(axis=1), np.where(since < 0, fleet.step_count[sel], since), -1)
+        self.formed_since[sel] = np.where(in_form.all(axis=0), np.where(since < 0, fleet.step_count[sel], since), -1)
 
     def _nearest(self) -> np.ndarray:
-        """Robot index ``(K, B, N)`` of each follower's ``K`` nearest other robots, nearest first.
+        """Robot index ``(K, N, B)`` of each follower's ``K`` nearest other robots, nearest first.
 
         A partial sorting network over the robots (the geometry's leading axis):
         each pass bubbles the next smallest distance forward with whole-batch
@@ -188,21 +216,26 @@ class FormationTask:
         to the distance is a few ulp, and ties go to the lower index. Past ~64
         comparators ``np.partition`` along the leading axis is cheaper.
         """
-        dist = self.fleet.dist_m
+        dist = self.fleet.dist_rnb
         r, k = dist.shape[0], self._k
-        bits = self._neighbour_key_bits
-        low = (1 << bits) - 1
-        key = np.minimum(dist, 1e300).view(np.int64) & ~low  # finite: an inf pattern with index bits would be NaN
+        low = (1 << self._neighbour_key_bits) - 1
+        key = self._key
+        # Finite first: an inf bit pattern with index bits set would read as NaN.
+        np.minimum(dist, 1e300, out=key.view(np.float64))
+        key &= ~low
         key |= np.arange(r).reshape(r, 1, 1)
         if k * (r - 1) <= 64:
-            rows = list(key)
+            rows, spare = list(key), self._key_spare
             for p in range(k):
                 for i in range(r - 1, p, -1):
-                    rows[i - 1], rows[i] = np.minimum(rows[i - 1], rows[i]), np.maximum(rows[i - 1], rows[i])
+                    low_row = np.minimum(rows[i - 1], rows[i], out=spare)
+                    np.maximum(rows[i - 1], rows[i], out=rows[i])
+                    rows[i - 1], spare = low_row, rows[i - 1]
             first = np.stack(rows[:k])
         else:
             first = np.partition(key, np.arange(k), axis=0)[:k]
-        return first & low
+        first &= low
+        return first
 
     # -- what agents see --------------------------------------------------------------
     def observe(self) -> np.ndarray:
@@ -210,64 +243,75 @@ class FormationTask:
         cfg, fleet = self.config, self.fleet
         b, n = self.batch_size, cfg.n_followers
         scale = 1.0 / cfg.obs_distance_scale_m
-        # Built feature-major, (obs_dim, B, N): every write is one contiguous row and the
-        # layout change is a single transposing copy at the end; writing columns of
-        # (B, N, obs_dim) directly costs several times more. The buffer is kept: fresh
-        # megabytes per step cost as much again in page faults.
+        # Built feature-major, (obs_dim, N, B): every write is one contiguous row, and the
+        # layout change is a single transposing copy at the end. The buffer is kept:
+        # fresh megabytes every step cost as much again in page faults.
         cols = self._obs_columns
         # Only distances can leave [-OBS_CLIP, OBS_CLIP]; they are clipped where written.
-        np.clip(self.slot_error[..., 0] * scale, -OBS_CLIP, OBS_CLIP, out=cols[0])
-        np.clip(self.slot_error[..., 1] * scale, -OBS_CLIP, OBS_CLIP, out=cols[1])
-        cols[2] = self._sin_head
-        cols[3] = self._cos_head
+        np.clip(self.slot_error_nb * scale, -OBS_CLIP, OBS_CLIP, out=cols[0:2])
+        cols[2] = self.sin_head_nb
+        cols[3] = self.cos_head_nb
         leader_cmd = self.scenario.leader.command[fleet.step_count]
-        cols[4] = (leader_cmd[:, 0] * (1.0 / cfg.v_max_m_s))[:, None]
-        cols[5] = (leader_cmd[:, 1] * (1.0 / cfg.omega_max_rad_s))[:, None]
-        cols[6] = self.last_action[..., 0]
-        cols[7] = self.last_action[..., 1]
+        cols[4] = leader_cmd[:, 0] * (1.0 / cfg.v_max_m_s)
+        cols[5] = leader_cmd[:, 1] * (1.0 / cfg.omega_max_rad_s)
+        cols[6] = self.last_action[..., 0].T
+        cols[7] = self.last_action[..., 1].T
         k = self._k
         if k > 0:
-            r = cfg.n_robots
-            near = self._nearest()  # (K, B, N) robot indices
-            pair = near * (b * n) + np.arange(b * n).reshape(b, n)
-            robot = near + np.arange(0, b * r, r).reshape(b, 1)
-            gdx, gdy = fleet.rel_x_m.reshape(-1).take(pair), fleet.rel_y_m.reshape(-1).take(pair)
-            c_all, s_all = fleet.heading_cos, fleet.heading_sin
-            ck, sk = c_all.reshape(-1).take(robot), s_all.reshape(-1).take(robot)
-            inv_v = 1.0 / cfg.v_max_m_s
-            vk = fleet.command[..., 0].reshape(-1).take(robot) * inv_v
-            c, s = fleet.follower_cos, fleet.follower_sin
+            near = self._nearest()  # (K, N, B) robot indices
+            pair = np.multiply(near, n * b, out=self._pair_index)
+            pair += self._pair_base
+            robot = np.multiply(near, b, out=self._robot_index)
+            robot += self._robot_base
+            gdx, gdy, ck, sk, vk, t1, t2 = self._neighbour_work
+            # mode="clip": the indices are in range, and "raise" would buffer the output.
+            fleet.rel_x_rnb.reshape(-1).take(pair, out=gdx, mode="clip")
+            fleet.rel_y_rnb.reshape(-1).take(pair, out=gdy, mode="clip")
+            fleet.cos_rb.reshape(-1).take(robot, out=ck, mode="clip")
+            fleet.sin_rb.reshape(-1).take(robot, out=sk, mode="clip")
+            speed = fleet.command_rb[0]
+            speed.reshape(-1).take(robot, out=vk, mode="clip")
+            c, s = fleet.cos_rb[1:], fleet.sin_rb[1:]
             cs, ss = c * scale, s * scale
-            nb = cols[8:8 + 7 * k].reshape(k, 7, b, n)  # per neighbour, its 7 features
+            nb = cols[8:8 + 7 * k].reshape(k, 7, n, b)  # per neighbour, its 7 features
             nb[:, 0] = 1.0
-            np.clip(cs * gdx + ss * gdy, -OBS_CLIP, OBS_CLIP, out=nb[:, 1])
-            np.clip(cs * gdy - ss * gdx, -OBS_CLIP, OBS_CLIP, out=nb[:, 2])
+            np.multiply(cs, gdx, out=t1)
+            t1 += np.multiply(ss, gdy, out=t2)
+            np.clip(t1, -OBS_CLIP, OBS_CLIP, out=nb[:, 1])
+            np.multiply(cs, gdy, out=t1)
+            t1 -= np.multiply(ss, gdx, out=t2)
+            np.clip(t1, -OBS_CLIP, OBS_CLIP, out=nb[:, 2])
             # Relative heading from the headings' own sines and cosines: no new trigonometry.
-            sin_rel = sk * c - ck * s
-            cos_rel = ck * c + sk * s
+            sin_rel, cos_rel = gdx, gdy  # reused: the offsets are written already
+            np.multiply(sk, c, out=sin_rel)
+            sin_rel -= np.multiply(ck, s, out=t2)
+            np.multiply(ck, c, out=cos_rel)
+            cos_rel += np.multiply(sk, s, out=t2)
             nb[:, 3] = sin_rel
             nb[:, 4] = cos_rel
             # The other's velocity v_k (cos, sin)(theta_k - theta_j) minus one's own (v_j, 0), over v_max.
-            nb[:, 5] = vk * cos_rel - fleet.command[:, 1:, 0] * inv_v
-            nb[:, 6] = vk * sin_rel
+            inv_v = 1.0 / cfg.v_max_m_s
+            vk *= inv_v
+            np.multiply(vk, cos_rel, out=t1)
+            t1 -= speed[1:] * inv_v
+            nb[:, 5] = t1
+            nb[:, 6] = np.multiply(vk, sin_rel, out=t1)
         cols[8 + 7 * k:8 + 7 * cfg.n_neighbours] = 0.0  # absent neighbours
         if cfg.observe_plan:
             start = 8 + 7 * cfg.n_neighbours
             me = fleet.follower_pose
             pop = to_local(self.pop_xy, me) * scale
-            np.clip(pop[..., 0], -OBS_CLIP, OBS_CLIP, out=cols[start])
-            np.clip(pop[..., 1], -OBS_CLIP, OBS_CLIP, out=cols[start + 1])
+            np.clip(pop.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[start:start + 2])
             parent_slot = self.scenario.platoons.parent[fleet.slot_of]
             robot_of_slot = np.argsort(fleet.slot_of, axis=1)
             pred = np.where(parent_slot >= 0, np.take_along_axis(robot_of_slot, np.maximum(parent_slot, 0), 1) + 1, 0)
-            cols[start + 2] = parent_slot < 0
+            cols[start + 2] = (parent_slot < 0).T
             p = fleet.pose[np.arange(b)[:, None], pred]
             rel = to_local(p[..., :2], me) * scale
-            np.clip(rel[..., 0], -OBS_CLIP, OBS_CLIP, out=cols[start + 3])
-            np.clip(rel[..., 1], -OBS_CLIP, OBS_CLIP, out=cols[start + 4])
-            cols[start + 5] = np.sin(p[..., 2] - me[..., 2])
-            cols[start + 6] = np.cos(p[..., 2] - me[..., 2])
-        return np.ascontiguousarray(cols.reshape(self.obs_dim, b * n).T).reshape(b, n, self.obs_dim)
+            np.clip(rel.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[start + 3:start + 5])
+            cols[start + 5] = np.sin(p[..., 2] - me[..., 2]).T
+            cols[start + 6] = np.cos(p[..., 2] - me[..., 2]).T
+        return np.ascontiguousarray(cols.transpose(2, 1, 0))
 
     def state(self) -> np.ndarray:
         """Global state ``(B, 6 R + 3)`` float32 for centralized critics.
