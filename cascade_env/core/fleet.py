@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._numpy import clip
 from .config import CascadeFormationConfig
 from .formations import Platoons, decompose_platoons
 from .geometry import pairwise_distances
@@ -241,8 +242,8 @@ class Fleet:
         leader.ensure(int(self.step_count.max()) + 1)
         command, pose = self.command_rb, self.pose_rb
         v, omega = command[0, 1:], command[1, 1:]
-        np.clip(follower_command[..., 0].T, -cfg.v_max_m_s, cfg.v_max_m_s, out=v)
-        np.clip(follower_command[..., 1].T, -cfg.omega_max_rad_s, cfg.omega_max_rad_s, out=omega)
+        clip(follower_command[..., 0].T, -cfg.v_max_m_s, cfg.v_max_m_s, out=v)
+        clip(follower_command[..., 1].T, -cfg.omega_max_rad_s, cfg.omega_max_rad_s, out=omega)
         command[:, 0] = leader.command[self.step_count].T
         # The headings' cosines and sines are carried by rotation (see unicycle_arc):
         # trigonometry of whole angles would cost more than the rest of the step.

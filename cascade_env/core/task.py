@@ -12,6 +12,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ._numpy import clip
 from .config import CascadeFormationConfig
 from .fleet import Fleet, Scenario
 from .kinematics import to_local, wrap_angle
@@ -100,6 +101,8 @@ class FormationTask:
         self._robot_work = np.empty((r, n, b))
         self._key = np.empty((r, n, b), dtype=np.int64)
         self._key_spare = np.empty((n, b), dtype=np.int64)
+        self._robot_id = np.arange(r).reshape(r, 1, 1)
+        self._near = np.empty((k, n, b), dtype=np.int64)
         self._pair_index, self._robot_index = np.empty((k, n, b), dtype=np.int64), np.empty((k, n, b), dtype=np.int64)
         self._pair_base, self._robot_base = np.arange(n * b).reshape(n, b), np.arange(b)
         self._neighbour_work = np.empty((7, k, n, b))
@@ -140,7 +143,7 @@ class FormationTask:
 
         Returns ``reward (B, N)``, ``terminated (B,)``, ``truncated (B,)``.
         """
-        action = np.clip(action, -1.0, 1.0)
+        action = clip(action, -1.0, 1.0)
         previous = self.last_action
         self.fleet.step(action * self._limit)
         self.last_action = action
@@ -195,7 +198,7 @@ class FormationTask:
         self.min_dist_nb[:, sel] = min_dist
         depth = np.subtract(2.0 * r_c, dist, out=self._robot_work if ids is None else None)
         depth *= 1.0 / (2.0 * (r_c - r_b))
-        self.intrusion_nb[:, sel] = np.clip(depth, 0.0, 1.0, out=depth).sum(axis=0)
+        self.intrusion_nb[:, sel] = clip(depth, 0.0, 1.0, out=depth).sum(axis=0)
         self.clearance_contacts_nb[:, sel] = (dist < 2.0 * r_c).sum(axis=0)
         body = min_dist < 2.0 * r_b
         self.body_contact_nb[:, sel] = body
@@ -223,7 +226,7 @@ class FormationTask:
         # Finite first: an inf bit pattern with index bits set would read as NaN.
         np.minimum(dist, 1e300, out=key.view(np.float64))
         key &= ~low
-        key |= np.arange(r).reshape(r, 1, 1)
+        key |= self._robot_id
         if k * (r - 1) <= 64:
             rows, spare = list(key), self._key_spare
             for p in range(k):
@@ -231,7 +234,7 @@ class FormationTask:
                     low_row = np.minimum(rows[i - 1], rows[i], out=spare)
                     np.maximum(rows[i - 1], rows[i], out=rows[i])
                     rows[i - 1], spare = low_row, rows[i - 1]
-            first = np.stack(rows[:k])
+            first = np.stack(rows[:k], out=self._near)
         else:
             first = np.partition(key, np.arange(k), axis=0)[:k]
         first &= low
@@ -248,7 +251,7 @@ class FormationTask:
         # fresh megabytes every step cost as much again in page faults.
         cols = self._obs_columns
         # Only distances can leave [-OBS_CLIP, OBS_CLIP]; they are clipped where written.
-        np.clip(self.slot_error_nb * scale, -OBS_CLIP, OBS_CLIP, out=cols[0:2])
+        clip(self.slot_error_nb * scale, -OBS_CLIP, OBS_CLIP, out=cols[0:2])
         cols[2] = self.sin_head_nb
         cols[3] = self.cos_head_nb
         leader_cmd = self.scenario.leader.command[fleet.step_count]
@@ -277,10 +280,10 @@ class FormationTask:
             nb[:, 0] = 1.0
             np.multiply(cs, gdx, out=t1)
             t1 += np.multiply(ss, gdy, out=t2)
-            np.clip(t1, -OBS_CLIP, OBS_CLIP, out=nb[:, 1])
+            clip(t1, -OBS_CLIP, OBS_CLIP, out=nb[:, 1])
             np.multiply(cs, gdy, out=t1)
             t1 -= np.multiply(ss, gdx, out=t2)
-            np.clip(t1, -OBS_CLIP, OBS_CLIP, out=nb[:, 2])
+            clip(t1, -OBS_CLIP, OBS_CLIP, out=nb[:, 2])
             # Relative heading from the headings' own sines and cosines: no new trigonometry.
             sin_rel, cos_rel = gdx, gdy  # reused: the offsets are written already
             np.multiply(sk, c, out=sin_rel)
@@ -301,14 +304,14 @@ class FormationTask:
             start = 8 + 7 * cfg.n_neighbours
             me = fleet.follower_pose
             pop = to_local(self.pop_xy, me) * scale
-            np.clip(pop.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[start:start + 2])
+            clip(pop.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[start:start + 2])
             parent_slot = self.scenario.platoons.parent[fleet.slot_of]
             robot_of_slot = np.argsort(fleet.slot_of, axis=1)
             pred = np.where(parent_slot >= 0, np.take_along_axis(robot_of_slot, np.maximum(parent_slot, 0), 1) + 1, 0)
             cols[start + 2] = (parent_slot < 0).T
             p = fleet.pose[np.arange(b)[:, None], pred]
             rel = to_local(p[..., :2], me) * scale
-            np.clip(rel.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[start + 3:start + 5])
+            clip(rel.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[start + 3:start + 5])
             cols[start + 5] = np.sin(p[..., 2] - me[..., 2]).T
             cols[start + 6] = np.cos(p[..., 2] - me[..., 2]).T
         return np.ascontiguousarray(cols.transpose(2, 1, 0))
@@ -343,12 +346,13 @@ class FormationTask:
 
     def episode_info(self, b: int) -> dict:
         """Fleet-wide figures of env ``b`` now; ``success`` is meaningful at the episode's end."""
-        all_in = bool(self.in_formation[b].all())
+        all_in = bool(self.in_formation_nb[:, b].all())
         since = int(self.formed_since[b])
+        pos_err = self.pos_err_nb[:, b].tolist()
         return {
-            "time_s": float(self.fleet.time_s[b]),
-            "mean_formation_error_m": float(self.pos_err_m[b].mean()),
-            "min_pair_distance_m": float(self.min_dist_m[b].min()),
+            "time_s": int(self.fleet.step_count[b]) * self.config.dt_s,
+            "mean_formation_error_m": sum(pos_err) / len(pos_err),
+            "min_pair_distance_m": float(self.min_dist_nb[:, b].min()),
             "collided": bool(self.collided[b]),
             "success": bool(all_in and not self.collided[b]),
             "time_to_formation_s": since * self.config.dt_s if since >= 0 else None,
