@@ -228,3 +228,40 @@ def test_human_mode_opens_a_window_on_the_dummy_driver():
     assert pygame.display.get_surface().get_size() == (512, 512)
     env.close()
     assert pygame.display.get_surface() is None
+
+
+def test_observe_last_action_off_drops_exactly_those_two_entries():
+    full = cascade_formation_v0.parallel_env(observe_plan=True)
+    lean = cascade_formation_v0.parallel_env(observe_plan=True, observe_last_action=False)
+    names_full, names_lean = observation_layout(full.config), observation_layout(lean.config)
+    assert [n for n in names_full if not n.startswith("last_action")] == names_lean
+    assert lean.observation_space("follower_0").shape == (len(names_lean),)
+    full.reset(seed=3)
+    lean.reset(seed=3)
+    actions = {a: np.array([0.5, -0.3], dtype=np.float32) for a in full.agents}
+    for _ in range(5):
+        obs_full, *_ = full.step(actions)
+        obs_lean, *_ = lean.step(actions)
+    keep = [i for i, n in enumerate(names_full) if not n.startswith("last_action")]
+    for a in full.agents:
+        np.testing.assert_array_equal(obs_full[a][keep], obs_lean[a])
+        assert obs_full[a][names_full.index("last_action_v")] == np.float32(0.5)
+
+
+def test_predecessor_velocity_in_the_plan_features():
+    env = cascade_formation_v0.parallel_env(observe_plan=True)
+    env.reset(seed=0)
+    expert = expert_policy(env)
+    for _ in range(30):
+        obs, *_ = env.step(expert())
+    names = observation_layout(env.config)
+    task, cfg = env.task, env.config
+    slot_of = task.fleet.slot_of[0]
+    parent = task.scenario.platoons.parent[slot_of]
+    for j in range(cfg.n_followers):
+        pred = 0 if parent[j] < 0 else int(np.flatnonzero(slot_of == parent[j])[0]) + 1
+        v_p, theta_p = task.fleet.command[0, pred, 0], task.fleet.pose[0, pred, 2]
+        v_j, theta_j = task.fleet.command[0, j + 1, 0], task.fleet.pose[0, j + 1, 2]
+        expected = (v_p * np.cos(theta_p - theta_j) - v_j, v_p * np.sin(theta_p - theta_j))
+        got = obs[f"follower_{j}"][[names.index("pred_dvx"), names.index("pred_dvy")]]
+        np.testing.assert_allclose(got, np.array(expected) / cfg.v_max_m_s, atol=1e-6)

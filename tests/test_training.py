@@ -12,7 +12,14 @@ from training.imitation import action_error, bc_fit, collect_expert, train_bc, t
 from training.models import ModelPolicy, load_model, make_model, make_vec_env
 from training.ppo import train_ppo
 
-SHORT = CascadeFormationConfig(max_steps=150)
+# Imitation needs the expert's plan observed, and does better without one's own last action.
+SHORT = CascadeFormationConfig(max_steps=150, observe_plan=True, observe_last_action=False)
+
+
+def test_imitation_without_the_plan_observed_warns(tmp_path):
+    with pytest.warns(UserWarning, match="observe_plan"):
+        train_bc(CascadeFormationConfig(max_steps=20), tmp_path / "bc", episodes=1, epochs=1, eval_episodes=0,
+                 net_arch=[8])
 
 
 def test_bc_lowers_action_error_on_held_out_expert_states():
@@ -49,7 +56,9 @@ def test_central_view_trains_and_evaluates(tmp_path):
     result = train_bc(SHORT, tmp_path / "bc", episodes=2, epochs=1, eval_episodes=2, view="central",
                       net_arch=[32, 32])
     model = load_model(result["model"])
-    assert ModelPolicy(model, SHORT, 29).view == "central"
+    from cascade_env.core.task import observation_layout
+
+    assert ModelPolicy(model, SHORT, len(observation_layout(SHORT))).view == "central"
 
 
 def test_saved_model_reloads_and_evaluates_the_same_on_both_paths(tmp_path):

@@ -24,6 +24,8 @@ def _add_config_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-steps", type=_positive_int, default=None, help="episode length (default 1200)")
     parser.add_argument("--observe-plan", action="store_true",
                         help="add the cascade plan (P.O.P, role, predecessor) to observations")
+    parser.add_argument("--no-last-action", action="store_true",
+                        help="leave the agent's own last action out of its observation (better for imitation)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -100,7 +102,9 @@ def config_from_args(args: argparse.Namespace):
                                 ("formation", getattr(args, "formation", None)),
                                 ("trajectory", getattr(args, "trajectory", None)),
                                 ("max_steps", getattr(args, "max_steps", None)),
-                                ("observe_plan", getattr(args, "observe_plan", None) or None)) if v is not None}
+                                ("observe_plan", getattr(args, "observe_plan", None) or None),
+                                ("observe_last_action", False if getattr(args, "no_last_action", False) else None))
+              if v is not None}
     return CascadeFormationConfig(**kwargs)
 
 

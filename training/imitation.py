@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import csv
 import time
+import warnings
 from pathlib import Path
 from typing import Any, Callable
 
@@ -96,6 +97,13 @@ def action_error(model, obs: np.ndarray, act: np.ndarray) -> float:
     return float(np.mean((np.clip(pred, -1, 1) - act) ** 2))
 
 
+def _check_imitable(config: CascadeFormationConfig) -> None:
+    if not config.observe_plan:
+        warnings.warn("the cascade expert acts on its plan (P.O.P's, platoon roles), which these observations "
+                      "leave out, so no policy of them can match it: pass observe_plan=True (--observe-plan)",
+                      stacklevel=3)
+
+
 def _new_model(config, view, seed, net_arch, init: str | None):
     venv = make_vec_env(config, view, 1)
     if init is not None:
@@ -115,6 +123,7 @@ def train_bc(config: CascadeFormationConfig, out: str | Path, episodes: int | No
     """Behaviour cloning on ``episodes`` expert episodes; saves ``out/model.zip`` and ``out/curve.csv``."""
     from .evaluation import evaluate_batched
 
+    _check_imitable(config)
     hp = {**hyperparameters("bc"), **overrides}
     episodes = hp["episodes"] if episodes is None else episodes
     out = Path(out)
@@ -140,6 +149,7 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
     """DAgger: ``iterations`` rounds of (drive with expert or learner, label with the expert, refit)."""
     from .evaluation import evaluate_batched
 
+    _check_imitable(config)
     hp = {**hyperparameters("dagger"), **overrides}
     iterations = hp["iterations"] if iterations is None else iterations
     out = Path(out)

@@ -60,7 +60,11 @@ class CascadeFormationConfig:
             within both of its slot (position, and heading relative to the leader's).
         n_neighbours: K, the nearest robots (leader included) each agent observes.
         obs_distance_scale_m: observed distances are divided by it (then clipped to +-10).
-        observe_plan: add the cascade plan (P.O.P, platoon role, predecessor) to observations.
+        observe_plan: add the cascade plan (P.O.P, platoon role, predecessor's pose and
+            velocity) to observations; imitating the cascade expert needs it.
+        observe_last_action: observe one's own last action. A policy that sees it can
+            copy it (behaviour cloning's "copycat" shortcut), so imitation is better off
+            without; the smoothness reward term depends on it.
         terminate_on_collision: end the episode when two bodies overlap.
         team_reward: every agent gets the mean of the agents' rewards.
         reward_*: weights of the reward terms (see the env's docstring), all >= 0.
@@ -87,6 +91,7 @@ class CascadeFormationConfig:
     n_neighbours: int = 3
     obs_distance_scale_m: float = 5.0
     observe_plan: bool = False
+    observe_last_action: bool = True
     terminate_on_collision: bool = True
     team_reward: bool = False
     reward_formation_per_m: float = 1.0
@@ -121,7 +126,7 @@ class CascadeFormationConfig:
             raise ValueError(f"slot_assignment must be 'optimal' or 'index', got {self.slot_assignment!r}")
         _check("n_neighbours", self.n_neighbours, 0, 64, low_open=False, integer=True)
         _check("obs_distance_scale_m", self.obs_distance_scale_m, 0.0)
-        for name in ("observe_plan", "terminate_on_collision", "team_reward"):
+        for name in ("observe_plan", "observe_last_action", "terminate_on_collision", "team_reward"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
         for f in fields(self):

@@ -22,13 +22,15 @@ __all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "
 
 OBS_CLIP = 10.0
 NEIGHBOUR_FEATURES = ("present", "dx", "dy", "sin_dtheta", "cos_dtheta", "dvx", "dvy")
-PLAN_FEATURES = ("pop_dx", "pop_dy", "is_sub_leader", "pred_dx", "pred_dy", "pred_sin_dtheta", "pred_cos_dtheta")
+PLAN_FEATURES = ("pop_dx", "pop_dy", "is_sub_leader", "pred_dx", "pred_dy", "pred_sin_dtheta", "pred_cos_dtheta",
+                 "pred_dvx", "pred_dvy")
 
 
 def observation_layout(config: CascadeFormationConfig) -> list[str]:
     """Name of every entry of one agent's observation, in order."""
-    names = ["slot_x_e", "slot_y_e", "slot_sin_theta_e", "slot_cos_theta_e", "leader_v", "leader_omega",
-             "last_action_v", "last_action_omega"]
+    names = ["slot_x_e", "slot_y_e", "slot_sin_theta_e", "slot_cos_theta_e", "leader_v", "leader_omega"]
+    if config.observe_last_action:
+        names += ["last_action_v", "last_action_omega"]
     # Neighbours past the fleet's N others are padding, always zero (present = 0).
     for k in range(config.n_neighbours):
         names += [f"neighbour{k}_{f}" for f in NEIGHBOUR_FEATURES]
@@ -257,8 +259,11 @@ class FormationTask:
         leader_cmd = self.scenario.leader.command[fleet.step_count]
         cols[4] = leader_cmd[:, 0] * (1.0 / cfg.v_max_m_s)
         cols[5] = leader_cmd[:, 1] * (1.0 / cfg.omega_max_rad_s)
-        cols[6] = self.last_action[..., 0].T
-        cols[7] = self.last_action[..., 1].T
+        col = 6
+        if cfg.observe_last_action:
+            cols[6] = self.last_action[..., 0].T
+            cols[7] = self.last_action[..., 1].T
+            col = 8
         k = self._k
         if k > 0:
             near = self._nearest()  # (K, N, B) robot indices
@@ -276,7 +281,7 @@ class FormationTask:
             speed.reshape(-1).take(robot, out=vk, mode="clip")
             c, s = fleet.cos_rb[1:], fleet.sin_rb[1:]
             cs, ss = c * scale, s * scale
-            nb = cols[8:8 + 7 * k].reshape(k, 7, n, b)  # per neighbour, its 7 features
+            nb = cols[col:col + 7 * k].reshape(k, 7, n, b)  # per neighbour, its 7 features
             nb[:, 0] = 1.0
             np.multiply(cs, gdx, out=t1)
             t1 += np.multiply(ss, gdy, out=t2)
@@ -299,21 +304,28 @@ class FormationTask:
             t1 -= speed[1:] * inv_v
             nb[:, 5] = t1
             nb[:, 6] = np.multiply(vk, sin_rel, out=t1)
-        cols[8 + 7 * k:8 + 7 * cfg.n_neighbours] = 0.0  # absent neighbours
+        cols[col + 7 * k:col + 7 * cfg.n_neighbours] = 0.0  # absent neighbours
+        col += 7 * cfg.n_neighbours
         if cfg.observe_plan:
-            start = 8 + 7 * cfg.n_neighbours
             me = fleet.follower_pose
             pop = to_local(self.pop_xy, me) * scale
-            clip(pop.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[start:start + 2])
+            clip(pop.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[col:col + 2])
             parent_slot = self.scenario.platoons.parent[fleet.slot_of]
             robot_of_slot = np.argsort(fleet.slot_of, axis=1)
             pred = np.where(parent_slot >= 0, np.take_along_axis(robot_of_slot, np.maximum(parent_slot, 0), 1) + 1, 0)
-            cols[start + 2] = (parent_slot < 0).T
-            p = fleet.pose[np.arange(b)[:, None], pred]
+            cols[col + 2] = (parent_slot < 0).T
+            env = np.arange(b)[:, None]
+            p = fleet.pose[env, pred]
             rel = to_local(p[..., :2], me) * scale
-            clip(rel.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[start + 3:start + 5])
-            cols[start + 5] = np.sin(p[..., 2] - me[..., 2]).T
-            cols[start + 6] = np.cos(p[..., 2] - me[..., 2]).T
+            clip(rel.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[col + 3:col + 5])
+            dtheta = p[..., 2] - me[..., 2]
+            sin_p, cos_p = np.sin(dtheta), np.cos(dtheta)
+            cols[col + 5], cols[col + 6] = sin_p.T, cos_p.T
+            # The predecessor's velocity relative to one's own, in one's frame, over v_max
+            # (the expert's VR-following uses it: communicated velocities, assumption V).
+            v_p = fleet.command[env, pred, 0] / cfg.v_max_m_s
+            cols[col + 7] = (v_p * cos_p - fleet.command[:, 1:, 0] / cfg.v_max_m_s).T
+            cols[col + 8] = (v_p * sin_p).T
         return np.ascontiguousarray(cols.transpose(2, 1, 0))
 
     def state(self) -> np.ndarray:
