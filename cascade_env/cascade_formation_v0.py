@@ -52,19 +52,23 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
     | index            | observation                                                           |
     |------------------|-----------------------------------------------------------------------|
     | 0, 1             | tracking error to its slot ``x_e / s``, ``y_e / s`` (paper eq. 5)     |
-    | 2, 3             | ``sin theta_e``, ``cos theta_e``, heading error to the leader's       |
-    | 4, 5             | leader's ``v / v_max``, ``omega / omega_max`` now                     |
-    | 6, 7             | its own last action (``observe_last_action``, on by default)          |
-    | 8 + 7k ... +6    | k-th nearest robot (leader included), nearest first: present (0 pads  |
+    | 2, 3             | the same, fine: ``tanh(x_e / f)``, ``tanh(y_e / f)``, ``f`` =         |
+    |                  | ``obs_fine_scale_m`` (0.25 m)                                         |
+    | 4, 5             | ``sin theta_e``, ``cos theta_e``, heading error to the leader's       |
+    | 6, 7             | leader's ``v / v_max``, ``omega / omega_max`` now                     |
+    | 8, 9             | its own last action (``observe_last_action``, on by default)          |
+    | 10 + 7k ... +6   | k-th nearest robot (leader included), nearest first: present (0 pads  |
     |                  | past the fleet), ``dx / s``, ``dy / s``, ``sin``/``cos`` of relative  |
     |                  | heading, relative velocity ``/ v_max`` (x, y)                         |
-    | +9 (observe_plan)| P.O.P spot ``dx / s``, ``dy / s``; 1 if sub-leader (heads a platoon); |
-    |                  | predecessor's (the leader for a sub-leader) ``dx / s``, ``dy / s``,   |
-    |                  | ``sin``/``cos`` of relative heading, relative velocity ``/ v_max``    |
+    | +11              | with ``observe_plan``: P.O.P spot ``dx / s``, ``dy / s``; 1 if        |
+    |                  | sub-leader (heads a platoon); predecessor's (the leader for a         |
+    |                  | sub-leader) ``dx / s``, ``dy / s``, ``sin``/``cos`` of relative       |
+    |                  | heading, relative velocity ``/ v_max``; error to the platoon's        |
+    |                  | reference (predecessor plus slot offset), fine: ``tanh(. / f)``       |
 
-    ``D = 8 + 7 n_neighbours (+ 9 with observe_plan)``, 2 fewer without
-    ``observe_last_action`` (the neighbours start at 6 then). :meth:`state` gives the global state
-    ``(6 (N + 1) + 3,)`` for centralized critics.
+    ``D = 10 + 7 n_neighbours (+ 11 with observe_plan)``, 2 fewer without
+    ``observe_last_action`` (the neighbours start at 8 then). :meth:`state` gives
+    the global state ``(6 (N + 1) + 3,)`` for centralized critics.
 
     ## Rewards
 

@@ -265,3 +265,28 @@ def test_predecessor_velocity_in_the_plan_features():
         expected = (v_p * np.cos(theta_p - theta_j) - v_j, v_p * np.sin(theta_p - theta_j))
         got = obs[f"follower_{j}"][[names.index("pred_dvx"), names.index("pred_dvy")]]
         np.testing.assert_allclose(got, np.array(expected) / cfg.v_max_m_s, atol=1e-6)
+
+
+def test_fine_slot_error_and_platoon_reference_match_the_expert_plan():
+    env = cascade_formation_v0.parallel_env(observe_plan=True)
+    env.reset(seed=1)
+    expert = expert_policy(env)
+    for _ in range(40):
+        obs, *_ = env.step(expert())
+    names = observation_layout(env.config)
+    task, fine = env.task, env.config.obs_fine_scale_m
+    strategy = expert.strategy
+    for j in range(env.config.n_followers):
+        o = obs[f"follower_{j}"]
+        np.testing.assert_allclose(o[[names.index("slot_x_fine"), names.index("slot_y_fine")]],
+                                   np.tanh(task.slot_error[0, j] / fine), atol=1e-6)
+        # The expert's own reference for this follower: its predecessor (robot index) and offset.
+        pred = strategy._pred_robot[0, j] + 1 if not strategy._is_head[0, j] else 0
+        offset = strategy._pred_offset[0, j] if not strategy._is_head[0, j] else task.scenario.slots[
+            task.fleet.slot_of[0, j]]
+        p, me = task.fleet.pose[0, pred], task.fleet.pose[0, j + 1]
+        ref = p[:2] + np.array([[np.cos(p[2]), -np.sin(p[2])], [np.sin(p[2]), np.cos(p[2])]]) @ offset
+        d = ref - me[:2]
+        local = np.array([np.cos(me[2]) * d[0] + np.sin(me[2]) * d[1], -np.sin(me[2]) * d[0] + np.cos(me[2]) * d[1]])
+        np.testing.assert_allclose(o[[names.index("ref_x_fine"), names.index("ref_y_fine")]], np.tanh(local / fine),
+                                   atol=1e-6)

@@ -60,6 +60,10 @@ class CascadeFormationConfig:
             within both of its slot (position, and heading relative to the leader's).
         n_neighbours: K, the nearest robots (leader included) each agent observes.
         obs_distance_scale_m: observed distances are divided by it (then clipped to +-10).
+        obs_fine_scale_m: the slot error is observed a second time as
+            ``tanh(error / obs_fine_scale_m)``: resolution at the centimetres that
+            decide success, which the coarse copy (``error / obs_distance_scale_m``)
+            leaves to the last digits of a network's input.
         observe_plan: add the cascade plan (P.O.P, platoon role, predecessor's pose and
             velocity) to observations; imitating the cascade expert needs it.
         observe_last_action: observe one's own last action. A policy that sees it can
@@ -90,6 +94,7 @@ class CascadeFormationConfig:
     formation_tolerance_rad: float = math.radians(5.0)
     n_neighbours: int = 3
     obs_distance_scale_m: float = 5.0
+    obs_fine_scale_m: float = 0.25
     observe_plan: bool = False
     observe_last_action: bool = True
     terminate_on_collision: bool = True
@@ -126,6 +131,7 @@ class CascadeFormationConfig:
             raise ValueError(f"slot_assignment must be 'optimal' or 'index', got {self.slot_assignment!r}")
         _check("n_neighbours", self.n_neighbours, 0, 64, low_open=False, integer=True)
         _check("obs_distance_scale_m", self.obs_distance_scale_m, 0.0)
+        _check("obs_fine_scale_m", self.obs_fine_scale_m, 0.0)
         for name in ("observe_plan", "observe_last_action", "terminate_on_collision", "team_reward"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")

@@ -15,7 +15,7 @@ import numpy as np
 from ._numpy import clip
 from .config import CascadeFormationConfig
 from .fleet import Fleet, Scenario
-from .kinematics import to_local, wrap_angle
+from .kinematics import compose, to_local, wrap_angle
 from .planning import PopPlan
 
 __all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "observation_layout"]
@@ -23,12 +23,13 @@ __all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "
 OBS_CLIP = 10.0
 NEIGHBOUR_FEATURES = ("present", "dx", "dy", "sin_dtheta", "cos_dtheta", "dvx", "dvy")
 PLAN_FEATURES = ("pop_dx", "pop_dy", "is_sub_leader", "pred_dx", "pred_dy", "pred_sin_dtheta", "pred_cos_dtheta",
-                 "pred_dvx", "pred_dvy")
+                 "pred_dvx", "pred_dvy", "ref_x_fine", "ref_y_fine")
 
 
 def observation_layout(config: CascadeFormationConfig) -> list[str]:
     """Name of every entry of one agent's observation, in order."""
-    names = ["slot_x_e", "slot_y_e", "slot_sin_theta_e", "slot_cos_theta_e", "leader_v", "leader_omega"]
+    names = ["slot_x_e", "slot_y_e", "slot_x_fine", "slot_y_fine", "slot_sin_theta_e", "slot_cos_theta_e",
+             "leader_v", "leader_omega"]
     if config.observe_last_action:
         names += ["last_action_v", "last_action_omega"]
     # Neighbours past the fleet's N others are padding, always zero (present = 0).
@@ -73,6 +74,11 @@ class FormationTask:
         self.formed_since = np.full(b, -1, dtype=np.int64)
         self.pop_xy = np.zeros((b, n, 2))
         self.display_mode = np.full((b, n), -1, dtype=np.int8)
+        # Each follower's predecessor (robot index; 0 for a sub-leader, whose is the leader)
+        # and the slot offset to it, fixed per episode (``observe_plan``).
+        self._pred_robot = np.zeros((b, n), dtype=np.int64)
+        self._pred_offset = np.zeros((b, n, 2))
+        self._is_head = np.ones((b, n), dtype=bool)
         self._rngs: list[np.random.Generator | None] = [None] * b
         self._limit = np.array([config.v_max_m_s, config.omega_max_rad_s])
         self._pop_plan = PopPlan(self.scenario)
@@ -138,6 +144,13 @@ class FormationTask:
         self.display_mode[ids] = -1
         if self.config.observe_plan:
             self.pop_xy[ids] = self._pop_plan(poses, self.fleet.slot_of[ids])
+            slot_of = self.fleet.slot_of[ids]
+            slots, parent = self.scenario.slots, self.scenario.platoons.parent[slot_of]
+            head = parent < 0
+            robot_of_slot = np.argsort(slot_of, axis=1)
+            self._pred_robot[ids] = np.where(head, 0, np.take_along_axis(robot_of_slot, np.maximum(parent, 0), 1) + 1)
+            self._pred_offset[ids] = slots[slot_of] - np.where(head[..., None], 0.0, slots[np.maximum(parent, 0)])
+            self._is_head[ids] = head
         self._update_status(ids)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -254,16 +267,17 @@ class FormationTask:
         cols = self._obs_columns
         # Only distances can leave [-OBS_CLIP, OBS_CLIP]; they are clipped where written.
         clip(self.slot_error_nb * scale, -OBS_CLIP, OBS_CLIP, out=cols[0:2])
-        cols[2] = self.sin_head_nb
-        cols[3] = self.cos_head_nb
+        np.tanh(self.slot_error_nb * (1.0 / cfg.obs_fine_scale_m), out=cols[2:4])
+        cols[4] = self.sin_head_nb
+        cols[5] = self.cos_head_nb
         leader_cmd = self.scenario.leader.command[fleet.step_count]
-        cols[4] = leader_cmd[:, 0] * (1.0 / cfg.v_max_m_s)
-        cols[5] = leader_cmd[:, 1] * (1.0 / cfg.omega_max_rad_s)
-        col = 6
+        cols[6] = leader_cmd[:, 0] * (1.0 / cfg.v_max_m_s)
+        cols[7] = leader_cmd[:, 1] * (1.0 / cfg.omega_max_rad_s)
+        col = 8
         if cfg.observe_last_action:
-            cols[6] = self.last_action[..., 0].T
-            cols[7] = self.last_action[..., 1].T
-            col = 8
+            cols[8] = self.last_action[..., 0].T
+            cols[9] = self.last_action[..., 1].T
+            col = 10
         k = self._k
         if k > 0:
             near = self._nearest()  # (K, N, B) robot indices
@@ -310,10 +324,8 @@ class FormationTask:
             me = fleet.follower_pose
             pop = to_local(self.pop_xy, me) * scale
             clip(pop.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[col:col + 2])
-            parent_slot = self.scenario.platoons.parent[fleet.slot_of]
-            robot_of_slot = np.argsort(fleet.slot_of, axis=1)
-            pred = np.where(parent_slot >= 0, np.take_along_axis(robot_of_slot, np.maximum(parent_slot, 0), 1) + 1, 0)
-            cols[col + 2] = (parent_slot < 0).T
+            pred, ref_offset = self._pred_robot, self._pred_offset
+            cols[col + 2] = self._is_head.T
             env = np.arange(b)[:, None]
             p = fleet.pose[env, pred]
             rel = to_local(p[..., :2], me) * scale
@@ -326,6 +338,10 @@ class FormationTask:
             v_p = fleet.command[env, pred, 0] / cfg.v_max_m_s
             cols[col + 7] = (v_p * cos_p - fleet.command[:, 1:, 0] / cfg.v_max_m_s).T
             cols[col + 8] = (v_p * sin_p).T
+            # Error to the platoon's reference: the predecessor's pose composed with the
+            # slot offset between the two (for a sub-leader, its slot behind the leader).
+            ref = to_local(compose(p, ref_offset), me) * (1.0 / cfg.obs_fine_scale_m)
+            np.tanh(ref.transpose(2, 1, 0), out=cols[col + 9:col + 11])
         return np.ascontiguousarray(cols.transpose(2, 1, 0))
 
     def state(self) -> np.ndarray:
