@@ -301,6 +301,8 @@ class CascadeStrategy(FormationStrategy):
         self.pop_xy = np.zeros((b, n, 2))
         self.line_start = np.zeros((b, n, 2))
         self.line_heading = np.zeros((b, n))
+        # cos and sin of line_heading, kept with it: the line's direction is read every step.
+        self.line_cos, self.line_sin = np.ones((b, n)), np.zeros((b, n))
         self.line_length = np.zeros((b, n))
         self.ref_progress = np.zeros((b, n))
         # Per episode: the robot ahead in the platoon (robot index), the slot offset
@@ -337,7 +339,9 @@ class CascadeStrategy(FormationStrategy):
         pos = fleet.follower_pose[..., :2][idx]
         delta = self.pop_xy[idx] - pos
         self.line_start[idx] = pos
-        self.line_heading[idx] = np.arctan2(delta[..., 1], delta[..., 0])
+        heading = np.arctan2(delta[..., 1], delta[..., 0])
+        self.line_heading[idx] = heading
+        self.line_cos[idx], self.line_sin[idx] = np.cos(heading), np.sin(heading)
         self.line_length[idx] = np.hypot(delta[..., 0], delta[..., 1])
         self.ref_progress[idx] = 0.0
 
@@ -364,8 +368,8 @@ class CascadeStrategy(FormationStrategy):
                 phase[turned] = Mode.GO_TO_POP
         # 2 -> 3 / 4: arrival at the spot (the line's end reached or passed).
         start = self.line_start.reshape(-1, 2)[rows]
-        heading = line_heading[rows]
-        along = (me[:, 0] - start[:, 0]) * np.cos(heading) + (me[:, 1] - start[:, 1]) * np.sin(heading)
+        cos, sin = self.line_cos.reshape(-1)[rows], self.line_sin.reshape(-1)[rows]
+        along = (me[:, 0] - start[:, 0]) * cos + (me[:, 1] - start[:, 1]) * sin
         arrived = (phase[rows] == Mode.GO_TO_POP) & (along >= self.line_length.reshape(-1)[rows])
         # Members join their predecessor on entering its platoon circle.
         is_head = self._is_head.reshape(-1)[rows]
@@ -400,16 +404,18 @@ class CascadeStrategy(FormationStrategy):
         if len(rows):
             # Straight line to the P.O.P: Kanayama with omega_r = 0.
             heading = self.line_heading.reshape(-1)[rows]
+            cos, sin = self.line_cos.reshape(-1)[rows], self.line_sin.reshape(-1)[rows]
             progress = self.ref_progress.reshape(-1)
+            start = self.line_start.reshape(-1, 2)[rows]
             ref = np.empty((len(rows), 3))
-            ref[:, :2] = self.line_start.reshape(-1, 2)[rows] + progress[rows, None] * heading_vector(heading)
+            ref[:, 0] = start[:, 0] + progress[rows] * cos
+            ref[:, 1] = start[:, 1] + progress[rows] * sin
             ref[:, 2] = heading
             v[rows], w[rows] = self.kanayama(pose[rows], ref, self.pop_speed_m_s, 0.0)
             goal[rows] = pop[rows]
             # The reference waits for a robot that lags (under another policy, in DAgger):
             # it never runs more than ``reference_lead_m`` ahead of the robot's own progress.
-            along = ((pose[rows, 0] - ref[:, 0] + progress[rows] * np.cos(heading)) * np.cos(heading)
-                     + (pose[rows, 1] - ref[:, 1] + progress[rows] * np.sin(heading)) * np.sin(heading))
+            along = (pose[rows, 0] - start[:, 0]) * cos + (pose[rows, 1] - start[:, 1]) * sin
             progress[rows] = np.minimum(progress[rows] + self.pop_speed_m_s * cfg.dt_s, along + self.reference_lead_m)
         rows = np.flatnonzero(phase == Mode.TURN_TO_POP)
         if len(rows):

@@ -1,13 +1,15 @@
 """Benchmark: learned policies against the expert, on fixed budgets.
 
     .venv/bin/python benchmarks/learning.py [--out runs/learning] [--ppo-timesteps 3000000]
-        [--finetune-timesteps 1000000] [--eval-episodes 200] [--observe-plan]
+        [--finetune-timesteps 1000000] [--eval-episodes 200] [--no-plan] [--last-action]
 
 Trains BC (200 expert episodes), DAgger (10 iterations), PPO from scratch and PPO
-fine-tuned from the DAgger model on the default config (``--observe-plan`` adds
-the cascade plan to observations), scores each on the same seeded episodes as
-the expert, prints a table and writes ``results.json`` and learning curves
-(``curves_dagger.png``, ``curves_ppo.png``). Targets (issue 5): BC >= 80 % of the
+fine-tuned from the DAgger model on the default scenario, observed the way
+imitation needs: with the cascade plan (``observe_plan=True``; ``--no-plan``
+drops it) and without one's own last action (``observe_last_action=False``;
+``--last-action`` keeps it). Scores each on the same seeded episodes as the
+expert (success also at a 0.1 m tolerance), prints a table and writes
+``results.json`` and learning curves (``curves_dagger.png``, ``curves_ppo.png``). Targets (issue 5): BC >= 80 % of the
 expert's success rate; DAgger >= 95 % of it with collision rate <= 1 %; PPO from
 scratch >= 70 % success; PPO fine-tuned >= the expert's success with a shorter
 mean time to formation.
@@ -40,22 +42,28 @@ def main() -> None:
     parser.add_argument("--ppo-timesteps", type=int, default=3_000_000)
     parser.add_argument("--finetune-timesteps", type=int, default=1_000_000)
     parser.add_argument("--eval-episodes", type=int, default=200)
-    parser.add_argument("--observe-plan", action="store_true")
+    parser.add_argument("--no-plan", action="store_true", help="observe_plan=False")
+    parser.add_argument("--last-action", action="store_true", help="observe_last_action=True")
     parser.add_argument("--skip", nargs="*", default=[], choices=["bc", "dagger", "ppo", "finetune"])
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    config = CascadeFormationConfig(observe_plan=args.observe_plan)
+    config = CascadeFormationConfig(observe_plan=not args.no_plan, observe_last_action=args.last_action)
     eval_seed = 50_000  # held-out episodes, the same for every policy
-    results: dict = {"config": {"observe_plan": args.observe_plan}, "policies": {}}
+    results: dict = {"config": {"observe_plan": config.observe_plan,
+                                "observe_last_action": config.observe_last_action}, "policies": {}}
 
     def score(name: str, model_path: str | None, wall: float, extra: dict | None = None) -> None:
         policy = "expert" if model_path is None else load_model(model_path)
         summary = evaluate_batched(config, policy, args.eval_episodes, seed=eval_seed, label=name)["summary"]
-        results["policies"][name] = {**summary, "train_wall_s": wall, **(extra or {})}
+        loose = evaluate_batched(config.replace(formation_tolerance_m=0.1), policy, args.eval_episodes,
+                                 seed=eval_seed)["summary"]
+        results["policies"][name] = {**summary, "success_rate_at_0.1m": loose["success_rate"], "train_wall_s": wall,
+                                     **(extra or {})}
         (out / "results.json").write_text(json.dumps(results, indent=2))
-        print(f"{name:<14} success {summary['success_rate']:.3f}  collision {summary['collision_rate']:.3f}  "
+        print(f"{name:<14} success {summary['success_rate']:.3f} (at 0.1 m {loose['success_rate']:.3f})  "
+              f"collision {summary['collision_rate']:.3f}  "
               f"t_form {summary['mean_time_to_formation_s']}  wall {wall:.0f} s", flush=True)
 
     score("expert", None, 0.0)
