@@ -73,10 +73,12 @@ def main() -> None:
         score("bc", bc["model"], time.perf_counter() - t0, {"samples": bc["samples"]})
     if "dagger" not in args.skip:
         t0 = time.perf_counter()
-        dagger = train_dagger(config, out / "dagger", iterations=10, seed=args.seed, eval_episodes=50)
-        score("dagger", dagger["model"], time.perf_counter() - t0, {"samples": dagger["samples"]})
+        # 100 validation episodes per iterate (seeds 10000+): model.zip is the best iterate.
+        dagger = train_dagger(config, out / "dagger", iterations=10, seed=args.seed, eval_episodes=100)
+        score("dagger", dagger["model"], time.perf_counter() - t0,
+              {"samples": dagger["samples"], "selected_iteration": dagger["selected_iteration"]})
         rows = _read_csv(out / "dagger" / "curve.csv")
-        plot_learning_curves({"success (50 episodes)": ([int(r["iteration"]) for r in rows],
+        plot_learning_curves({"success (100 validation episodes)": ([int(r["iteration"]) for r in rows],
                                                         [float(r["success_rate"]) for r in rows]),
                               "collision": ([int(r["iteration"]) for r in rows],
                                             [float(r["collision_rate"]) for r in rows])},

@@ -93,3 +93,17 @@ def test_evaluate_command_matches_rollout_and_scores_against_the_expert(tmp_path
 def test_train_command_rejects_the_wrong_budget(capsys):
     assert main(["train", "bc", "--timesteps", "10"]) == 2
     assert "train bc takes --episodes" in capsys.readouterr().err
+
+
+def test_dagger_keeps_the_best_validated_iterate(tmp_path):
+    import torch
+
+    result = train_dagger(SHORT, tmp_path / "dagger", iterations=3, episodes_per_iteration=2,
+                          epochs_per_iteration=1, eval_episodes=3, net_arch=[16])
+    curve = result["curve"]
+    scores = [(row["success_rate"], -row["collision_rate"]) for row in curve]
+    assert result["selected_iteration"] == 1 + max(range(3), key=lambda i: (scores[i], -i))
+    assert result["evaluation"] == curve[result["selected_iteration"] - 1]
+    best, last = load_model(result["model"]), load_model(result["last_model"])
+    same = all(torch.equal(a, b) for a, b in zip(best.policy.state_dict().values(), last.policy.state_dict().values()))
+    assert same == (result["selected_iteration"] == 3)

@@ -146,7 +146,14 @@ def train_bc(config: CascadeFormationConfig, out: str | Path, episodes: int | No
 
 def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: int | None = None, seed: int = 0,
                  init: str | None = None, eval_episodes: int = 50, **overrides: Any) -> dict:
-    """DAgger: ``iterations`` rounds of (drive with expert or learner, label with the expert, refit)."""
+    """DAgger: ``iterations`` rounds of (drive with expert or learner, label with the expert, refit).
+
+    With ``eval_episodes`` every iterate is scored on validation episodes (seeds
+    ``10000 + seed + i``, apart from any test seeds) and ``out/model.zip`` is the
+    best of them (highest success, then lowest collision rate), as DAgger's
+    guarantee is for the best policy of the sequence, not the last; the last is
+    ``out/last.zip``. Without it ``model.zip`` is the last iterate.
+    """
     from .evaluation import evaluate_batched
 
     _check_imitable(config)
@@ -160,6 +167,8 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
     data_obs: list[np.ndarray] = []
     data_act: list[np.ndarray] = []
     curve = []
+    best: tuple[float, float] | None = None
+    selected = iterations
     t0 = time.perf_counter()
     for it in range(iterations):
         beta = hp["beta_decay"] ** it if init is None else 0.0
@@ -182,8 +191,13 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
         curve.append({"iteration": it + 1, "beta": beta, "samples": len(obs_all), "nll": losses[-1],
                       "success_rate": summary.get("success_rate"), "collision_rate": summary.get("collision_rate"),
                       "wall_s": time.perf_counter() - t0})
-        model.save(out / "model.zip")
+        model.save(out / "last.zip")
+        score = (summary["success_rate"], -summary["collision_rate"]) if summary else None
+        if score is None or best is None or score > best:
+            best, selected = score, it + 1
+            model.save(out / "model.zip")
         _write_curve(out / "curve.csv", curve)
     return {"iterations": iterations, "samples": int(sum(len(o) for o in data_obs)), "curve": curve,
             "train_wall_s": time.perf_counter() - t0, "model": str(out / "model.zip"),
-            "evaluation": curve[-1] if curve else None}
+            "last_model": str(out / "last.zip"), "selected_iteration": selected,
+            "evaluation": curve[selected - 1] if curve else None}
