@@ -107,3 +107,14 @@ def test_dagger_keeps_the_best_validated_iterate(tmp_path):
     best, last = load_model(result["model"]), load_model(result["last_model"])
     same = all(torch.equal(a, b) for a, b in zip(best.policy.state_dict().values(), last.policy.state_dict().values()))
     assert same == (result["selected_iteration"] == 3)
+
+
+def test_bc_fit_weights_pull_the_fit_toward_heavier_samples():
+    model = make_model(make_vec_env(SHORT, "shared", 1), seed=0, net_arch=[16])
+    d = model.observation_space.shape[0]
+    obs = np.zeros((400, d), dtype=np.float32)
+    act = np.where(np.arange(400)[:, None] < 200, 0.5, -0.5).repeat(2, axis=1).astype(np.float32)
+    weights = np.where(np.arange(400) < 200, 9.0, 1.0)
+    bc_fit(model, obs, act, epochs=150, batch_size=400, learning_rate=1e-2, weights=weights)
+    pred, _ = model.predict(obs[:1], deterministic=True)
+    np.testing.assert_allclose(pred[0], [0.4, 0.4], atol=0.05)  # the weighted mean of the labels

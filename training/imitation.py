@@ -59,9 +59,31 @@ def collect_expert(config: CascadeFormationConfig, view: str, episodes: int, see
     return np.concatenate(all_obs), np.concatenate(all_act)
 
 
+def _contact_weights(config: CascadeFormationConfig, obs: np.ndarray, weight: float) -> np.ndarray | None:
+    """Sample weights: ``weight`` where the nearest robot is within clearance contact plus 0.2 m, else 1.
+
+    The learner's collisions happen there (joining a platoon), and such states
+    are a few per cent of the data; ``weight`` 1 (the default) weights nothing.
+    """
+    if weight == 1.0 or config.n_neighbours == 0:
+        return None
+    from cascade_env.core.task import observation_layout
+
+    names = observation_layout(config)
+    if obs.shape[-1] != len(names):  # the central view: one row per fleet, no per-follower weight
+        return None
+    i = names.index("neighbour0_dx")
+    dist_m = np.hypot(obs[:, i], obs[:, i + 1]) * config.obs_distance_scale_m
+    return np.where(dist_m < 2.0 * config.clearance_radius_m + 0.2, weight, 1.0)
+
+
 def bc_fit(model, obs: np.ndarray, act: np.ndarray, epochs: int, batch_size: int, learning_rate: float,
-           seed: int = 0, on_epoch: Callable[[int, float], None] | None = None) -> list[float]:
-    """Fit ``model.policy`` to ``(obs, act)`` by maximum likelihood; returns the mean loss of each epoch."""
+           seed: int = 0, on_epoch: Callable[[int, float], None] | None = None,
+           weights: np.ndarray | None = None) -> list[float]:
+    """Fit ``model.policy`` to ``(obs, act)`` by maximum likelihood; returns the mean loss of each epoch.
+
+    ``weights`` (one per sample, > 0) weight each sample's log-likelihood.
+    """
     import torch
 
     policy = model.policy
@@ -70,6 +92,7 @@ def bc_fit(model, obs: np.ndarray, act: np.ndarray, epochs: int, batch_size: int
     rng = np.random.default_rng(seed)
     obs_t = torch.as_tensor(obs, dtype=torch.float32)
     act_t = torch.as_tensor(act, dtype=torch.float32)
+    w_t = None if weights is None else torch.as_tensor(weights, dtype=torch.float32)
     losses = []
     for epoch in range(epochs):
         perm = torch.as_tensor(rng.permutation(len(obs)))
@@ -77,7 +100,8 @@ def bc_fit(model, obs: np.ndarray, act: np.ndarray, epochs: int, batch_size: int
         for start in range(0, len(obs), batch_size):
             idx = perm[start:start + batch_size]
             dist = policy.get_distribution(obs_t[idx])
-            loss = -dist.log_prob(act_t[idx]).mean()
+            log_prob = dist.log_prob(act_t[idx])
+            loss = -log_prob.mean() if w_t is None else -(w_t[idx] * log_prob).sum() / w_t[idx].sum()
             optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
@@ -186,7 +210,7 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
             obs, _, _, _ = venv.step(np.where(expert_drives, labels, np.clip(learner, -1, 1)))
         obs_all, act_all = np.concatenate(data_obs), np.concatenate(data_act)
         losses = bc_fit(model, obs_all, act_all, hp["epochs_per_iteration"], hp["batch_size"], hp["learning_rate"],
-                        seed + it)
+                        seed + it, weights=_contact_weights(config, obs_all, hp.get("near_contact_weight", 1.0)))
         summary = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"] if eval_episodes else {}
         curve.append({"iteration": it + 1, "beta": beta, "samples": len(obs_all), "nll": losses[-1],
                       "success_rate": summary.get("success_rate"), "collision_rate": summary.get("collision_rate"),
