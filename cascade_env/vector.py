@@ -56,6 +56,7 @@ class CascadeFormationVectorEnv(VectorEnv):
     def __init__(self, num_envs: int = 1, config: CascadeFormationConfig | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  max_episode_steps: int | None = None, render_mode: str | None = None, **kwargs: Any) -> None:
+        self._renderer = None  # first: VectorEnv.__del__ closes even an env whose construction failed
         if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.config = CascadeFormationConfig.from_kwargs(config, **kwargs)
@@ -76,7 +77,6 @@ class CascadeFormationVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
-        self._renderer = None
 
     # -- gymnasium API -----------------------------------------------------------------
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):

@@ -7,6 +7,7 @@ import pytest
 ray = pytest.importorskip("ray", reason="Ray RLlib is not installed: pip install -e '.[distributed]'")
 
 from cascade_env import CascadeFormationConfig  # noqa: E402
+from cascade_env.core.task import observation_layout  # noqa: E402
 from training.cli import main  # noqa: E402
 from training.evaluation import evaluate  # noqa: E402
 from training.rllib_ppo import load_rllib_policy, train_rllib  # noqa: E402
@@ -17,8 +18,9 @@ def test_rllib_trains_two_env_runners_checkpoints_reloads_and_evaluates(tmp_path
     result = train_rllib(cfg, tmp_path / "rllib", 600, env_runners=2, train_batch_size=300, minibatch_size=100,
                          num_epochs=1)
     assert result["env_steps"] >= 600 and result["iterations"] >= 2
-    policy = load_rllib_policy(result["checkpoint"], cfg, 29)
-    action = policy(__import__("numpy").zeros(4 * 29, dtype="float32"))
+    obs_dim = len(observation_layout(cfg))
+    policy = load_rllib_policy(result["checkpoint"], cfg, obs_dim)
+    action = policy(__import__("numpy").zeros(4 * obs_dim, dtype="float32"))
     assert action.shape == (8,) and (abs(action) <= 1).all()
     scored = evaluate(cfg, f"rllib:{result['checkpoint']}", episodes=2, seed=0)
     assert scored["summary"]["episodes"] == 2
@@ -28,4 +30,4 @@ def test_rllib_trains_two_env_runners_checkpoints_reloads_and_evaluates(tmp_path
     assert json.loads(out.read_text())["summary"]["episodes"] == 1
     assert "against the expert" in capsys.readouterr().out
     with pytest.raises(ValueError, match="no RLlib checkpoint"):
-        load_rllib_policy(tmp_path, cfg, 29)
+        load_rllib_policy(tmp_path, cfg, len(observation_layout(cfg)))
