@@ -118,3 +118,19 @@ def test_bc_fit_weights_pull_the_fit_toward_heavier_samples():
     bc_fit(model, obs, act, epochs=150, batch_size=400, learning_rate=1e-2, weights=weights)
     pred, _ = model.predict(obs[:1], deterministic=True)
     np.testing.assert_allclose(pred[0], [0.4, 0.4], atol=0.05)  # the weighted mean of the labels
+
+
+def test_dagger_learning_rate_decays_across_iterations(tmp_path, monkeypatch):
+    import training.imitation as imitation
+
+    rates = []
+    real_fit = imitation.bc_fit
+
+    def spy(model, obs, act, epochs, batch_size, learning_rate, *args, **kwargs):
+        rates.append(learning_rate)
+        return real_fit(model, obs, act, epochs, batch_size, learning_rate, *args, **kwargs)
+
+    monkeypatch.setattr(imitation, "bc_fit", spy)
+    train_dagger(SHORT, tmp_path / "dagger", iterations=3, episodes_per_iteration=1, epochs_per_iteration=1,
+                 eval_episodes=0, net_arch=[8], learning_rate=1e-3, lr_decay=0.5)
+    np.testing.assert_allclose(rates, [1e-3, 5e-4, 2.5e-4])

@@ -209,7 +209,9 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
             data_act.append(labels)
             obs, _, _, _ = venv.step(np.where(expert_drives, labels, np.clip(learner, -1, 1)))
         obs_all, act_all = np.concatenate(data_obs), np.concatenate(data_act)
-        losses = bc_fit(model, obs_all, act_all, hp["epochs_per_iteration"], hp["batch_size"], hp["learning_rate"],
+        # A learning rate decaying across iterations (lr_decay < 1) settles the iterates down.
+        learning_rate = hp["learning_rate"] * hp.get("lr_decay", 1.0) ** it
+        losses = bc_fit(model, obs_all, act_all, hp["epochs_per_iteration"], hp["batch_size"], learning_rate,
                         seed + it, weights=_contact_weights(config, obs_all, hp.get("near_contact_weight", 1.0)))
         summary = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"] if eval_episodes else {}
         curve.append({"iteration": it + 1, "beta": beta, "samples": len(obs_all), "nll": losses[-1],
