@@ -305,8 +305,9 @@ class CascadeStrategy(FormationStrategy):
         self.line_cos, self.line_sin = np.ones((b, n)), np.zeros((b, n))
         self.line_length = np.zeros((b, n))
         self.ref_progress = np.zeros((b, n))
-        # Per episode: the robot ahead in the platoon (robot index), the slot offset
-        # to it, the platoon circle's radius, and whether the follower is a sub-leader.
+        # Per episode, from the fleet's platoon plan: the follower ahead in the platoon
+        # (follower index; unused for a sub-leader), the slot offset to it, the platoon
+        # circle's radius, and whether the follower is a sub-leader.
         self._pred_robot = np.zeros((b, n), dtype=np.int64)
         self._pred_offset = np.zeros((b, n, 2))
         self._join_radius = np.zeros((b, n))
@@ -320,16 +321,12 @@ class CascadeStrategy(FormationStrategy):
             self._pop_plan = PopPlan(fleet.scenario, **self._pop_args)
         super().reset(fleet, env_mask)
         idx = np.arange(b) if env_mask is None else np.flatnonzero(np.asarray(env_mask))
-        scenario = fleet.scenario
-        slot_of = fleet.slot_of[idx]
-        parent_slot = scenario.platoons.parent[slot_of]
-        robot_of_slot = np.argsort(slot_of, axis=1)
-        self._pred_robot[idx] = np.take_along_axis(robot_of_slot, np.maximum(parent_slot, 0), axis=1)
-        rel = scenario.slots[slot_of] - scenario.slots[np.maximum(parent_slot, 0)]
+        self._pred_robot[idx] = np.maximum(fleet.pred_robot[idx] - 1, 0)
+        rel = fleet.pred_offset[idx]
         self._pred_offset[idx] = rel
         self._join_radius[idx] = np.linalg.norm(rel, axis=-1) + self.config.clearance_radius_m
-        self._is_head[idx] = parent_slot < 0
-        self.pop_xy[idx] = self._pop_plan(fleet.follower_pose[idx], slot_of)
+        self._is_head[idx] = fleet.is_head[idx]
+        self.pop_xy[idx] = self._pop_plan(fleet.follower_pose[idx], fleet.slot_of[idx])
         self.phase[idx] = Mode.TURN_TO_POP
         self.mode[idx] = Mode.TURN_TO_POP
         self._plan_lines(fleet, idx)

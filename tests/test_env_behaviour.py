@@ -248,12 +248,18 @@ def test_observe_last_action_off_drops_exactly_those_two_entries():
         assert obs_full[a][names_full.index("last_action_v")] == np.float32(0.5)
 
 
-def test_predecessor_velocity_in_the_plan_features():
+def _expert_driven(seed: int, steps: int):
+    """A parallel env observing the plan, after ``steps`` expert steps: ``(env, expert, last observations)``."""
     env = cascade_formation_v0.parallel_env(observe_plan=True)
-    env.reset(seed=0)
+    env.reset(seed=seed)
     expert = expert_policy(env)
-    for _ in range(30):
+    for _ in range(steps):
         obs, *_ = env.step(expert())
+    return env, expert, obs
+
+
+def test_predecessor_velocity_in_the_plan_features():
+    env, _, obs = _expert_driven(seed=0, steps=30)
     names = observation_layout(env.config)
     task, cfg = env.task, env.config
     slot_of = task.fleet.slot_of[0]
@@ -268,11 +274,7 @@ def test_predecessor_velocity_in_the_plan_features():
 
 
 def test_fine_slot_error_and_platoon_reference_match_the_expert_plan():
-    env = cascade_formation_v0.parallel_env(observe_plan=True)
-    env.reset(seed=1)
-    expert = expert_policy(env)
-    for _ in range(40):
-        obs, *_ = env.step(expert())
+    env, expert, obs = _expert_driven(seed=1, steps=40)
     names = observation_layout(env.config)
     task, fine = env.task, env.config.obs_fine_scale_m
     strategy = expert.strategy

@@ -156,6 +156,10 @@ class Fleet:
 
     * ``cos_rb``, ``sin_rb`` ``(R, B)``: of every robot's heading;
     * ``slot_x_nb``, ``slot_y_nb`` ``(N, B)``: the held slot's offset in the leader's frame;
+    * ``pred_robot``, ``pred_offset``, ``is_head`` ``(B, N)``, ``(B, N, 2)``, ``(B, N)``: each
+      follower's predecessor in its platoon (robot index, 0 for a sub-leader, whose
+      predecessor is the leader), the slot offset to it in its frame (a sub-leader's
+      own slot), and whether it heads its platoon;
     * ``rel_x_rnb``, ``rel_y_rnb``, ``dist_rnb`` ``(R, N, B)``: robot ``i`` relative
       to follower ``j`` (robot ``j + 1``) in env ``b``, ``x_i - x_{j+1}`` in the world
       frame, and the distance, ``inf`` for the follower itself.
@@ -179,6 +183,9 @@ class Fleet:
         self.slot_of = np.broadcast_to(np.arange(n), (b, n)).copy()
         self.slot_x_nb = np.repeat(scenario.slots[:, :1], b, axis=1)
         self.slot_y_nb = np.repeat(scenario.slots[:, 1:], b, axis=1)
+        self.pred_robot = np.zeros((b, n), dtype=np.int64)
+        self.pred_offset = np.zeros((b, n, 2))
+        self.is_head = np.ones((b, n), dtype=bool)
         self.cos_rb, self.sin_rb = np.ones((r, b)), np.zeros((r, b))
         self.rel_x_rnb, self.rel_y_rnb = np.zeros((r, n, b)), np.zeros((r, n, b))
         self.dist_rnb = np.full((r, n, b), np.inf)
@@ -215,8 +222,15 @@ class Fleet:
         if slot_of is None:
             slot_of = assign_slots(self.scenario, follower_pose, self.scenario.config.slot_assignment)
         self.slot_of[idx] = slot_of
-        offset = self.scenario.slots[self.slot_of[idx]]  # (k, N, 2)
+        slots, held = self.scenario.slots, self.slot_of[idx]
+        offset = slots[held]  # (k, N, 2)
         self.slot_x_nb[:, idx], self.slot_y_nb[:, idx] = offset[..., 0].T, offset[..., 1].T
+        parent = self.scenario.platoons.parent[held]
+        head = parent < 0
+        follower_of_slot = np.argsort(held, axis=1)
+        self.pred_robot[idx] = np.where(head, 0, np.take_along_axis(follower_of_slot, np.maximum(parent, 0), 1) + 1)
+        self.pred_offset[idx] = offset - np.where(head[..., None], 0.0, slots[np.maximum(parent, 0)])
+        self.is_head[idx] = head
         leader_pose, leader_cmd = self.scenario.leader.at(np.zeros((), dtype=int))
         x, y, theta = self.pose_rb
         x[0, idx], y[0, idx], theta[0, idx] = leader_pose

@@ -74,11 +74,6 @@ class FormationTask:
         self.formed_since = np.full(b, -1, dtype=np.int64)
         self.pop_xy = np.zeros((b, n, 2))
         self.display_mode = np.full((b, n), -1, dtype=np.int8)
-        # Each follower's predecessor (robot index; 0 for a sub-leader, whose is the leader)
-        # and the slot offset to it, fixed per episode (``observe_plan``).
-        self._pred_robot = np.zeros((b, n), dtype=np.int64)
-        self._pred_offset = np.zeros((b, n, 2))
-        self._is_head = np.ones((b, n), dtype=bool)
         self._rngs: list[np.random.Generator | None] = [None] * b
         self._limit = np.array([config.v_max_m_s, config.omega_max_rad_s])
         self._pop_plan = PopPlan(self.scenario)
@@ -144,13 +139,6 @@ class FormationTask:
         self.display_mode[ids] = -1
         if self.config.observe_plan:
             self.pop_xy[ids] = self._pop_plan(poses, self.fleet.slot_of[ids])
-            slot_of = self.fleet.slot_of[ids]
-            slots, parent = self.scenario.slots, self.scenario.platoons.parent[slot_of]
-            head = parent < 0
-            robot_of_slot = np.argsort(slot_of, axis=1)
-            self._pred_robot[ids] = np.where(head, 0, np.take_along_axis(robot_of_slot, np.maximum(parent, 0), 1) + 1)
-            self._pred_offset[ids] = slots[slot_of] - np.where(head[..., None], 0.0, slots[np.maximum(parent, 0)])
-            self._is_head[ids] = head
         self._update_status(ids)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -324,8 +312,8 @@ class FormationTask:
             me = fleet.follower_pose
             pop = to_local(self.pop_xy, me) * scale
             clip(pop.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[col:col + 2])
-            pred, ref_offset = self._pred_robot, self._pred_offset
-            cols[col + 2] = self._is_head.T
+            pred, ref_offset = fleet.pred_robot, fleet.pred_offset
+            cols[col + 2] = fleet.is_head.T
             env = np.arange(b)[:, None]
             p = fleet.pose[env, pred]
             rel = to_local(p[..., :2], me) * scale
