@@ -8,6 +8,7 @@ import pytest
 
 import cascade_env  # noqa: F401
 from baselines import make_strategy
+from baselines.controllers import VirtualRobotTracking
 from baselines.policies import StrategyPolicy, expert_policy
 from cascade_env import CascadeFormationConfig, FormationTask, cascade_formation_v0
 from cascade_env.core import Scenario, simulate
@@ -267,28 +268,45 @@ def test_predecessor_velocity_in_the_plan_features():
     for j in range(cfg.n_followers):
         pred = 0 if parent[j] < 0 else int(np.flatnonzero(slot_of == parent[j])[0]) + 1
         v_p, theta_p = task.fleet.command[0, pred, 0], task.fleet.pose[0, pred, 2]
-        v_j, theta_j = task.fleet.command[0, j + 1, 0], task.fleet.pose[0, j + 1, 2]
-        expected = (v_p * np.cos(theta_p - theta_j) - v_j, v_p * np.sin(theta_p - theta_j))
-        got = obs[f"follower_{j}"][[names.index("pred_dvx"), names.index("pred_dvy")]]
+        theta_j = task.fleet.pose[0, j + 1, 2]
+        expected = (v_p * np.cos(theta_p - theta_j), v_p * np.sin(theta_p - theta_j))
+        got = obs[f"follower_{j}"][[names.index("pred_vx"), names.index("pred_vy")]]
         np.testing.assert_allclose(got, np.array(expected) / cfg.v_max_m_s, atol=1e-6)
 
 
-def test_fine_slot_error_and_platoon_reference_match_the_expert_plan():
+def test_neighbour_features_hold_the_nearest_robots_velocity_and_turn_rate():
+    env, _, obs = _expert_driven(seed=2, steps=25)
+    names = observation_layout(env.config)
+    cfg, fleet = env.config, env.task.fleet
+    pos, theta = fleet.pose[0, :, :2], fleet.pose[0, :, 2]
+    for j in range(cfg.n_followers):
+        dist = np.hypot(*(pos - pos[j + 1]).T)
+        dist[j + 1] = np.inf
+        k = int(np.argmin(dist))
+        v_k, w_k = fleet.command[0, k]
+        expected = np.array([v_k * np.cos(theta[k] - theta[j + 1]) / cfg.v_max_m_s,
+                             v_k * np.sin(theta[k] - theta[j + 1]) / cfg.v_max_m_s, w_k / cfg.omega_max_rad_s])
+        got = obs[f"follower_{j}"][[names.index(f"neighbour0_{f}") for f in ("vx", "vy", "omega")]]
+        np.testing.assert_allclose(got, expected, atol=1e-6)
+
+
+def test_fine_slot_error_and_vr_error_match_the_expert_plan():
     env, expert, obs = _expert_driven(seed=1, steps=40)
     names = observation_layout(env.config)
-    task, fine = env.task, env.config.obs_fine_scale_m
+    task, fine, scale = env.task, env.config.obs_fine_scale_m, env.config.obs_distance_scale_m
     strategy = expert.strategy
     for j in range(env.config.n_followers):
         o = obs[f"follower_{j}"]
         np.testing.assert_allclose(o[[names.index("slot_x_fine"), names.index("slot_y_fine")]],
                                    np.tanh(task.slot_error[0, j] / fine), atol=1e-6)
-        # The expert's own reference for this follower: its predecessor (robot index) and offset.
+        # The expert's own VR target for this follower: its predecessor (robot index) and offset.
         pred = strategy._pred_robot[0, j] + 1 if not strategy._is_head[0, j] else 0
         offset = strategy._pred_offset[0, j] if not strategy._is_head[0, j] else task.scenario.slots[
             task.fleet.slot_of[0, j]]
+        np.testing.assert_allclose(o[[names.index("pred_slot_dx"), names.index("pred_slot_dy")]], offset / scale,
+                                   atol=1e-6)
         p, me = task.fleet.pose[0, pred], task.fleet.pose[0, j + 1]
-        ref = p[:2] + np.array([[np.cos(p[2]), -np.sin(p[2])], [np.sin(p[2]), np.cos(p[2])]]) @ offset
-        d = ref - me[:2]
+        d = p[:2] - VirtualRobotTracking.virtual_point(me, -offset[0], -offset[1])
         local = np.array([np.cos(me[2]) * d[0] + np.sin(me[2]) * d[1], -np.sin(me[2]) * d[0] + np.cos(me[2]) * d[1]])
-        np.testing.assert_allclose(o[[names.index("ref_x_fine"), names.index("ref_y_fine")]], np.tanh(local / fine),
+        np.testing.assert_allclose(o[[names.index("vr_x_fine"), names.index("vr_y_fine")]], np.tanh(local / fine),
                                    atol=1e-6)

@@ -23,7 +23,7 @@ def test_imitation_without_the_plan_observed_warns(tmp_path):
 
 
 def test_bc_lowers_action_error_on_held_out_expert_states():
-    train_obs, train_act = collect_expert(SHORT, "shared", episodes=6, seed=0)
+    train_obs, train_act = collect_expert(SHORT, "shared", episodes=16, seed=0)
     test_obs, test_act = collect_expert(SHORT, "shared", episodes=3, seed=100)
     model = make_model(make_vec_env(SHORT, "shared", 1), seed=0, net_arch=[64, 64])
     before = action_error(model, test_obs, test_act)

@@ -43,46 +43,79 @@ def _env_actions(venv, expert_actions: np.ndarray) -> np.ndarray:
 
 
 def collect_expert(config: CascadeFormationConfig, view: str, episodes: int, seed: int,
-                   every: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Observations and expert actions of ``episodes`` expert episodes (one batch), every ``every``-th step."""
+                   every: int = 1, action_noise_std: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Observations and expert actions of ``episodes`` expert episodes (one batch), every ``every``-th step.
+
+    ``action_noise_std`` > 0 drives the fleets with the expert's action plus
+    Gaussian noise of that standard deviation (normalized units, clipped to
+    [-1, 1]) while the labels stay the expert's clean actions: DART (Laskey et
+    al., 2017). The data then holds the expert's corrections from states a
+    little off its own path, which plain behaviour cloning never sees and an
+    imperfect learner drifts into. The expert is asked at every step, so its
+    phase follows the states actually visited, as in DAgger.
+    """
+    if not (np.isfinite(action_noise_std) and action_noise_std >= 0.0):
+        raise ValueError(f"action_noise_std must be a finite number >= 0, got {action_noise_std!r}")
     venv = make_vec_env(config, view, episodes)
     venv.seed(seed)
     obs = venv.reset()
     expert = expert_policy(venv)
+    rng = np.random.default_rng(seed)
     all_obs, all_act = [], []
     for t in range(config.max_steps):
         act = _env_actions(venv, expert.actions())
         if t % every == 0:
             all_obs.append(obs)
             all_act.append(act)
-        obs, _, _, _ = venv.step(act)
+        if action_noise_std > 0.0:
+            noisy = act + rng.normal(0.0, action_noise_std, act.shape).astype(np.float32)
+            obs, _, _, _ = venv.step(np.clip(noisy, -1.0, 1.0))
+        else:
+            obs, _, _, _ = venv.step(act)
     return np.concatenate(all_obs), np.concatenate(all_act)
 
 
-def _contact_weights(config: CascadeFormationConfig, obs: np.ndarray, weight: float) -> np.ndarray | None:
-    """Sample weights: ``weight`` where the nearest robot is within clearance contact plus 0.2 m, else 1.
+def _sample_weights(config: CascadeFormationConfig, obs: np.ndarray, near_contact_weight: float = 1.0,
+                    formation_weight: float = 1.0) -> np.ndarray | None:
+    """Per-sample weights of the imitation loss, or ``None`` for all ones.
 
-    The learner's collisions happen there (joining a platoon), and such states
-    are a few per cent of the data; ``weight`` 1 (the default) weights nothing.
+    ``near_contact_weight`` where the nearest robot is within clearance contact
+    plus 0.2 m: the learner's collisions happen there (joining a platoon), and
+    such states are a few per cent of the data. ``formation_weight`` where the
+    error of the VR law (predecessor, or leader, minus one's virtual point) is
+    within ``obs_fine_scale_m`` on both axes: holding the formation asks for
+    actions right to a few thousandths (the controllers' gains of ~1/s turn
+    0.01 m/s into 1 cm), while the transients' residuals, far larger, would
+    otherwise set what the fit gets right. Weights multiply where both apply.
     """
-    if weight == 1.0 or config.n_neighbours == 0:
-        return None
     from cascade_env.core.task import observation_layout
 
     names = observation_layout(config)
     if obs.shape[-1] != len(names):  # the central view: one row per fleet, no per-follower weight
         return None
-    i = names.index("neighbour0_dx")
-    dist_m = np.hypot(obs[:, i], obs[:, i + 1]) * config.obs_distance_scale_m
-    return np.where(dist_m < 2.0 * config.clearance_radius_m + 0.2, weight, 1.0)
+    weights = None
+    if near_contact_weight != 1.0 and config.n_neighbours > 0:
+        i = names.index("neighbour0_dx")
+        dist_m = np.hypot(obs[:, i], obs[:, i + 1]) * config.obs_distance_scale_m
+        weights = np.where(dist_m < 2.0 * config.clearance_radius_m + 0.2, near_contact_weight, 1.0)
+    if formation_weight != 1.0 and config.observe_plan:
+        i = names.index("vr_x_fine")
+        near = (np.abs(obs[:, i]) < np.tanh(1.0)) & (np.abs(obs[:, i + 1]) < np.tanh(1.0))
+        w = np.where(near, formation_weight, 1.0)
+        weights = w if weights is None else weights * w
+    return weights
 
 
 def bc_fit(model, obs: np.ndarray, act: np.ndarray, epochs: int, batch_size: int, learning_rate: float,
            seed: int = 0, on_epoch: Callable[[int, float], None] | None = None,
-           weights: np.ndarray | None = None) -> list[float]:
+           weights: np.ndarray | None = None, final_lr_fraction: float = 1.0) -> list[float]:
     """Fit ``model.policy`` to ``(obs, act)`` by maximum likelihood; returns the mean loss of each epoch.
 
     ``weights`` (one per sample, > 0) weight each sample's log-likelihood.
+    ``final_lr_fraction`` < 1 anneals the learning rate along a cosine from
+    ``learning_rate`` to ``final_lr_fraction * learning_rate`` over the fit: at
+    a constant rate Adam leaves the weights jittering by about the rate, which
+    moves the actions by a few hundredths, centimetres at the formation.
     """
     import torch
 
@@ -93,11 +126,19 @@ def bc_fit(model, obs: np.ndarray, act: np.ndarray, epochs: int, batch_size: int
     obs_t = torch.as_tensor(obs, dtype=torch.float32)
     act_t = torch.as_tensor(act, dtype=torch.float32)
     w_t = None if weights is None else torch.as_tensor(weights, dtype=torch.float32)
+    if not 0.0 < final_lr_fraction <= 1.0:
+        raise ValueError(f"final_lr_fraction must be > 0 and <= 1, got {final_lr_fraction!r}")
+    steps_per_epoch = -(-len(obs) // batch_size)
+    total_steps = max(epochs * steps_per_epoch - 1, 1)
     losses = []
     for epoch in range(epochs):
         perm = torch.as_tensor(rng.permutation(len(obs)))
         total, count = 0.0, 0
-        for start in range(0, len(obs), batch_size):
+        for step, start in enumerate(range(0, len(obs), batch_size)):
+            progress = (epoch * steps_per_epoch + step) / total_steps
+            lr = learning_rate * (final_lr_fraction + (1 - final_lr_fraction) * 0.5 * (1 + np.cos(np.pi * progress)))
+            for group in optimizer.param_groups:
+                group["lr"] = lr
             idx = perm[start:start + batch_size]
             dist = policy.get_distribution(obs_t[idx])
             log_prob = dist.log_prob(act_t[idx])
@@ -153,10 +194,12 @@ def train_bc(config: CascadeFormationConfig, out: str | Path, episodes: int | No
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    obs, act = collect_expert(config, hp["view"], episodes, seed)
+    obs, act = collect_expert(config, hp["view"], episodes, seed, action_noise_std=hp.get("action_noise_std", 0.0))
     model = _new_model(config, hp["view"], seed, hp["net_arch"], init)
     curve = []
     bc_fit(model, obs, act, hp["epochs"], hp["batch_size"], hp["learning_rate"], seed,
+           weights=_sample_weights(config, obs, hp.get("near_contact_weight", 1.0), hp.get("formation_weight", 1.0)),
+           final_lr_fraction=hp.get("final_lr_fraction", 1.0),
            on_epoch=lambda e, loss: curve.append({"epoch": e + 1, "nll": loss,
                                                   "wall_s": time.perf_counter() - t0}))
     model.save(out / "model.zip")
@@ -212,7 +255,9 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
         # A learning rate decaying across iterations (lr_decay < 1) settles the iterates down.
         learning_rate = hp["learning_rate"] * hp.get("lr_decay", 1.0) ** it
         losses = bc_fit(model, obs_all, act_all, hp["epochs_per_iteration"], hp["batch_size"], learning_rate,
-                        seed + it, weights=_contact_weights(config, obs_all, hp.get("near_contact_weight", 1.0)))
+                        seed + it, weights=_sample_weights(config, obs_all, hp.get("near_contact_weight", 1.0),
+                                                hp.get("formation_weight", 1.0)),
+                        final_lr_fraction=hp.get("final_lr_fraction", 1.0))
         summary = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"] if eval_episodes else {}
         curve.append({"iteration": it + 1, "beta": beta, "samples": len(obs_all), "nll": losses[-1],
                       "success_rate": summary.get("success_rate"), "collision_rate": summary.get("collision_rate"),

@@ -21,9 +21,9 @@ from .planning import PopPlan
 __all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "observation_layout"]
 
 OBS_CLIP = 10.0
-NEIGHBOUR_FEATURES = ("present", "dx", "dy", "sin_dtheta", "cos_dtheta", "dvx", "dvy")
+NEIGHBOUR_FEATURES = ("present", "dx", "dy", "sin_dtheta", "cos_dtheta", "vx", "vy", "omega")
 PLAN_FEATURES = ("pop_dx", "pop_dy", "is_sub_leader", "pred_dx", "pred_dy", "pred_sin_dtheta", "pred_cos_dtheta",
-                 "pred_dvx", "pred_dvy", "ref_x_fine", "ref_y_fine")
+                 "pred_vx", "pred_vy", "pred_slot_dx", "pred_slot_dy", "vr_x_fine", "vr_y_fine")
 
 
 def observation_layout(config: CascadeFormationConfig) -> list[str]:
@@ -108,7 +108,7 @@ class FormationTask:
         self._near = np.empty((k, n, b), dtype=np.int64)
         self._pair_index, self._robot_index = np.empty((k, n, b), dtype=np.int64), np.empty((k, n, b), dtype=np.int64)
         self._pair_base, self._robot_base = np.arange(n * b).reshape(n, b), np.arange(b)
-        self._neighbour_work = np.empty((7, k, n, b))
+        self._neighbour_work = np.empty((8, k, n, b))
 
     # -- episodes -------------------------------------------------------------------
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None, seeds: Sequence[int | None] | None = None,
@@ -266,24 +266,24 @@ class FormationTask:
             cols[8] = self.last_action[..., 0].T
             cols[9] = self.last_action[..., 1].T
             col = 10
-        k = self._k
+        k, f = self._k, len(NEIGHBOUR_FEATURES)
         if k > 0:
             near = self._nearest()  # (K, N, B) robot indices
             pair = np.multiply(near, n * b, out=self._pair_index)
             pair += self._pair_base
             robot = np.multiply(near, b, out=self._robot_index)
             robot += self._robot_base
-            gdx, gdy, ck, sk, vk, t1, t2 = self._neighbour_work
+            gdx, gdy, ck, sk, vk, wk, t1, t2 = self._neighbour_work
             # mode="clip": the indices are in range, and "raise" would buffer the output.
             fleet.rel_x_rnb.reshape(-1).take(pair, out=gdx, mode="clip")
             fleet.rel_y_rnb.reshape(-1).take(pair, out=gdy, mode="clip")
             fleet.cos_rb.reshape(-1).take(robot, out=ck, mode="clip")
             fleet.sin_rb.reshape(-1).take(robot, out=sk, mode="clip")
-            speed = fleet.command_rb[0]
-            speed.reshape(-1).take(robot, out=vk, mode="clip")
+            fleet.command_rb[0].reshape(-1).take(robot, out=vk, mode="clip")
+            fleet.command_rb[1].reshape(-1).take(robot, out=wk, mode="clip")
             c, s = fleet.cos_rb[1:], fleet.sin_rb[1:]
             cs, ss = c * scale, s * scale
-            nb = cols[col:col + 7 * k].reshape(k, 7, n, b)  # per neighbour, its 7 features
+            nb = cols[col:col + f * k].reshape(k, f, n, b)  # per neighbour, its f features
             nb[:, 0] = 1.0
             np.multiply(cs, gdx, out=t1)
             t1 += np.multiply(ss, gdy, out=t2)
@@ -299,15 +299,15 @@ class FormationTask:
             cos_rel += np.multiply(sk, s, out=t2)
             nb[:, 3] = sin_rel
             nb[:, 4] = cos_rel
-            # The other's velocity v_k (cos, sin)(theta_k - theta_j) minus one's own (v_j, 0), over v_max.
-            inv_v = 1.0 / cfg.v_max_m_s
-            vk *= inv_v
-            np.multiply(vk, cos_rel, out=t1)
-            t1 -= speed[1:] * inv_v
-            nb[:, 5] = t1
+            # The other's velocity v_k (cos, sin)(theta_k - theta_j) in one's frame, and its
+            # turn rate: what the l-phi and l-l laws take of the robot avoided. Not relative
+            # to one's own velocity, which the observation may leave out.
+            vk *= 1.0 / cfg.v_max_m_s
+            nb[:, 5] = np.multiply(vk, cos_rel, out=t1)
             nb[:, 6] = np.multiply(vk, sin_rel, out=t1)
-        cols[col + 7 * k:col + 7 * cfg.n_neighbours] = 0.0  # absent neighbours
-        col += 7 * cfg.n_neighbours
+            nb[:, 7] = np.multiply(wk, 1.0 / cfg.omega_max_rad_s, out=t1)
+        cols[col + f * k:col + f * cfg.n_neighbours] = 0.0  # absent neighbours
+        col += f * cfg.n_neighbours
         if cfg.observe_plan:
             me = fleet.follower_pose
             pop = to_local(self.pop_xy, me) * scale
@@ -316,20 +316,27 @@ class FormationTask:
             cols[col + 2] = fleet.is_head.T
             env = np.arange(b)[:, None]
             p = fleet.pose[env, pred]
-            rel = to_local(p[..., :2], me) * scale
-            clip(rel.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[col + 3:col + 5])
+            rel_m = to_local(p[..., :2], me)
+            clip((rel_m * scale).transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[col + 3:col + 5])
             dtheta = p[..., 2] - me[..., 2]
             sin_p, cos_p = np.sin(dtheta), np.cos(dtheta)
             cols[col + 5], cols[col + 6] = sin_p.T, cos_p.T
-            # The predecessor's velocity relative to one's own, in one's frame, over v_max
-            # (the expert's VR-following uses it: communicated velocities, assumption V).
+            # The predecessor's velocity in one's frame, over v_max: the VR law's feed-forward
+            # (communicated velocities, assumption V). Not relative to one's own: without
+            # one's last action observed, a relative velocity would hide it.
             v_p = fleet.command[env, pred, 0] / cfg.v_max_m_s
-            cols[col + 7] = (v_p * cos_p - fleet.command[:, 1:, 0] / cfg.v_max_m_s).T
+            cols[col + 7] = (v_p * cos_p).T
             cols[col + 8] = (v_p * sin_p).T
-            # Error to the platoon's reference: the predecessor's pose composed with the
-            # slot offset between the two (for a sub-leader, its slot behind the leader).
-            ref = to_local(compose(p, ref_offset), me) * (1.0 / cfg.obs_fine_scale_m)
-            np.tanh(ref.transpose(2, 1, 0), out=cols[col + 9:col + 11])
+            # The slot offset to the predecessor, constant over an episode: the VR law's
+            # gains are 1 / l and r / l of it, so without it its actions are not a
+            # function of the observation.
+            clip((ref_offset * scale).transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[col + 9:col + 11])
+            # What the VR law drives to zero: the predecessor minus one's virtual point
+            # p + R(theta) (l, r), (l, r) = -offset, in one's frame: rel + offset. It equals
+            # the error to the slot behind the predecessor only once the headings agree.
+            vr_err = rel_m + ref_offset
+            vr_err *= 1.0 / cfg.obs_fine_scale_m
+            np.tanh(vr_err.transpose(2, 1, 0), out=cols[col + 11:col + 13])
         return np.ascontiguousarray(cols.transpose(2, 1, 0))
 
     def state(self) -> np.ndarray:
