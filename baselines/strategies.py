@@ -152,11 +152,11 @@ class FormationStrategy:
                     self._brake(fleet, rows, near_dist, v)
         b, n = fleet.batch_size, self.config.n_followers
         mode = mode.reshape(b, n)
-        self._after_avoidance(mode)
+        self._after_avoidance(fleet, mode)
         self.mode = mode
         return np.stack((v, w), axis=-1).reshape(b, n, 2)
 
-    def _after_avoidance(self, mode: np.ndarray) -> None:
+    def _after_avoidance(self, fleet: Fleet, mode: np.ndarray) -> None:
         """Hook for strategies whose phase depends on having avoided."""
 
     def _conflict_mask(self, fleet: Fleet, rows: np.ndarray) -> np.ndarray | bool:
@@ -262,7 +262,10 @@ class CascadeStrategy(FormationStrategy):
     1. ``TURN_TO_POP``: turn in place toward its spot at the P.O.P by feed-forward,
        ``omega = clip(dtheta / dt, +-omega_max)``, ``v = 0``, until within
        ``turn_tolerance_rad`` of the line's heading (the feed-forward ends on it
-       exactly; the tolerance serves states another policy drove to, in DAgger);
+       exactly; the tolerance serves states another policy drove to, in DAgger),
+       or until it is more than ``turn_drift_m`` from where the turn began (only
+       another policy moves it while turning: without this a learner that never
+       turns exactly in place would leave the expert turning for ever);
     2. ``GO_TO_POP``: Kanayama tracking of a reference moving along the straight
        line at ``pop_speed_m_s`` (``omega_r = 0``), never more than
        ``reference_lead_m`` ahead of the robot's own progress along the line;
@@ -281,8 +284,11 @@ class CascadeStrategy(FormationStrategy):
     def __init__(self, config: CascadeFormationConfig, *, pop_speed_m_s: float | None = None,
                  pop_back_off_m: float | None = None, pop_lateral_margin_m: float | None = None,
                  exempt_predecessor: bool = True, turn_tolerance_rad: float = 0.02, reference_lead_m: float = 1.0,
-                 **kwargs) -> None:
+                 turn_drift_m: float = 0.1, **kwargs) -> None:
         super().__init__(config, **kwargs)
+        if not turn_drift_m > 0.0:
+            raise ValueError(f"turn_drift_m must be > 0, got {turn_drift_m!r}")
+        self.turn_drift_m = float(turn_drift_m)
         if not 0.0 < turn_tolerance_rad < np.pi:
             raise ValueError(f"turn_tolerance_rad must be in (0, pi), got {turn_tolerance_rad!r}")
         if not reference_lead_m > 0.0:
@@ -305,6 +311,7 @@ class CascadeStrategy(FormationStrategy):
         self.line_cos, self.line_sin = np.ones((b, n)), np.zeros((b, n))
         self.line_length = np.zeros((b, n))
         self.ref_progress = np.zeros((b, n))
+        self.turn_origin = np.zeros((b, n, 2))
         # Per episode, from the fleet's platoon plan: the follower ahead in the platoon
         # (follower index; unused for a sub-leader), the slot offset to it, the platoon
         # circle's radius, and whether the follower is a sub-leader.
@@ -329,6 +336,7 @@ class CascadeStrategy(FormationStrategy):
         self.pop_xy[idx] = self._pop_plan(fleet.follower_pose[idx], fleet.slot_of[idx])
         self.phase[idx] = Mode.TURN_TO_POP
         self.mode[idx] = Mode.TURN_TO_POP
+        self.turn_origin[idx] = fleet.follower_pose[idx, :, :2]
         self._plan_lines(fleet, idx)
 
     def _plan_lines(self, fleet: Fleet, idx) -> None:
@@ -357,8 +365,13 @@ class CascadeStrategy(FormationStrategy):
         if len(turning):
             delta = self.pop_xy.reshape(-1, 2)[turning] - pose[turning, :2]
             line_heading[turning] = np.arctan2(delta[:, 1], delta[:, 0])
-            # 1 -> 2: the feed-forward turn is complete (it ends exactly on the line's heading).
-            turned = turning[np.abs(wrap_angle(line_heading[turning] - pose[turning, 2])) < self.turn_tolerance_rad]
+            # 1 -> 2: the feed-forward turn is complete (it ends exactly on the line's heading),
+            # or the robot has left the spot it turns on: another policy drives it (DAgger),
+            # and a turn in place would never end; the line is then aimed from where it is.
+            origin = self.turn_origin.reshape(-1, 2)[turning]
+            moved = np.hypot(*(pose[turning, :2] - origin).T) > self.turn_drift_m
+            turned = turning[(np.abs(wrap_angle(line_heading[turning] - pose[turning, 2])) < self.turn_tolerance_rad)
+                             | moved]
             if len(turned):
                 b_idx, j_idx = np.divmod(turned, n)
                 self._plan_lines(fleet, (b_idx, j_idx))
@@ -432,12 +445,13 @@ class CascadeStrategy(FormationStrategy):
         mask[np.flatnonzero(follow), self._pred_robot.reshape(-1)[rows[follow]] + 1] = False
         return mask
 
-    def _after_avoidance(self, mode: np.ndarray) -> None:
+    def _after_avoidance(self, fleet: Fleet, mode: np.ndarray) -> None:
         # A follower that had to avoid on its way to the P.O.P turns toward it again
         # from wherever avoidance left it (TURN_TO_POP re-aims every step).
         avoided = (mode >= Mode.L_PHI) & (self.phase <= Mode.GO_TO_POP)
         if avoided.any():
             self.phase[avoided] = Mode.TURN_TO_POP
+            self.turn_origin[avoided] = fleet.follower_pose[..., :2][avoided]
 
 
 STRATEGIES = {"vr": VROnlyStrategy, "hybrid": HybridStrategy, "cascade": CascadeStrategy}

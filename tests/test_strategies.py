@@ -108,3 +108,26 @@ def test_vr_only_never_avoids_and_commands_respect_limits():
         assert np.all(np.abs(rec.command[..., 1]) <= cfg.omega_max_rad_s + 1e-12)
         if name == "vr":
             assert not np.isin(rec.mode, AVOIDANCE_MODES).any()
+
+
+def test_expert_asked_along_another_policys_path_does_not_stay_turning():
+    # DAgger asks the expert at states a learner drove to; a learner that drives on
+    # instead of turning in place must not leave the expert's phase turning for ever.
+    from cascade_env import FormationTask
+
+    cfg = CascadeFormationConfig(max_steps=100)
+    task = FormationTask(cfg, 8)
+    task.reset(seeds=list(range(8)))
+    strategy = make_strategy("cascade", cfg)
+    strategy.reset(task.fleet)
+    assert (strategy.phase == Mode.TURN_TO_POP).all()
+    forward = np.zeros((8, cfg.n_followers, 2))
+    forward[..., 0] = 0.5
+    for _ in range(10):  # 0.25 m straight ahead, more than turn_drift_m
+        strategy.act(task.fleet)
+        task.step(forward)
+    strategy.act(task.fleet)
+    avoiding = np.isin(strategy.mode, AVOIDANCE_MODES)
+    assert not ((strategy.phase == Mode.TURN_TO_POP) & ~avoiding).any()
+    with pytest.raises(ValueError, match="turn_drift_m"):
+        make_strategy("cascade", cfg, turn_drift_m=0.0)
