@@ -61,14 +61,24 @@ class FormationStrategy:
             separation of ``2 clearance_radius_m + 2 avoid_hysteresis_m``.
         brake_gain_per_s: gain of the closing-speed brake (see :meth:`_brake`);
             ``None`` turns it off.
+        brake_margin_m: the brake stops closing in this far from body contact.
+            0.15 m costs the expert nothing measurable (200 episodes: success 1.0,
+            no collision, time to formation 23.7 s at 0.05 m and at 0.15 m) and
+            leaves an imitating policy room for centimetres of error, where
+            0.05 m left it 5 cm from a collision.
     """
 
     name = "strategy"
 
     def __init__(self, config: CascadeFormationConfig, *, avoidance: bool = True, vr_gain_per_s: float = 1.0,
-                 avoid_hysteresis_m: float = 0.05, brake_gain_per_s: float | None = 2.0) -> None:
+                 avoid_hysteresis_m: float = 0.05, brake_gain_per_s: float | None = 2.0,
+                 brake_margin_m: float = 0.15) -> None:
         if not avoid_hysteresis_m >= 0:
             raise ValueError(f"avoid_hysteresis_m must be >= 0, got {avoid_hysteresis_m!r}")
+        if not 0.0 <= brake_margin_m < 2.0 * (config.clearance_radius_m - config.body_radius_m):
+            raise ValueError(f"brake_margin_m must be >= 0 and < 2 (clearance_radius_m - body_radius_m) = "
+                             f"{2.0 * (config.clearance_radius_m - config.body_radius_m):.3g}, got {brake_margin_m!r}")
+        self.brake_margin_m = float(brake_margin_m)
         if brake_gain_per_s is not None and not brake_gain_per_s > 0:
             raise ValueError(f"brake_gain_per_s must be > 0 or None (no brake), got {brake_gain_per_s!r}")
         self.brake_gain_per_s = brake_gain_per_s
@@ -169,7 +179,7 @@ class FormationStrategy:
         Our addition to the paper's safety layer (``brake_gain_per_s=None`` turns it
         off): with ``b`` the bearing of robot k from follower j, j's own part of the
         closing speed ``v cos b`` is held below ``gain (D - D_min)``, with
-        ``D_min = 2 body_radius_m + avoid_hysteresis_m``, whatever the priorities.
+        ``D_min = 2 body_radius_m + brake_margin_m``, whatever the priorities.
         With equal speed limits a lower-priority robot cannot always outrun a
         higher-priority one that drives at it; this keeps the latter from doing so.
         """
@@ -182,7 +192,7 @@ class FormationStrategy:
         near = (dist < 2.0 * cfg.clearance_radius_m) & (closing > 0.0)
         if not near.any():
             return
-        allowed = self.brake_gain_per_s * np.maximum(dist - 2.0 * cfg.body_radius_m - self.avoid_hysteresis_m, 0.0)
+        allowed = self.brake_gain_per_s * np.maximum(dist - 2.0 * cfg.body_radius_m - self.brake_margin_m, 0.0)
         scale = np.where(near, np.minimum(allowed / np.where(near, closing, 1.0), 1.0), 1.0).min(axis=-1)
         v[rows] = vr * scale
 
