@@ -274,19 +274,29 @@ def test_predecessor_velocity_in_the_plan_features():
         np.testing.assert_allclose(got, np.array(expected) / cfg.v_max_m_s, atol=1e-6)
 
 
-def test_neighbour_features_hold_the_nearest_robots_velocity_and_turn_rate():
-    env, _, obs = _expert_driven(seed=2, steps=25)
-    names = observation_layout(env.config)
+def test_neighbour_features_hold_the_nearest_robots_velocity_turn_rate_and_contact():
+    env = cascade_formation_v0.parallel_env(observe_plan=True)
+    # Followers 0 and 1 start 0.45 m apart: their clearance circles overlap.
+    start = np.array([[-2.0, 0.0, 0.3], [-2.0, 0.45, -0.2], [-4.0, 1.5, 1.0], [-4.0, -1.5, 2.0]])
+    env.reset(seed=2, options={"initial_poses": start})
+    expert = expert_policy(env)
     cfg, fleet = env.config, env.task.fleet
+    for _ in range(3):
+        obs, *_ = env.step(expert())
+    assert (env.task.min_dist_m < 2 * cfg.clearance_radius_m).sum() >= 2
+    names = observation_layout(env.config)
     pos, theta = fleet.pose[0, :, :2], fleet.pose[0, :, 2]
     for j in range(cfg.n_followers):
         dist = np.hypot(*(pos - pos[j + 1]).T)
         dist[j + 1] = np.inf
         k = int(np.argmin(dist))
         v_k, w_k = fleet.command[0, k]
+        contact = np.clip((2 * cfg.clearance_radius_m - dist[k]) / (2 * (cfg.clearance_radius_m - cfg.body_radius_m)),
+                          0, 1)
         expected = np.array([v_k * np.cos(theta[k] - theta[j + 1]) / cfg.v_max_m_s,
-                             v_k * np.sin(theta[k] - theta[j + 1]) / cfg.v_max_m_s, w_k / cfg.omega_max_rad_s])
-        got = obs[f"follower_{j}"][[names.index(f"neighbour0_{f}") for f in ("vx", "vy", "omega")]]
+                             v_k * np.sin(theta[k] - theta[j + 1]) / cfg.v_max_m_s, w_k / cfg.omega_max_rad_s,
+                             contact])
+        got = obs[f"follower_{j}"][[names.index(f"neighbour0_{f}") for f in ("vx", "vy", "omega", "contact")]]
         np.testing.assert_allclose(got, expected, atol=1e-6)
 
 

@@ -134,3 +134,41 @@ def test_dagger_learning_rate_decays_across_iterations(tmp_path, monkeypatch):
     train_dagger(SHORT, tmp_path / "dagger", iterations=3, episodes_per_iteration=1, epochs_per_iteration=1,
                  eval_episodes=0, net_arch=[8], learning_rate=1e-3, lr_decay=0.5)
     np.testing.assert_allclose(rates, [1e-3, 5e-4, 2.5e-4])
+
+
+def test_bc_fit_anneals_the_learning_rate_to_the_final_fraction(monkeypatch):
+    import torch
+
+    rates = []
+    real_step = torch.optim.Adam.step
+
+    def spy(self, *args, **kwargs):
+        rates.append(self.param_groups[0]["lr"])
+        return real_step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", spy)
+    model = make_model(make_vec_env(SHORT, "shared", 1), seed=0, net_arch=[8])
+    d = model.observation_space.shape[0]
+    obs, act = np.zeros((100, d), dtype=np.float32), np.zeros((100, 2), dtype=np.float32)
+    bc_fit(model, obs, act, epochs=5, batch_size=10, learning_rate=1e-3, final_lr_fraction=0.01)
+    assert len(rates) == 50
+    np.testing.assert_allclose([rates[0], rates[-1]], [1e-3, 1e-5])
+    assert all(a >= b for a, b in zip(rates, rates[1:]))
+    with pytest.raises(ValueError, match="final_lr_fraction"):
+        bc_fit(model, obs, act, epochs=1, batch_size=10, learning_rate=1e-3, final_lr_fraction=0.0)
+
+
+def test_expert_data_with_action_noise_keeps_the_experts_labels():
+    clean_obs, clean_act = collect_expert(SHORT, "shared", episodes=2, seed=3)
+    noisy_obs, noisy_act = collect_expert(SHORT, "shared", episodes=2, seed=3, action_noise_std=0.2)
+    n_slots = 2 * SHORT.n_followers
+    # The same starts and the same first labels; then the noise takes the fleets elsewhere.
+    np.testing.assert_array_equal(noisy_obs[:n_slots], clean_obs[:n_slots])
+    np.testing.assert_array_equal(noisy_act[:n_slots], clean_act[:n_slots])
+    assert not np.allclose(noisy_obs[-n_slots:], clean_obs[-n_slots:])
+    # Labels are the expert's clean actions: smooth from step to step, where labels
+    # holding N(0, 0.2) noise would jump by ~0.2.
+    per_slot = noisy_act.reshape(-1, n_slots, 2)
+    assert np.median(np.abs(np.diff(per_slot, axis=0))) < 0.02
+    with pytest.raises(ValueError, match="action_noise_std"):
+        collect_expert(SHORT, "shared", episodes=1, seed=0, action_noise_std=-0.1)

@@ -75,35 +75,23 @@ def collect_expert(config: CascadeFormationConfig, view: str, episodes: int, see
     return np.concatenate(all_obs), np.concatenate(all_act)
 
 
-def _sample_weights(config: CascadeFormationConfig, obs: np.ndarray, near_contact_weight: float = 1.0,
-                    formation_weight: float = 1.0) -> np.ndarray | None:
-    """Per-sample weights of the imitation loss, or ``None`` for all ones.
+def _sample_weights(config: CascadeFormationConfig, obs: np.ndarray, near_contact_weight: float) -> np.ndarray | None:
+    """Sample weights: ``near_contact_weight`` where the nearest robot is within clearance contact plus 0.2 m, else 1.
 
-    ``near_contact_weight`` where the nearest robot is within clearance contact
-    plus 0.2 m: the learner's collisions happen there (joining a platoon), and
-    such states are a few per cent of the data. ``formation_weight`` where the
-    error of the VR law (predecessor, or leader, minus one's virtual point) is
-    within ``obs_fine_scale_m`` on both axes: holding the formation asks for
-    actions right to a few thousandths (the controllers' gains of ~1/s turn
-    0.01 m/s into 1 cm), while the transients' residuals, far larger, would
-    otherwise set what the fit gets right. Weights multiply where both apply.
+    The learner's collisions happen there (a follower on its way to its P.O.P
+    braking for one that joins its platoon), and such states are a few per cent
+    of the data; ``None`` (all ones) when the weight is 1 or for the central view.
     """
+    if near_contact_weight == 1.0 or config.n_neighbours == 0:
+        return None
     from cascade_env.core.task import observation_layout
 
     names = observation_layout(config)
     if obs.shape[-1] != len(names):  # the central view: one row per fleet, no per-follower weight
         return None
-    weights = None
-    if near_contact_weight != 1.0 and config.n_neighbours > 0:
-        i = names.index("neighbour0_dx")
-        dist_m = np.hypot(obs[:, i], obs[:, i + 1]) * config.obs_distance_scale_m
-        weights = np.where(dist_m < 2.0 * config.clearance_radius_m + 0.2, near_contact_weight, 1.0)
-    if formation_weight != 1.0 and config.observe_plan:
-        i = names.index("vr_x_fine")
-        near = (np.abs(obs[:, i]) < np.tanh(1.0)) & (np.abs(obs[:, i + 1]) < np.tanh(1.0))
-        w = np.where(near, formation_weight, 1.0)
-        weights = w if weights is None else weights * w
-    return weights
+    i = names.index("neighbour0_dx")
+    dist_m = np.hypot(obs[:, i], obs[:, i + 1]) * config.obs_distance_scale_m
+    return np.where(dist_m < 2.0 * config.clearance_radius_m + 0.2, near_contact_weight, 1.0)
 
 
 def bc_fit(model, obs: np.ndarray, act: np.ndarray, epochs: int, batch_size: int, learning_rate: float,
@@ -198,7 +186,7 @@ def train_bc(config: CascadeFormationConfig, out: str | Path, episodes: int | No
     model = _new_model(config, hp["view"], seed, hp["net_arch"], init)
     curve = []
     bc_fit(model, obs, act, hp["epochs"], hp["batch_size"], hp["learning_rate"], seed,
-           weights=_sample_weights(config, obs, hp.get("near_contact_weight", 1.0), hp.get("formation_weight", 1.0)),
+           weights=_sample_weights(config, obs, hp.get("near_contact_weight", 1.0)),
            final_lr_fraction=hp.get("final_lr_fraction", 1.0),
            on_epoch=lambda e, loss: curve.append({"epoch": e + 1, "nll": loss,
                                                   "wall_s": time.perf_counter() - t0}))
@@ -237,9 +225,12 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
     best: tuple[float, float] | None = None
     selected = iterations
     t0 = time.perf_counter()
+    # Through collisions, the learner's fleets go on and the expert labels how to get out:
+    # ending them there would leave a few steps of data from exactly where it fails.
+    data_config = config.replace(terminate_on_collision=False) if hp.get("collect_through_collisions") else config
     for it in range(iterations):
         beta = hp["beta_decay"] ** it if init is None else 0.0
-        venv = make_vec_env(config, view, fleets)
+        venv = make_vec_env(data_config, view, fleets)
         venv.seed(seed + 1000 * it)
         obs = venv.reset()
         expert = expert_policy(venv)
@@ -255,8 +246,7 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
         # A learning rate decaying across iterations (lr_decay < 1) settles the iterates down.
         learning_rate = hp["learning_rate"] * hp.get("lr_decay", 1.0) ** it
         losses = bc_fit(model, obs_all, act_all, hp["epochs_per_iteration"], hp["batch_size"], learning_rate,
-                        seed + it, weights=_sample_weights(config, obs_all, hp.get("near_contact_weight", 1.0),
-                                                hp.get("formation_weight", 1.0)),
+                        seed + it, weights=_sample_weights(config, obs_all, hp.get("near_contact_weight", 1.0)),
                         final_lr_fraction=hp.get("final_lr_fraction", 1.0))
         summary = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"] if eval_episodes else {}
         curve.append({"iteration": it + 1, "beta": beta, "samples": len(obs_all), "nll": losses[-1],

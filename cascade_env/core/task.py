@@ -21,7 +21,7 @@ from .planning import PopPlan
 __all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "observation_layout"]
 
 OBS_CLIP = 10.0
-NEIGHBOUR_FEATURES = ("present", "dx", "dy", "sin_dtheta", "cos_dtheta", "vx", "vy", "omega")
+NEIGHBOUR_FEATURES = ("present", "dx", "dy", "sin_dtheta", "cos_dtheta", "vx", "vy", "omega", "contact")
 PLAN_FEATURES = ("pop_dx", "pop_dy", "is_sub_leader", "pred_dx", "pred_dy", "pred_sin_dtheta", "pred_cos_dtheta",
                  "pred_vx", "pred_vy", "pred_slot_dx", "pred_slot_dy", "vr_x_fine", "vr_y_fine")
 
@@ -108,7 +108,7 @@ class FormationTask:
         self._near = np.empty((k, n, b), dtype=np.int64)
         self._pair_index, self._robot_index = np.empty((k, n, b), dtype=np.int64), np.empty((k, n, b), dtype=np.int64)
         self._pair_base, self._robot_base = np.arange(n * b).reshape(n, b), np.arange(b)
-        self._neighbour_work = np.empty((8, k, n, b))
+        self._neighbour_work = np.empty((9, k, n, b))
 
     # -- episodes -------------------------------------------------------------------
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None, seeds: Sequence[int | None] | None = None,
@@ -273,7 +273,7 @@ class FormationTask:
             pair += self._pair_base
             robot = np.multiply(near, b, out=self._robot_index)
             robot += self._robot_base
-            gdx, gdy, ck, sk, vk, wk, t1, t2 = self._neighbour_work
+            gdx, gdy, ck, sk, vk, wk, dk, t1, t2 = self._neighbour_work
             # mode="clip": the indices are in range, and "raise" would buffer the output.
             fleet.rel_x_rnb.reshape(-1).take(pair, out=gdx, mode="clip")
             fleet.rel_y_rnb.reshape(-1).take(pair, out=gdy, mode="clip")
@@ -306,6 +306,13 @@ class FormationTask:
             nb[:, 5] = np.multiply(vk, cos_rel, out=t1)
             nb[:, 6] = np.multiply(vk, sin_rel, out=t1)
             nb[:, 7] = np.multiply(wk, 1.0 / cfg.omega_max_rad_s, out=t1)
+            # Depth of the clearance circles' overlap, 0 apart to 1 at body contact: the
+            # brake and the avoidance act over these 0.4 m, 0.08 of the scaled offsets.
+            fleet.dist_rnb.reshape(-1).take(pair, out=dk, mode="clip")
+            r_c, r_b = cfg.clearance_radius_m, cfg.body_radius_m
+            np.subtract(2.0 * r_c, dk, out=dk)
+            dk *= 1.0 / (2.0 * (r_c - r_b))
+            clip(dk, 0.0, 1.0, out=nb[:, 8])
         cols[col + f * k:col + f * cfg.n_neighbours] = 0.0  # absent neighbours
         col += f * cfg.n_neighbours
         if cfg.observe_plan:
