@@ -61,18 +61,15 @@ class FormationStrategy:
             separation of ``2 clearance_radius_m + 2 avoid_hysteresis_m``.
         brake_gain_per_s: gain of the closing-speed brake (see :meth:`_brake`);
             ``None`` turns it off.
-        brake_margin_m: the brake stops closing in this far from body contact.
-            0.15 m costs the expert nothing measurable (200 episodes: success 1.0,
-            no collision, time to formation 23.7 s at 0.05 m and at 0.15 m) and
-            leaves an imitating policy room for centimetres of error, where
-            0.05 m left it 5 cm from a collision.
+        brake_margin_m: the brake stops closing in this far from body contact
+            (the cascade's default is 0.15 m: see :class:`CascadeStrategy`).
     """
 
     name = "strategy"
 
     def __init__(self, config: CascadeFormationConfig, *, avoidance: bool = True, vr_gain_per_s: float = 1.0,
                  avoid_hysteresis_m: float = 0.05, brake_gain_per_s: float | None = 2.0,
-                 brake_margin_m: float = 0.15) -> None:
+                 brake_margin_m: float = 0.05) -> None:
         if not avoid_hysteresis_m >= 0:
             raise ValueError(f"avoid_hysteresis_m must be >= 0, got {avoid_hysteresis_m!r}")
         if not 0.0 <= brake_margin_m < 2.0 * (config.clearance_radius_m - config.body_radius_m):
@@ -182,6 +179,10 @@ class FormationStrategy:
         ``D_min = 2 body_radius_m + brake_margin_m``, whatever the priorities.
         With equal speed limits a lower-priority robot cannot always outrun a
         higher-priority one that drives at it; this keeps the latter from doing so.
+        Inside ``D_min`` the limit is negative: a robot that would drive on backs
+        off instead (at most as fast as it would have driven), so a state closer
+        than ``D_min``, which the expert's own runs do not reach, is labelled with
+        the way out rather than with standing still.
         """
         cfg, n = self.config, self.config.n_followers
         j, env = rows % n, rows // n
@@ -192,8 +193,8 @@ class FormationStrategy:
         near = (dist < 2.0 * cfg.clearance_radius_m) & (closing > 0.0)
         if not near.any():
             return
-        allowed = self.brake_gain_per_s * np.maximum(dist - 2.0 * cfg.body_radius_m - self.brake_margin_m, 0.0)
-        scale = np.where(near, np.minimum(allowed / np.where(near, closing, 1.0), 1.0), 1.0).min(axis=-1)
+        allowed = self.brake_gain_per_s * (dist - 2.0 * cfg.body_radius_m - self.brake_margin_m)
+        scale = np.where(near, np.clip(allowed / np.where(near, closing, 1.0), -1.0, 1.0), 1.0).min(axis=-1)
         v[rows] = vr * scale
 
     def _avoid(self, fleet: Fleet, rows: np.ndarray, dist: np.ndarray, vel, v, w, goal, mode) -> None:
@@ -287,6 +288,12 @@ class CascadeStrategy(FormationStrategy):
 
     The hybrid's detection and avoidance stay on underneath; a follower that
     avoided while on its way to the P.O.P turns toward it again afterwards.
+    Its brake stops ``brake_margin_m = 0.15`` m from body contact (the hybrid's
+    0.05 m): over 200 random episodes that costs the cascade nothing measured
+    (success 1.0, no collision, time to formation 23.7 s either way) and leaves
+    a policy imitating it 15 cm, not 5, between braking and a collision. The
+    hybrid, whose followers meet more often, is blocked by it (in formation 0.98
+    -> 0.70), so it keeps 0.05 m.
     """
 
     name = "cascade"
@@ -294,8 +301,8 @@ class CascadeStrategy(FormationStrategy):
     def __init__(self, config: CascadeFormationConfig, *, pop_speed_m_s: float | None = None,
                  pop_back_off_m: float | None = None, pop_lateral_margin_m: float | None = None,
                  exempt_predecessor: bool = True, turn_tolerance_rad: float = 0.02, reference_lead_m: float = 1.0,
-                 turn_drift_m: float = 0.1, **kwargs) -> None:
-        super().__init__(config, **kwargs)
+                 turn_drift_m: float = 0.1, brake_margin_m: float = 0.15, **kwargs) -> None:
+        super().__init__(config, brake_margin_m=brake_margin_m, **kwargs)
         if not turn_drift_m > 0.0:
             raise ValueError(f"turn_drift_m must be > 0, got {turn_drift_m!r}")
         self.turn_drift_m = float(turn_drift_m)

@@ -131,3 +131,22 @@ def test_expert_asked_along_another_policys_path_does_not_stay_turning():
     assert not ((strategy.phase == Mode.TURN_TO_POP) & ~avoiding).any()
     with pytest.raises(ValueError, match="turn_drift_m"):
         make_strategy("cascade", cfg, turn_drift_m=0.0)
+
+
+def test_brake_backs_off_inside_its_margin_and_margins_are_validated():
+    from cascade_env import FormationTask
+
+    cfg = CascadeFormationConfig()
+    task = FormationTask(cfg, 1)
+    # Follower 1 stands 0.22 m straight ahead of follower 0, which has the priority
+    # (it avoids nobody but the leader) and whose slot lies ahead: only the brake acts.
+    start = np.array([[[-4.0, 0.0, 0.0], [-3.78, 0.0, 0.0], [-6.0, 3.0, 0.0], [-6.0, -3.0, 0.0]]])
+    task.reset(initial_poses=start)
+    strategy = make_strategy("hybrid", cfg)  # brake_margin_m = 0.05: D_min = 0.25 m
+    strategy.reset(task.fleet)
+    v = strategy.act(task.fleet)[0, 0, 0]
+    # Closing speed limited to gain (D - D_min) = 2 (0.22 - 0.25) < 0: it backs off.
+    np.testing.assert_allclose(v, 2.0 * (0.22 - 0.25), atol=1e-9)
+    assert make_strategy("cascade", cfg).brake_margin_m == 0.15
+    with pytest.raises(ValueError, match="brake_margin_m"):
+        make_strategy("cascade", cfg, brake_margin_m=0.4)
