@@ -14,9 +14,11 @@ plan (platoons, P.O.P's) are not in the observation. During DAgger the expert
 is asked for its action at *every* step of every learner trajectory, whoever
 acts, so its phase advances from the states the learner actually visits
 (phase changes depend on positions: arrival at the spot, entering the
-predecessor's circle, clearance contact), and it re-plans when it sees a new
-episode. Each fleet is driven, for a whole iteration, either by the expert
-(probability ``beta_decay ** iteration``) or by the learner.
+predecessor's circle, clearance contact, leaving the spot it turns on), and it
+re-plans when it sees a new episode. Each fleet is driven, for a whole
+iteration, either by the expert (probability ``beta_decay ** iteration``) or by
+the learner; with ``collect_through_collisions`` the data fleets do not end at
+a collision, so the expert labels the way out of the learner's failures.
 """
 
 from __future__ import annotations
