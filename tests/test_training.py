@@ -172,3 +172,22 @@ def test_expert_data_with_action_noise_keeps_the_experts_labels():
     assert np.median(np.abs(np.diff(per_slot, axis=0))) < 0.02
     with pytest.raises(ValueError, match="action_noise_std"):
         collect_expert(SHORT, "shared", episodes=1, seed=0, action_noise_std=-0.1)
+
+
+def test_dagger_collects_through_collisions_on_request(tmp_path, monkeypatch):
+    import training.imitation as imitation
+
+    seen = []
+    real = imitation.make_vec_env
+
+    def spy(config, view, n_fleets):
+        seen.append(config.terminate_on_collision)
+        return real(config, view, n_fleets)
+
+    monkeypatch.setattr(imitation, "make_vec_env", spy)
+    for through in (True, False):
+        seen.clear()
+        train_dagger(SHORT, tmp_path / f"d{through}", iterations=2, episodes_per_iteration=1, epochs_per_iteration=1,
+                     eval_episodes=0, net_arch=[8], collect_through_collisions=through)
+        # The model's env (first) is the scored config; the data fleets follow the option.
+        assert seen[0] is True and set(seen[1:]) == {not through}

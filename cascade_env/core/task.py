@@ -15,7 +15,7 @@ import numpy as np
 from ._numpy import clip
 from .config import CascadeFormationConfig
 from .fleet import Fleet, Scenario
-from .kinematics import compose, to_local, wrap_angle
+from .kinematics import to_local, wrap_angle
 from .planning import PopPlan
 
 __all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "observation_layout"]
