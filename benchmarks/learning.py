@@ -1,7 +1,8 @@
 """Benchmark: learned policies against the expert, on fixed budgets.
 
     .venv/bin/python benchmarks/learning.py [--out runs/learning] [--ppo-timesteps 3000000]
-        [--finetune-timesteps 1000000] [--eval-episodes 200] [--no-plan] [--last-action]
+        [--finetune-timesteps 1000000] [--finetune-lr 3e-5] [--eval-episodes 200] [--no-plan] [--last-action]
+        [--seed S] [--skip bc dagger ppo finetune]
 
 Trains BC (200 expert episodes), DAgger (10 iterations), PPO from scratch and PPO
 fine-tuned from the DAgger model on the default scenario, observed the way
@@ -41,6 +42,8 @@ def main() -> None:
     parser.add_argument("--out", default="runs/learning")
     parser.add_argument("--ppo-timesteps", type=int, default=3_000_000)
     parser.add_argument("--finetune-timesteps", type=int, default=1_000_000)
+    parser.add_argument("--finetune-lr", type=float, default=3e-5,
+                        help="PPO learning rate of the fine-tune (1e-4 lost the 0.05 m precision)")
     parser.add_argument("--eval-episodes", type=int, default=200)
     parser.add_argument("--no-plan", action="store_true", help="observe_plan=False")
     parser.add_argument("--last-action", action="store_true", help="observe_last_action=True")
@@ -96,7 +99,7 @@ def main() -> None:
         t0 = time.perf_counter()
         tuned = train_ppo(config, out / "ppo_finetune", args.finetune_timesteps, seed=args.seed,
                           init=str(out / "dagger" / "model.zip"), progress_bar=False, eval_episodes=0,
-                          learning_rate=1e-4)
+                          learning_rate=args.finetune_lr)
         score("ppo_finetune", tuned["model"], time.perf_counter() - t0, {"timesteps": tuned["timesteps"]})
         rows = [r for r in _read_csv(out / "ppo_finetune" / "progress.csv") if r.get("rollout/ep_rew_mean")]
         curves["fine-tuned from DAgger"] = ([int(r["time/total_timesteps"]) for r in rows],

@@ -50,6 +50,9 @@ def test_each_trainer_runs_and_saves_a_ppo_model(tmp_path):
                       progress_bar=False, eval_episodes=2)
     for result in (bc, dagger, ppo, tuned):
         assert isinstance(PPO.load(result["model"], device="cpu"), PPO)
+    # A fine-tune runs at its own, lower learning rate unless told otherwise.
+    assert PPO.load(tuned["model"], device="cpu").learning_rate == 3e-5
+    assert PPO.load(ppo["model"], device="cpu").learning_rate == 3e-4
 
 
 def test_central_view_trains_and_evaluates(tmp_path):

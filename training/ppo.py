@@ -25,7 +25,11 @@ _PPO_KEYS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae
 
 def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, seed: int = 0, init: str | None = None,
               progress_bar: bool = True, eval_episodes: int = 50, **overrides: Any) -> dict:
-    """Train (or, with ``init``, fine-tune) PPO for ``timesteps``; saves ``out/model.zip``."""
+    """Train (or, with ``init``, fine-tune) PPO for ``timesteps``; saves ``out/model.zip``.
+
+    A fine-tune runs at ``finetune_learning_rate`` of the hyperparameters unless
+    ``learning_rate`` is given.
+    """
     from stable_baselines3.common.callbacks import CheckpointCallback
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecMonitor
@@ -38,6 +42,10 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ppo_kwargs = {k: hp[k] for k in _PPO_KEYS}
+    if init is not None and "learning_rate" not in overrides:
+        # A fine-tune starts from a policy precise to centimetres; at the from-scratch
+        # rate (3e-4), and even at 1e-4, PPO's first updates undo that precision.
+        ppo_kwargs["learning_rate"] = hp["finetune_learning_rate"]
     if init is not None:
         # The saved model decides the view (shared or central) by its observation shape.
         from .models import ModelPolicy
