@@ -101,14 +101,16 @@ class FormationTask:
         # faults as the arithmetic on them (glibc returns freed blocks to the system).
         r, k = config.n_robots, self._k
         self._obs_columns = np.empty((self.obs_dim, n, b), dtype=np.float32)
-        self._robot_work = np.empty((r, n, b))
+        # Overlap depth of every pair's clearance circles, 0 apart to 1 at body contact:
+        # summed into the reward's intrusion, and each neighbour's "contact" feature.
+        self.pair_contact_rnb = np.zeros((r, n, b))
         self._key = np.empty((r, n, b), dtype=np.int64)
         self._key_spare = np.empty((n, b), dtype=np.int64)
         self._robot_id = np.arange(r).reshape(r, 1, 1)
         self._near = np.empty((k, n, b), dtype=np.int64)
         self._pair_index, self._robot_index = np.empty((k, n, b), dtype=np.int64), np.empty((k, n, b), dtype=np.int64)
         self._pair_base, self._robot_base = np.arange(n * b).reshape(n, b), np.arange(b)
-        self._neighbour_work = np.empty((9, k, n, b))
+        self._neighbour_work = np.empty((8, k, n, b))
 
     # -- episodes -------------------------------------------------------------------
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None, seeds: Sequence[int | None] | None = None,
@@ -199,9 +201,12 @@ class FormationTask:
         # Reductions over the other robot run along the geometry's leading axis: row operations.
         min_dist = dist.min(axis=0)
         self.min_dist_nb[:, sel] = min_dist
-        depth = np.subtract(2.0 * r_c, dist, out=self._robot_work if ids is None else None)
+        depth = np.subtract(2.0 * r_c, dist, out=self.pair_contact_rnb if ids is None else None)
         depth *= 1.0 / (2.0 * (r_c - r_b))
-        self.intrusion_nb[:, sel] = clip(depth, 0.0, 1.0, out=depth).sum(axis=0)
+        clip(depth, 0.0, 1.0, out=depth)
+        if ids is not None:
+            self.pair_contact_rnb[..., sel] = depth
+        self.intrusion_nb[:, sel] = depth.sum(axis=0)
         self.clearance_contacts_nb[:, sel] = (dist < 2.0 * r_c).sum(axis=0)
         body = min_dist < 2.0 * r_b
         self.body_contact_nb[:, sel] = body
@@ -273,7 +278,7 @@ class FormationTask:
             pair += self._pair_base
             robot = np.multiply(near, b, out=self._robot_index)
             robot += self._robot_base
-            gdx, gdy, ck, sk, vk, wk, dk, t1, t2 = self._neighbour_work
+            gdx, gdy, ck, sk, vk, wk, t1, t2 = self._neighbour_work
             # mode="clip": the indices are in range, and "raise" would buffer the output.
             fleet.rel_x_rnb.reshape(-1).take(pair, out=gdx, mode="clip")
             fleet.rel_y_rnb.reshape(-1).take(pair, out=gdy, mode="clip")
@@ -306,13 +311,9 @@ class FormationTask:
             nb[:, 5] = np.multiply(vk, cos_rel, out=t1)
             nb[:, 6] = np.multiply(vk, sin_rel, out=t1)
             nb[:, 7] = np.multiply(wk, 1.0 / cfg.omega_max_rad_s, out=t1)
-            # Depth of the clearance circles' overlap, 0 apart to 1 at body contact: the
-            # brake and the avoidance act over these 0.4 m, 0.08 of the scaled offsets.
-            fleet.dist_rnb.reshape(-1).take(pair, out=dk, mode="clip")
-            r_c, r_b = cfg.clearance_radius_m, cfg.body_radius_m
-            np.subtract(2.0 * r_c, dk, out=dk)
-            dk *= 1.0 / (2.0 * (r_c - r_b))
-            clip(dk, 0.0, 1.0, out=nb[:, 8])
+            # The clearance overlap: the brake and the avoidance act over these 0.4 m,
+            # 0.08 of the scaled offsets.
+            self.pair_contact_rnb.reshape(-1).take(pair, out=nb[:, 8], mode="clip")
         cols[col + f * k:col + f * cfg.n_neighbours] = 0.0  # absent neighbours
         col += f * cfg.n_neighbours
         if cfg.observe_plan:
