@@ -312,8 +312,10 @@ class FormationTask:
             nb[:, 6] = np.multiply(vk, sin_rel, out=t1)
             nb[:, 7] = np.multiply(wk, 1.0 / cfg.omega_max_rad_s, out=t1)
             # The clearance overlap: the brake and the avoidance act over these 0.4 m,
-            # 0.08 of the scaled offsets.
-            self.pair_contact_rnb.reshape(-1).take(pair, out=nb[:, 8], mode="clip")
+            # 0.08 of the scaled offsets. Taken in float64, then assigned: take's own cast
+            # to float32 now and then raised a spurious "invalid value encountered in
+            # cast" on finite values (numpy 2.4, seen in long evaluations).
+            nb[:, 8] = self.pair_contact_rnb.reshape(-1).take(pair, out=t1, mode="clip")
         cols[col + f * k:col + f * cfg.n_neighbours] = 0.0  # absent neighbours
         col += f * cfg.n_neighbours
         if cfg.observe_plan:
