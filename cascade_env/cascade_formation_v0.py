@@ -75,14 +75,25 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
 
     ## Rewards
 
-    Per agent and step, weights from the config::
+    Per agent and step, weights from the config (defaults in brackets), ``e`` the
+    slot position error (m), ``theta_e`` the heading error (rad)::
 
-        - reward_formation_per_m * |slot position error|      (m)
-        - reward_heading_per_rad * |heading error|             (rad)
-        - reward_clearance * sum_k clip((2 r_c - d_k) / (2 (r_c - r_b)), 0, 1)   clearance intrusion
-        - reward_collision * [its body overlaps another]
-        - reward_effort * |a|^2 - reward_smoothness * |a - a_prev|^2
-        + reward_in_formation * [within formation tolerance of its slot]
+        + reward_progress * (|e_before| - |e|) / (v_max dt)                [1]    closing on the slot
+        + reward_proximity * exp(-|e| / 0.2 m - |theta_e| / 0.2 rad)       [1]    near the slot
+        + reward_in_formation * [within formation tolerance of its slot]   [0.5]
+        - reward_clearance * sum_k clip((2 r_c - d_k) / (2 (r_c - r_b)), 0, 1)  [2]  clearance intrusion
+        - reward_collision * [its body overlaps another]                   [10]
+        - reward_effort * |a|^2 - reward_smoothness * |a - a_prev|^2       [0.01, 0.05]
+        - reward_heading_per_rad * |theta_e|                               [0.2]
+        - reward_formation_per_m * |e|                                     [0]
+
+    The default is bounded (about -2 to 2.5 a step): the progress term sums over an
+    episode to the distance closed, and the proximity term (scales
+    ``reward_proximity_scale_m``, ``reward_proximity_scale_rad``) is what pays for
+    the last centimetres. The heading term's slope is the same at every angle, where
+    the proximity term's vanishes far from the slot's heading: without it PPO settled
+    on reversing into the slots (179 degrees off). A distance penalty alone,
+    unbounded and negative, makes ending the episode by a collision pay.
 
     With ``team_reward=True`` every agent gets the mean over agents.
 

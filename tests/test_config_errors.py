@@ -32,6 +32,9 @@ from baselines import make_strategy
         (dict(spawn_x_range_m=(1.0, 0.0)), r"spawn_x_range_m must be"),
         (dict(n_followers=50, formation="wedge", spawn_x_range_m=(-1.0, 0.0), spawn_y_range_m=(-1.0, 0.0)), r"spawn region"),
         (dict(slot_assignment="random"), r"slot_assignment must be"),
+        (dict(reward_progress=-1.0), r"reward_progress must be >= 0"),
+        (dict(reward_proximity_scale_m=0.0), r"reward_proximity_scale_m must be > 0"),
+        (dict(reward_proximity_scale_rad=float("inf")), r"reward_proximity_scale_rad must be a finite number"),
     ],
 )
 def test_bad_config_raises_naming_the_parameter(kwargs, match):

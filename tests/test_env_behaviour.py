@@ -320,3 +320,38 @@ def test_fine_slot_error_and_vr_error_match_the_expert_plan():
         local = np.array([np.cos(me[2]) * d[0] + np.sin(me[2]) * d[1], -np.sin(me[2]) * d[0] + np.cos(me[2]) * d[1]])
         np.testing.assert_allclose(o[[names.index("vr_x_fine"), names.index("vr_y_fine")]], np.tanh(local / fine),
                                    atol=1e-6)
+
+
+def test_default_reward_pays_for_closing_on_the_slot_and_for_being_near_it():
+    config = CascadeFormationConfig()
+    task = FormationTask(config, 1)
+    start = np.array([[[-3.0, 1.0, 0.0], [-3.0, -1.0, 0.0], [-6.0, 1.0, 0.0], [-6.0, -1.0, 0.0]]])
+    task.reset(initial_poses=start)
+    rng = np.random.default_rng(3)
+    total_progress, err0 = np.zeros(4), task.pos_err_m[0].copy()
+    for _ in range(60):
+        err_before = task.pos_err_m[0].copy()
+        action = rng.uniform(-1, 1, size=(1, 4, 2))
+        previous = task.last_action.copy()
+        reward, _, _ = task.step(action)
+        err, head = task.pos_err_m[0], task.head_err_rad[0]
+        progress = (err_before - err) / (config.v_max_m_s * config.dt_s)
+        expected = (progress + np.exp(-err / 0.2 - head / 0.2) - 0.2 * head + 0.5 * task.in_formation[0]
+                    - 2.0 * task.intrusion[0] - 10.0 * task.body_contact[0]
+                    - 0.01 * (action[0] ** 2).sum(-1) - 0.05 * ((action[0] - previous[0]) ** 2).sum(-1))
+        np.testing.assert_allclose(reward[0], expected, atol=1e-12)
+        total_progress += progress
+    # The progress term telescopes: over an episode it is the distance closed, in v_max dt units.
+    np.testing.assert_allclose(total_progress * config.v_max_m_s * config.dt_s, err0 - task.pos_err_m[0], atol=1e-12)
+    # Bounded: a step's reward stays within [-(progress + penalties), progress + proximity + bonus].
+    assert np.all(np.abs(reward) < 20.0)
+
+
+def test_distance_penalty_terms_still_available():
+    config = CascadeFormationConfig(reward_progress=0.0, reward_proximity=0.0, reward_formation_per_m=1.0,
+                                    reward_heading_per_rad=0.2, reward_effort=0.0, reward_smoothness=0.0,
+                                    reward_in_formation=0.0, reward_clearance=0.0, reward_collision=0.0)
+    task = FormationTask(config, 2)
+    task.reset(seeds=[0, 1])
+    reward, _, _ = task.step(np.zeros((2, 4, 2)))
+    np.testing.assert_allclose(reward, -task.pos_err_m - 0.2 * task.head_err_rad, atol=1e-12)

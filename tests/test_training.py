@@ -194,3 +194,18 @@ def test_dagger_collects_through_collisions_on_request(tmp_path, monkeypatch):
                      eval_episodes=0, net_arch=[8], collect_through_collisions=through)
         # The model's env (first) is the scored config; the data fleets follow the option.
         assert seen[0] is True and set(seen[1:]) == {not through}
+
+
+def test_return_normalized_between_random_actions_and_the_expert():
+    from training.evaluation import evaluate_batched, normalize_by_expert
+
+    config = CascadeFormationConfig(max_steps=200)
+    expert = evaluate_batched(config, "expert", 4, seed=9)["summary"]
+    random = evaluate_batched(config, "random", 4, seed=9)["summary"]
+    assert random == evaluate_batched(config, "random", 4, seed=9)["summary"]  # seeded
+    assert expert["mean_return"] > random["mean_return"]
+    assert normalize_by_expert(random, expert, random)["return_vs_expert"] == 0.0
+    assert normalize_by_expert(expert, expert, random)["return_vs_expert"] == 1.0
+    half = {**random, "mean_return": 0.5 * (expert["mean_return"] + random["mean_return"])}
+    assert abs(normalize_by_expert(half, expert, random)["return_vs_expert"] - 0.5) < 1e-12
+    assert normalize_by_expert(expert, random, expert)["return_vs_expert"] is None  # "expert" no better than random

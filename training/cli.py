@@ -167,12 +167,13 @@ def _evaluate(args: argparse.Namespace) -> int:
     record = None if args.record is None else Path(args.record)
     result = evaluate(config, args.policy, episodes=args.episodes, seed=args.seed, record=record)
     expert = evaluate_batched(config, "expert", args.episodes, args.seed)["summary"]
-    result["normalized"] = normalize_by_expert(result["summary"], expert)
+    random = evaluate_batched(config, "random", args.episodes, args.seed)["summary"]
+    result["normalized"] = normalize_by_expert(result["summary"], expert, random)
     print(format_episodes(result))
     n = result["normalized"]
     fmt = lambda x: "-" if x is None else f"{x:.3f}"  # noqa: E731
     print(f"against the expert on the same episodes: success {fmt(n['success_vs_expert'])}, "
-          f"return {fmt(n['return_vs_expert'])} (1 = the expert's)")
+          f"return {fmt(n['return_vs_expert'])} (0 = random actions', 1 = the expert's)")
     if record is not None:
         from .figures import plot_trajectories
 

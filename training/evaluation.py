@@ -152,19 +152,25 @@ def evaluate_strategy_batched(config: CascadeFormationConfig, policy: str, episo
 
 def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int = 200, seed: int = 0,
                      label: str | None = None) -> dict[str, Any]:
-    """Score a strategy name (``expert``/``hybrid``/``vr``), or an SB3 model, on a batch of seeded episodes.
+    """Score a strategy name (``expert``/``hybrid``/``vr``), ``random``, or an SB3 model, on a batch of seeded episodes.
 
     The same episodes and figures as :func:`evaluate`; a model acts on each
     fleet's centralized observation through :class:`~training.models.ModelPolicy`.
+    ``random`` draws uniform actions from one generator seeded ``seed`` (not the
+    per-env action spaces of :func:`evaluate`, so its actions differ from that one's).
     """
     from cascade_env.core.task import FormationTask
 
     task = FormationTask(config, episodes)
     task.reset(seeds=[seed + i for i in range(episodes)])
     strategy = None
-    if isinstance(policy, str):
+    if isinstance(policy, str) and policy == "random":
+        rng = np.random.default_rng(seed)
+        act_fn = lambda: rng.uniform(-1.0, 1.0, size=(episodes, config.n_followers, 2))  # noqa: E731
+        label = label or policy
+    elif isinstance(policy, str):
         if policy not in _STRATEGY_OF:
-            raise ValueError(f"batched evaluation takes one of {sorted(_STRATEGY_OF)} or a model, got {policy!r}")
+            raise ValueError(f"batched evaluation takes one of {sorted(_STRATEGY_OF) + ['random']} or a model, got {policy!r}")
         strategy = StrategyPolicy(_TaskEnv(task), _STRATEGY_OF[policy])
         act_fn = lambda: strategy.actions()  # noqa: E731
         label = label or policy
@@ -209,13 +215,17 @@ def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int 
     return {"policy": label, "episodes": rows, "summary": summarize_episodes(rows)}
 
 
-def normalize_by_expert(summary: dict, expert_summary: dict) -> dict[str, float | None]:
-    """Scores relative to the expert on the same episodes: success ratio, and return ratio
-    ``expert_return / policy_return`` (returns are negative: 1 is the expert's, lower is worse)."""
+def normalize_by_expert(summary: dict, expert_summary: dict, random_summary: dict) -> dict[str, float | None]:
+    """Scores relative to the expert on the same episodes.
+
+    ``success_vs_expert``: the success rates' ratio. ``return_vs_expert``:
+    ``(R - R_random) / (R_expert - R_random)`` of the mean returns, 0 for uniform
+    random actions and 1 for the expert (Atari's human-normalized score, whatever
+    the reward's sign); ``None`` where the expert does no better than random.
+    """
     success = summary["success_rate"] / expert_summary["success_rate"] if expert_summary["success_rate"] else None
-    ret = None
-    if summary["mean_return"] < 0 and expert_summary["mean_return"] < 0:
-        ret = expert_summary["mean_return"] / summary["mean_return"]
+    span = expert_summary["mean_return"] - random_summary["mean_return"]
+    ret = (summary["mean_return"] - random_summary["mean_return"]) / span if span > 0 else None
     return {"success_vs_expert": success, "return_vs_expert": ret}
 
 

@@ -72,6 +72,12 @@ class CascadeFormationConfig:
         terminate_on_collision: end the episode when two bodies overlap.
         team_reward: every agent gets the mean of the agents' rewards.
         reward_*: weights of the reward terms (see the env's docstring), all >= 0.
+            The default reward is bounded and rewards closing on the slot (``reward_progress``)
+            and being near it (``reward_proximity``), not distance as such: a reward of
+            ``-distance`` is unbounded, and under ``terminate_on_collision`` it pays to end
+            the episode by a collision (PPO learnt nothing from it in 3 M steps).
+        reward_proximity_scale_m, reward_proximity_scale_rad: length and angle scales
+            (> 0) of the proximity term ``exp(-|e| / scale_m - |theta_e| / scale_rad)``.
         render_size_px, render_px_per_m: frame size and zoom of ``render()``.
     """
 
@@ -99,7 +105,11 @@ class CascadeFormationConfig:
     observe_last_action: bool = True
     terminate_on_collision: bool = True
     team_reward: bool = False
-    reward_formation_per_m: float = 1.0
+    reward_progress: float = 1.0
+    reward_proximity: float = 1.0
+    reward_proximity_scale_m: float = 0.2
+    reward_proximity_scale_rad: float = 0.2
+    reward_formation_per_m: float = 0.0
     reward_heading_per_rad: float = 0.2
     reward_clearance: float = 2.0
     reward_collision: float = 10.0
@@ -137,7 +147,7 @@ class CascadeFormationConfig:
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
         for f in fields(self):
             if f.name.startswith("reward_"):
-                _check(f.name, getattr(self, f.name), 0.0, low_open=False)
+                _check(f.name, getattr(self, f.name), 0.0, low_open=f.name.startswith("reward_proximity_scale"))
         _check("render_size_px", self.render_size_px, 16, 4096, low_open=False, integer=True)
         _check("render_px_per_m", self.render_px_per_m, 0.0)
         _check("formation_tolerance_m", self.formation_tolerance_m, 0.0)

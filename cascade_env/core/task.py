@@ -150,21 +150,33 @@ class FormationTask:
         """
         action = clip(action, -1.0, 1.0)
         previous = self.last_action
+        cfg = self.config
+        if cfg.reward_progress:
+            err_before = self.pos_err_nb.copy()
         self.fleet.step(action * self._limit)
         self.last_action = action
         self._update_status()
-        cfg = self.config
         a_v, a_w = action[..., 0].T, action[..., 1].T
-        d_v, d_w = a_v - previous[..., 0].T, a_w - previous[..., 1].T
-        reward = (
-            -cfg.reward_formation_per_m * self.pos_err_nb
-            - cfg.reward_heading_per_rad * self.head_err_nb
-            - cfg.reward_clearance * self.intrusion_nb
-            - cfg.reward_collision * self.body_contact_nb
-            - cfg.reward_effort * (a_v * a_v + a_w * a_w)
-            - cfg.reward_smoothness * (d_v * d_v + d_w * d_w)
-            + cfg.reward_in_formation * self.in_formation_nb
-        )
+        reward = cfg.reward_in_formation * self.in_formation_nb - cfg.reward_collision * self.body_contact_nb
+        reward -= cfg.reward_clearance * self.intrusion_nb
+        if cfg.reward_progress:
+            # Closing speed on the slot as a fraction of v_max: its sum over an episode
+            # telescopes to the distance closed, so it pays for arriving, not for the path.
+            err_before -= self.pos_err_nb
+            reward += (cfg.reward_progress / (cfg.v_max_m_s * cfg.dt_s)) * err_before
+        if cfg.reward_proximity:
+            near = self.pos_err_nb * (-1.0 / cfg.reward_proximity_scale_m)
+            near -= self.head_err_nb * (1.0 / cfg.reward_proximity_scale_rad)
+            reward += cfg.reward_proximity * np.exp(near, out=near)
+        if cfg.reward_formation_per_m:
+            reward -= cfg.reward_formation_per_m * self.pos_err_nb
+        if cfg.reward_heading_per_rad:
+            reward -= cfg.reward_heading_per_rad * self.head_err_nb
+        if cfg.reward_effort:
+            reward -= cfg.reward_effort * (a_v * a_v + a_w * a_w)
+        if cfg.reward_smoothness:
+            d_v, d_w = a_v - previous[..., 0].T, a_w - previous[..., 1].T
+            reward -= cfg.reward_smoothness * (d_v * d_v + d_w * d_w)
         if cfg.team_reward:
             reward = np.broadcast_to(reward.mean(axis=0), reward.shape)
         terminated = self.collided & cfg.terminate_on_collision
