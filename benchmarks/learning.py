@@ -5,10 +5,11 @@
         [--seed S] [--skip bc dagger ppo finetune]
 
 Trains BC (200 expert episodes), DAgger (10 iterations), PPO from scratch and PPO
-fine-tuned from the DAgger model on the default scenario, observed the way
-imitation needs: with the cascade plan (``observe_plan=True``; ``--no-plan``
-drops it) and without one's own last action (``observe_last_action=False``;
-``--last-action`` keeps it). Scores each on the same seeded episodes as the
+fine-tuned from the DAgger model on the default scenario. The imitation learners
+(and the fine-tune, which starts from one) observe it the way imitation needs:
+with the cascade plan (``observe_plan=True``; ``--no-plan`` drops it) and without
+one's own last action (``observe_last_action=False``; ``--last-action`` keeps
+it). PPO from scratch runs on the env's default config, as it comes. Scores each on the same seeded episodes as the
 expert (success also at a 0.1 m tolerance), prints a table and writes
 ``results.json`` and learning curves (``curves_dagger.png``, ``curves_ppo.png``). Targets (issue 5): BC >= 80 % of the
 expert's success rate; DAgger >= 95 % of it with collision rate <= 1 %; PPO from
@@ -53,14 +54,16 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     config = CascadeFormationConfig(observe_plan=not args.no_plan, observe_last_action=args.last_action)
+    ppo_config = CascadeFormationConfig()
     eval_seed = 50_000  # held-out episodes, the same for every policy
     results: dict = {"config": {"observe_plan": config.observe_plan,
                                 "observe_last_action": config.observe_last_action}, "policies": {}}
 
-    def score(name: str, model_path: str | None, wall: float, extra: dict | None = None) -> None:
+    def score(name: str, model_path: str | None, wall: float, extra: dict | None = None,
+              on: CascadeFormationConfig = config) -> None:
         policy = "expert" if model_path is None else load_model(model_path)
-        summary = evaluate_batched(config, policy, args.eval_episodes, seed=eval_seed, label=name)["summary"]
-        loose = evaluate_batched(config.replace(formation_tolerance_m=0.1), policy, args.eval_episodes,
+        summary = evaluate_batched(on, policy, args.eval_episodes, seed=eval_seed, label=name)["summary"]
+        loose = evaluate_batched(on.replace(formation_tolerance_m=0.1), policy, args.eval_episodes,
                                  seed=eval_seed)["summary"]
         results["policies"][name] = {**summary, "success_rate_at_0.1m": loose["success_rate"], "train_wall_s": wall,
                                      **(extra or {})}
@@ -89,8 +92,11 @@ def main() -> None:
     curves = {}
     if "ppo" not in args.skip:
         t0 = time.perf_counter()
-        ppo = train_ppo(config, out / "ppo", args.ppo_timesteps, seed=args.seed, progress_bar=False, eval_episodes=0)
-        score("ppo", ppo["model"], time.perf_counter() - t0, {"timesteps": ppo["timesteps"]})
+        # The env's own default config: PPO needs no plan, and observing its last action
+        # makes the smoothness term of the reward a function of the observation.
+        ppo = train_ppo(ppo_config, out / "ppo", args.ppo_timesteps, seed=args.seed, progress_bar=False,
+                        eval_episodes=0)
+        score("ppo", ppo["model"], time.perf_counter() - t0, {"timesteps": ppo["timesteps"]}, on=ppo_config)
         rows = _read_csv(out / "ppo" / "progress.csv")
         rows = [r for r in rows if r.get("rollout/ep_rew_mean")]
         curves["from scratch"] = ([int(r["time/total_timesteps"]) for r in rows],

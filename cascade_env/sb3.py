@@ -11,6 +11,12 @@ Both reset a sub-env within the step that ended it (SB3's convention): the last
 observation is in ``infos[i]["terminal_observation"]`` and truncation in
 ``infos[i]["TimeLimit.truncated"]``. Sub-env ``i`` of a run seeded ``s`` starts
 as ``CascadeFormation-v0`` with ``reset(seed=s + i)``.
+
+``stagger_first_episodes=True`` truncates fleet ``b``'s first episode after
+``round(max_steps (b + 1) / B)`` steps, so that the fleets' episodes, which would
+otherwise all run in lockstep where nothing terminates them, cover every phase
+of an episode in each rollout (a critic fitted to one phase at a time explains
+little); every later episode is a full one.
 """
 
 from __future__ import annotations
@@ -33,9 +39,13 @@ class _TaskVecEnv(VecEnv):
 
     per_follower = False
 
-    def __init__(self, n_fleets: int, config: CascadeFormationConfig | None = None, **kwargs: Any) -> None:
+    def __init__(self, n_fleets: int, config: CascadeFormationConfig | None = None, *,
+                 stagger_first_episodes: bool = False, **kwargs: Any) -> None:
         if not isinstance(n_fleets, (int, np.integer)) or isinstance(n_fleets, bool) or n_fleets < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {n_fleets!r}")
+        if not isinstance(stagger_first_episodes, (bool, np.bool_)):
+            raise ValueError(f"stagger_first_episodes must be True or False, got {stagger_first_episodes!r}")
+        self.stagger_first_episodes = bool(stagger_first_episodes)
         self.config = CascadeFormationConfig.from_kwargs(config, **kwargs)
         self.task = FormationTask(self.config, int(n_fleets))
         self.n_fleets = int(n_fleets)
@@ -51,6 +61,9 @@ class _TaskVecEnv(VecEnv):
         self.render_mode = None
         super().__init__(num_envs, obs_space, act_space)
         self._actions: np.ndarray | None = None
+        # Fleet b's first episode is cut (truncated) after round(max_steps (b + 1) / B) steps.
+        self._first_end = np.round(self.config.max_steps * np.arange(1, self.n_fleets + 1) / self.n_fleets)
+        self._in_first = np.zeros(self.n_fleets, dtype=bool)
 
     # -- shape adapters ----------------------------------------------------------------
     def _obs(self) -> np.ndarray:
@@ -76,6 +89,7 @@ class _TaskVecEnv(VecEnv):
             first = self._seeds[0]
             seeds = [None if first is None else first + b for b in range(self.n_fleets)]
         self.task.reset(seeds=seeds)
+        self._in_first[:] = self.stagger_first_episodes
         self._reset_seeds()
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return self._obs()
@@ -88,7 +102,10 @@ class _TaskVecEnv(VecEnv):
             raise RuntimeError("step_wait() without step_async()")
         reward, terminated, truncated = self.task.step(self._fleet_actions(self._actions))
         self._actions = None
+        if self._in_first.any():
+            truncated = truncated | (self._in_first & (self.task.fleet.step_count >= self._first_end) & ~terminated)
         done_fleet = terminated | truncated
+        self._in_first &= ~done_fleet
         obs = self._obs()
         infos: list[dict] = [{} for _ in range(self.num_envs)]
         done_fleets = np.flatnonzero(done_fleet)

@@ -53,6 +53,11 @@ def test_each_trainer_runs_and_saves_a_ppo_model(tmp_path):
     # A fine-tune runs at its own, lower learning rate unless told otherwise.
     assert PPO.load(tuned["model"], device="cpu").learning_rate == 3e-5
     assert PPO.load(ppo["model"], device="cpu").learning_rate == 3e-4
+    # Training episodes go on through collisions unless told otherwise; scores end them.
+    assert ppo["train_terminate_on_collision"] is False and tuned["train_terminate_on_collision"] is False
+    ended = train_ppo(SHORT, tmp_path / "ended", 64, n_fleets=2, n_steps=16, batch_size=32, progress_bar=False,
+                      eval_episodes=0, net_arch=[16], train_through_collisions=False)
+    assert ended["train_terminate_on_collision"] is True
 
 
 def test_central_view_trains_and_evaluates(tmp_path):

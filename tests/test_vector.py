@@ -173,3 +173,25 @@ def test_nearest_neighbours_are_argsorts_order(n_followers, n_neighbours):
     k = min(n_neighbours, n_followers)
     expected = np.argsort(task.fleet.dist_rnb, axis=0, kind="stable")[:k]
     np.testing.assert_array_equal(near, expected)
+
+
+def test_sb3_view_staggers_the_first_episodes_then_runs_full_ones():
+    from cascade_env.sb3 import FollowerVecEnv
+
+    venv = FollowerVecEnv(4, max_steps=40, terminate_on_collision=False, stagger_first_episodes=True)
+    venv.seed(0)
+    venv.reset()
+    ends: dict[int, list[tuple[int, bool]]] = {b: [] for b in range(4)}
+    for t in range(1, 121):
+        venv.step_async(np.zeros((16, 2), dtype=np.float32))
+        _, _, dones, infos = venv.step_wait()
+        for b in range(4):
+            assert dones[4 * b:4 * b + 4].all() or not dones[4 * b:4 * b + 4].any()  # a fleet ends as one
+            if dones[4 * b]:
+                ends[b].append((t, infos[4 * b]["TimeLimit.truncated"]))
+    # First episodes end after 10, 20, 30, 40 steps, each a truncation; then every 40 steps.
+    assert [e[0][0] for e in ends.values()] == [10, 20, 30, 40]
+    assert all(trunc for e in ends.values() for _, trunc in e)
+    assert ends[0][1:] == [(50, True), (90, True)] and ends[3][1:] == [(80, True), (120, True)]
+    with pytest.raises(ValueError, match="stagger_first_episodes"):
+        FollowerVecEnv(2, stagger_first_episodes="yes")

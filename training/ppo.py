@@ -28,7 +28,8 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     """Train (or, with ``init``, fine-tune) PPO for ``timesteps``; saves ``out/model.zip``.
 
     A fine-tune runs at ``finetune_learning_rate`` of the hyperparameters unless
-    ``learning_rate`` is given.
+    ``learning_rate`` is given. With ``train_through_collisions`` (the default)
+    training episodes do not end at a collision; the evaluation's do, as ``config`` says.
     """
     from stable_baselines3.common.callbacks import CheckpointCallback
     from stable_baselines3.common.logger import configure
@@ -46,6 +47,10 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
         # A fine-tune starts from a policy precise to centimetres; at the from-scratch
         # rate (3e-4), and even at 1e-4, PPO's first updates undo that precision.
         ppo_kwargs["learning_rate"] = hp["finetune_learning_rate"]
+    # Training episodes go on through collisions (each step of overlap still costs
+    # reward_collision): the near misses and the formation after them are the states
+    # PPO learns least of when a collision ends the episode. Scores use ``config``.
+    train_config = config.replace(terminate_on_collision=False) if hp["train_through_collisions"] else config
     if init is not None:
         # The saved model decides the view (shared or central) by its observation shape.
         from .models import ModelPolicy
@@ -53,12 +58,12 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
 
         probe = load_model(init)
         view = ModelPolicy(probe, config, FormationTask(config, 1).obs_dim).view
-        venv = VecMonitor(make_vec_env(config, view, hp["n_fleets"]))
+        venv = VecMonitor(make_vec_env(train_config, view, hp["n_fleets"], hp["stagger_first_episodes"]))
         # PPO.load applies these over the saved settings before building the model.
         model = load_model(init, venv, **ppo_kwargs)
     else:
         view = hp["view"]
-        venv = VecMonitor(make_vec_env(config, view, hp["n_fleets"]))
+        venv = VecMonitor(make_vec_env(train_config, view, hp["n_fleets"], hp["stagger_first_episodes"]))
         model = make_model(venv, seed, hp["net_arch"], hp["log_std_init"], **ppo_kwargs)
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
     checkpoint = CheckpointCallback(save_freq=max(hp["checkpoint_every_steps"] // venv.num_envs, 1),
@@ -68,7 +73,8 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
                 reset_num_timesteps=init is None)
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")
-    result = {"view": view, "timesteps": int(model.num_timesteps), "train_wall_s": wall, "model": str(out / "model.zip")}
+    result = {"view": view, "timesteps": int(model.num_timesteps), "train_wall_s": wall, "model": str(out / "model.zip"),
+              "train_terminate_on_collision": model.get_env().venv.config.terminate_on_collision}
     if eval_episodes:
         result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
     return result
