@@ -87,7 +87,8 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
         - reward_heading_per_rad * |theta_e|                               [0.2]
         - reward_formation_per_m * |e|                                     [0]
 
-    The default is bounded (about -2 to 2.5 a step): the progress term sums over an
+    The default is bounded (-2 to 2.9 a step before the clearance and collision
+    penalties; the slot moves, so closing can outrun v_max): the progress term sums over an
     episode to the distance closed, and the proximity term (scales
     ``reward_proximity_scale_m``, ``reward_proximity_scale_rad``) is what pays for
     the last centimetres. The heading term's slope is the same at every angle, where

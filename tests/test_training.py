@@ -50,8 +50,10 @@ def test_each_trainer_runs_and_saves_a_ppo_model(tmp_path):
                       progress_bar=False, eval_episodes=2)
     for result in (bc, dagger, ppo, tuned):
         assert isinstance(PPO.load(result["model"], device="cpu"), PPO)
-    # A fine-tune runs at its own, lower learning rate unless told otherwise.
+    # A fine-tune runs at its own, lower learning rate unless told otherwise, after a
+    # warm-up of the critic alone (30 % of its steps).
     assert PPO.load(tuned["model"], device="cpu").learning_rate == 3e-5
+    assert tuned["value_warmup_timesteps"] == 90 and ppo["value_warmup_timesteps"] == 0
     assert PPO.load(ppo["model"], device="cpu").learning_rate == 3e-4
     # Training episodes go on through collisions unless told otherwise; scores end them.
     assert ppo["train_terminate_on_collision"] is False and tuned["train_terminate_on_collision"] is False
@@ -214,3 +216,17 @@ def test_return_normalized_between_random_actions_and_the_expert():
     half = {**random, "mean_return": 0.5 * (expert["mean_return"] + random["mean_return"])}
     assert abs(normalize_by_expert(half, expert, random)["return_vs_expert"] - 0.5) < 1e-12
     assert normalize_by_expert(expert, random, expert)["return_vs_expert"] is None  # "expert" no better than random
+
+
+def test_fit_critic_moves_only_the_value_function(tmp_path):
+    import torch
+
+    from training.ppo import fit_critic
+
+    model = make_model(make_vec_env(SHORT, "shared", 2), 0, [16, 16], n_steps=32, batch_size=64)
+    before = {name: p.detach().clone() for name, p in model.policy.named_parameters()}
+    fit_critic(model, 64, n_epochs=3, learning_rate=1e-3)
+    changed = {name for name, p in model.policy.named_parameters() if not torch.equal(p, before[name])}
+    assert changed and all("value_net" in name for name in changed)
+    assert all(p.requires_grad for p in model.policy.parameters())  # unfrozen again
+    assert model.n_epochs == 10 and model.lr_schedule(1.0) == 3e-4  # its own settings back

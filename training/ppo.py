@@ -17,7 +17,7 @@ from cascade_env.core.config import CascadeFormationConfig
 
 from .models import hyperparameters, load_model, make_model, make_vec_env
 
-__all__ = ["train_ppo"]
+__all__ = ["train_ppo", "fit_critic"]
 
 _PPO_KEYS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range", "ent_coef",
              "vf_coef", "max_grad_norm")
@@ -28,7 +28,8 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     """Train (or, with ``init``, fine-tune) PPO for ``timesteps``; saves ``out/model.zip``.
 
     A fine-tune runs at ``finetune_learning_rate`` of the hyperparameters unless
-    ``learning_rate`` is given. With ``train_through_collisions`` (the default)
+    ``learning_rate`` is given, after :func:`fit_critic` has spent
+    ``finetune_value_warmup_fraction`` of ``timesteps`` on the value function alone. With ``train_through_collisions`` (the default)
     training episodes do not end at a collision; the evaluation's do, as ``config`` says.
     """
     from stable_baselines3.common.callbacks import CheckpointCallback
@@ -69,12 +70,42 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     checkpoint = CheckpointCallback(save_freq=max(hp["checkpoint_every_steps"] // venv.num_envs, 1),
                                     save_path=str(out / "checkpoints"), name_prefix="ppo")
     t0 = time.perf_counter()
-    model.learn(total_timesteps=timesteps, callback=checkpoint, progress_bar=progress_bar,
-                reset_num_timesteps=init is None)
+    warmup = int(hp["finetune_value_warmup_fraction"] * timesteps) if init is not None else 0
+    if warmup:
+        fit_critic(model, warmup, hp["finetune_value_warmup_epochs"], hp["finetune_value_warmup_learning_rate"],
+                   callback=checkpoint, progress_bar=progress_bar)
+    model.learn(total_timesteps=timesteps - warmup, callback=checkpoint, progress_bar=progress_bar,
+                reset_num_timesteps=init is None and not warmup)
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")
-    result = {"view": view, "timesteps": int(model.num_timesteps), "train_wall_s": wall, "model": str(out / "model.zip"),
+    result = {"view": view, "timesteps": int(model.num_timesteps), "value_warmup_timesteps": warmup,
+              "train_wall_s": wall, "model": str(out / "model.zip"),
               "train_terminate_on_collision": model.get_env().venv.config.terminate_on_collision}
     if eval_episodes:
         result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
     return result
+
+
+def fit_critic(model, timesteps: int, n_epochs: int, learning_rate: float, **learn_kwargs: Any) -> None:
+    """Run PPO for ``timesteps`` with every parameter but the value function's frozen.
+
+    A model from behaviour cloning or DAgger has a fitted actor and an untrained
+    critic; PPO's advantages from that critic are noise, and its first updates
+    moved the imitation's policy for the worse (explained variance near 0 through
+    a 1 M-step fine-tune; 0.99 after this warm-up). The rollouts are the imitation
+    policy's own, so they count as training steps. ``n_epochs`` and
+    ``learning_rate`` apply to the warm-up only.
+    """
+    policy = model.policy
+    critic = {id(p) for p in [*policy.mlp_extractor.value_net.parameters(), *policy.value_net.parameters()]}
+    frozen = [p for p in policy.parameters() if id(p) not in critic and p.requires_grad]
+    saved_epochs, saved_schedule = model.n_epochs, model.lr_schedule
+    for p in frozen:
+        p.requires_grad_(False)
+    model.n_epochs, model.lr_schedule = int(n_epochs), lambda _progress: float(learning_rate)
+    try:
+        model.learn(total_timesteps=timesteps, reset_num_timesteps=False, **learn_kwargs)
+    finally:
+        for p in frozen:
+            p.requires_grad_(True)
+        model.n_epochs, model.lr_schedule = saved_epochs, saved_schedule
