@@ -1,7 +1,7 @@
 """Benchmark: learned policies against the expert, on fixed budgets.
 
     .venv/bin/python benchmarks/learning.py [--out runs/learning] [--ppo-timesteps 3000000]
-        [--finetune-timesteps 1000000] [--finetune-lr 3e-5] [--eval-episodes 200] [--no-plan] [--last-action]
+        [--finetune-timesteps 2000000] [--finetune-lr 3e-5] [--eval-episodes 200] [--no-plan] [--last-action]
         [--seed S] [--skip bc dagger ppo finetune]
 
 Trains BC (200 expert episodes), DAgger (10 iterations), PPO from scratch and PPO
@@ -33,6 +33,9 @@ from training.models import load_model
 from training.ppo import train_ppo
 
 
+_RESULT_OF = {"bc": "bc", "dagger": "dagger", "ppo": "ppo", "finetune": "ppo_finetune"}
+
+
 def _read_csv(path: Path) -> list[dict]:
     with path.open() as f:
         return list(csv.DictReader(f))
@@ -42,13 +45,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="runs/learning")
     parser.add_argument("--ppo-timesteps", type=int, default=3_000_000)
-    parser.add_argument("--finetune-timesteps", type=int, default=1_000_000)
+    parser.add_argument("--finetune-timesteps", type=int, default=2_000_000,
+                        help="the fine-tune's budget, its critic's warm-up included (1 M: 0.990-0.995 success)")
     parser.add_argument("--finetune-lr", type=float, default=3e-5,
                         help="PPO learning rate of the fine-tune (1e-4 lost the 0.05 m precision)")
     parser.add_argument("--eval-episodes", type=int, default=200)
     parser.add_argument("--no-plan", action="store_true", help="observe_plan=False")
     parser.add_argument("--last-action", action="store_true", help="observe_last_action=True")
-    parser.add_argument("--skip", nargs="*", default=[], choices=["bc", "dagger", "ppo", "finetune"])
+    parser.add_argument("--skip", nargs="*", default=[], choices=list(_RESULT_OF),
+                        help="stages not to run; their figures in OUT/results.json, if any, are kept")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     out = Path(args.out)
@@ -58,6 +63,12 @@ def main() -> None:
     eval_seed = 50_000  # held-out episodes, the same for every policy
     results: dict = {"config": {"observe_plan": config.observe_plan,
                                 "observe_last_action": config.observe_last_action}, "policies": {}}
+    previous = out / "results.json"
+    if args.skip and previous.exists():
+        # A partial run keeps the skipped learners' figures from the last run in OUT.
+        kept = json.loads(previous.read_text())["policies"]
+        skipped = {_RESULT_OF[stage] for stage in args.skip}
+        results["policies"] = {name: row for name, row in kept.items() if name in skipped}
 
     def score(name: str, model_path: str | None, wall: float, extra: dict | None = None,
               on: CascadeFormationConfig = config) -> None:
@@ -73,6 +84,7 @@ def main() -> None:
               f"t_form {summary['mean_time_to_formation_s']}  wall {wall:.0f} s", flush=True)
 
     score("expert", None, 0.0)
+    results["policies"] = {"expert": results["policies"].pop("expert"), **results["policies"]}
     if "bc" not in args.skip:
         t0 = time.perf_counter()
         bc = train_bc(config, out / "bc", episodes=200, seed=args.seed, eval_episodes=0)
@@ -97,19 +109,17 @@ def main() -> None:
         ppo = train_ppo(ppo_config, out / "ppo", args.ppo_timesteps, seed=args.seed, progress_bar=False,
                         eval_episodes=0)
         score("ppo", ppo["model"], time.perf_counter() - t0, {"timesteps": ppo["timesteps"]}, on=ppo_config)
-        rows = _read_csv(out / "ppo" / "progress.csv")
-        rows = [r for r in rows if r.get("rollout/ep_rew_mean")]
-        curves["from scratch"] = ([int(r["time/total_timesteps"]) for r in rows],
-                                  [float(r["rollout/ep_rew_mean"]) for r in rows])
     if "finetune" not in args.skip and (out / "dagger" / "model.zip").exists():
         t0 = time.perf_counter()
         tuned = train_ppo(config, out / "ppo_finetune", args.finetune_timesteps, seed=args.seed,
                           init=str(out / "dagger" / "model.zip"), progress_bar=False, eval_episodes=0,
                           learning_rate=args.finetune_lr)
         score("ppo_finetune", tuned["model"], time.perf_counter() - t0, {"timesteps": tuned["timesteps"]})
-        rows = [r for r in _read_csv(out / "ppo_finetune" / "progress.csv") if r.get("rollout/ep_rew_mean")]
-        curves["fine-tuned from DAgger"] = ([int(r["time/total_timesteps"]) for r in rows],
-                                            [float(r["rollout/ep_rew_mean"]) for r in rows])
+    for folder, label in (("ppo", "from scratch"), ("ppo_finetune", "fine-tuned from DAgger")):
+        if (out / folder / "progress.csv").exists():
+            rows = [r for r in _read_csv(out / folder / "progress.csv") if r.get("rollout/ep_rew_mean")]
+            curves[label] = ([int(r["time/total_timesteps"]) for r in rows],
+                             [float(r["rollout/ep_rew_mean"]) for r in rows])
     if curves:
         plot_learning_curves(curves, out / "curves_ppo.png", "SB3 timesteps (agent-steps)", "mean episode return",
                              "PPO, shared policy")

@@ -230,3 +230,14 @@ def test_fit_critic_moves_only_the_value_function(tmp_path):
     assert changed and all("value_net" in name for name in changed)
     assert all(p.requires_grad for p in model.policy.parameters())  # unfrozen again
     assert model.n_epochs == 10 and model.lr_schedule(1.0) == 3e-4  # its own settings back
+
+
+def test_fine_tune_follows_its_seed(tmp_path):
+    import torch
+
+    bc = train_bc(SHORT, tmp_path / "bc", episodes=1, epochs=1, eval_episodes=0, net_arch=[16])
+    kw = dict(init=bc["model"], n_fleets=2, n_steps=16, batch_size=32, progress_bar=False, eval_episodes=0)
+    runs = [train_ppo(SHORT, tmp_path / f"ft{i}", 64, seed=seed, **kw) for i, seed in enumerate((3, 3, 4))]
+    params = [load_model(r["model"]).policy.state_dict() for r in runs]
+    assert all(torch.equal(params[0][k], params[1][k]) for k in params[0])
+    assert not all(torch.equal(params[0][k], params[2][k]) for k in params[0])

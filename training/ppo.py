@@ -62,6 +62,7 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
         venv = VecMonitor(make_vec_env(train_config, view, hp["n_fleets"], hp["stagger_first_episodes"]))
         # PPO.load applies these over the saved settings before building the model.
         model = load_model(init, venv, **ppo_kwargs)
+        model.set_random_seed(seed)  # PPO.load leaves torch's, numpy's and the env's seeds as they were
     else:
         view = hp["view"]
         venv = VecMonitor(make_vec_env(train_config, view, hp["n_fleets"], hp["stagger_first_episodes"]))
