@@ -60,6 +60,8 @@ def test_each_trainer_runs_and_saves_a_ppo_model(tmp_path):
     ended = train_ppo(SHORT, tmp_path / "ended", 64, n_fleets=2, n_steps=16, batch_size=32, progress_bar=False,
                       eval_episodes=0, net_arch=[16], train_through_collisions=False)
     assert ended["train_terminate_on_collision"] is True
+    with pytest.raises(ValueError, match=r"finetune_value_warmup_fraction must be in \[0, 1\)"):
+        train_ppo(SHORT, tmp_path / "bad", 64, init=dagger["model"], finetune_value_warmup_fraction=1.0)
 
 
 def test_central_view_trains_and_evaluates(tmp_path):

@@ -152,7 +152,7 @@ def evaluate_strategy_batched(config: CascadeFormationConfig, policy: str, episo
 
 def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int = 200, seed: int = 0,
                      label: str | None = None) -> dict[str, Any]:
-    """Score a strategy name (``expert``/``hybrid``/``vr``), ``random``, or an SB3 model, on a batch of seeded episodes.
+    """Score a strategy (``expert``/``hybrid``/``vr``), ``random`` or an SB3 model on a batch of seeded episodes.
 
     The same episodes and figures as :func:`evaluate`; a model acts on each
     fleet's centralized observation through :class:`~training.models.ModelPolicy`.
@@ -170,7 +170,8 @@ def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int 
         label = label or policy
     elif isinstance(policy, str):
         if policy not in _STRATEGY_OF:
-            raise ValueError(f"batched evaluation takes one of {sorted(_STRATEGY_OF) + ['random']} or a model, got {policy!r}")
+            raise ValueError(f"batched evaluation takes one of {sorted(_STRATEGY_OF) + ['random']} or a model, "
+                             f"got {policy!r}")
         strategy = StrategyPolicy(_TaskEnv(task), _STRATEGY_OF[policy])
         act_fn = lambda: strategy.actions()  # noqa: E731
         label = label or policy

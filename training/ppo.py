@@ -29,8 +29,9 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
 
     A fine-tune runs at ``finetune_learning_rate`` of the hyperparameters unless
     ``learning_rate`` is given, after :func:`fit_critic` has spent
-    ``finetune_value_warmup_fraction`` of ``timesteps`` on the value function alone. With ``train_through_collisions`` (the default)
-    training episodes do not end at a collision; the evaluation's do, as ``config`` says.
+    ``finetune_value_warmup_fraction`` of ``timesteps`` on the value function
+    alone. With ``train_through_collisions`` (the default) training episodes do
+    not end at a collision; the evaluation's do, as ``config`` says.
     """
     from stable_baselines3.common.callbacks import CheckpointCallback
     from stable_baselines3.common.logger import configure
@@ -41,6 +42,9 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     if not isinstance(timesteps, int) or timesteps < 1:
         raise ValueError(f"timesteps must be an integer >= 1, got {timesteps!r}")
     hp = {**hyperparameters("ppo"), **overrides}
+    fraction = hp["finetune_value_warmup_fraction"]
+    if not isinstance(fraction, (int, float)) or not 0.0 <= fraction < 1.0:
+        raise ValueError(f"finetune_value_warmup_fraction must be in [0, 1), got {fraction!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ppo_kwargs = {k: hp[k] for k in _PPO_KEYS}
