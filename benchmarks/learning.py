@@ -63,12 +63,9 @@ def main() -> None:
     eval_seed = 50_000  # held-out episodes, the same for every policy
     results: dict = {"config": {"observe_plan": config.observe_plan,
                                 "observe_last_action": config.observe_last_action}, "policies": {}}
-    previous = out / "results.json"
-    if args.skip and previous.exists():
-        # A partial run keeps the skipped learners' figures from the last run in OUT.
-        kept = json.loads(previous.read_text())["policies"]
-        skipped = {_RESULT_OF[stage] for stage in args.skip}
-        results["policies"] = {name: row for name, row in kept.items() if name in skipped}
+    # A partial run keeps the skipped learners' figures from the last run in OUT.
+    previous, skipped = out / "results.json", {_RESULT_OF[stage] for stage in args.skip}
+    kept = json.loads(previous.read_text())["policies"] if skipped and previous.exists() else {}
 
     def score(name: str, model_path: str | None, wall: float, extra: dict | None = None,
               on: CascadeFormationConfig = config) -> None:
@@ -84,7 +81,8 @@ def main() -> None:
               f"t_form {summary['mean_time_to_formation_s']}  wall {wall:.0f} s", flush=True)
 
     score("expert", None, 0.0)
-    results["policies"] = {"expert": results["policies"].pop("expert"), **results["policies"]}
+    results["policies"].update((name, row) for name, row in kept.items() if name in skipped)
+    (out / "results.json").write_text(json.dumps(results, indent=2))
     if "bc" not in args.skip:
         t0 = time.perf_counter()
         bc = train_bc(config, out / "bc", episodes=200, seed=args.seed, eval_episodes=0)

@@ -85,7 +85,7 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     model.save(out / "model.zip")
     result = {"view": view, "timesteps": int(model.num_timesteps), "value_warmup_timesteps": warmup,
               "train_wall_s": wall, "model": str(out / "model.zip"),
-              "train_terminate_on_collision": model.get_env().venv.config.terminate_on_collision}
+              "train_terminate_on_collision": train_config.terminate_on_collision}
     if eval_episodes:
         result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
     return result
