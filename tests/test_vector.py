@@ -195,3 +195,23 @@ def test_sb3_view_staggers_the_first_episodes_then_runs_full_ones():
     assert ends[0][1:] == [(50, True), (90, True)] and ends[3][1:] == [(80, True), (120, True)]
     with pytest.raises(ValueError, match="stagger_first_episodes"):
         FollowerVecEnv(2, stagger_first_episodes="yes")
+
+
+@pytest.mark.parametrize("n_followers", [2, 4, 5, 6])
+def test_batched_resets_draw_what_each_envs_generator_draws_alone(n_followers):
+    from cascade_env import CascadeFormationConfig
+    from cascade_env.core import Scenario, assign_slots
+
+    # A crowded spawn area: most fleets are redrawn at least once.
+    scenario = Scenario(CascadeFormationConfig(n_followers=n_followers, spawn_x_range_m=(-3.0, 0.0),
+                                               spawn_y_range_m=(-2.0, 2.0)))
+    together = scenario.sample_initial_poses([np.random.default_rng(s) for s in range(40)])
+    alone = np.concatenate([scenario.sample_initial_poses(np.random.default_rng(s), 1) for s in range(40)])
+    np.testing.assert_array_equal(together, alone)
+    # The whole-batch assignment (all n! at once up to 5 followers) takes the solver's.
+    slot_of = assign_slots(scenario, together, "optimal")
+    scenario.slot_permutations = None  # the per-env linear_sum_assignment path
+    np.testing.assert_array_equal(slot_of, assign_slots(scenario, together, "optimal"))
+    assert all(sorted(row) == list(range(n_followers)) for row in slot_of.tolist())
+    with pytest.raises(ValueError, match="batch_size"):
+        scenario.sample_initial_poses(np.random.default_rng(0))

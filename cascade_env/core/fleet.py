@@ -8,6 +8,9 @@ of the physics.
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Sequence
+
 import numpy as np
 
 from ._numpy import clip
@@ -32,16 +35,23 @@ def assign_slots(scenario: "Scenario", follower_pose: np.ndarray, rule: str) -> 
     b, n = follower_pose.shape[:2]
     if rule == "index":
         return np.broadcast_to(np.arange(n), (b, n)).copy()
-    from scipy.optimize import linear_sum_assignment
-
     slot_xy = scenario.start_slot_xy
     diff = follower_pose[:, :, None, :2] - slot_xy[None, None]
     cost = diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]
-    slot_of = np.empty((b, n), dtype=np.int64)
     platoons = scenario.platoons
-    for e in range(b):  # once per reset of env e; linear_sum_assignment has no batched form
-        _, cols = linear_sum_assignment(cost[e])
-        slot_of[e] = cols
+    perms = scenario.slot_permutations
+    if perms is not None:
+        # Every assignment at once for small fleets: the same optimum as
+        # linear_sum_assignment, whole-batch (ties, of measure zero, may differ).
+        total = cost[:, np.arange(n), perms].sum(axis=-1)  # (B, n!)
+        slot_of = perms[np.argmin(total, axis=1)]
+    else:
+        from scipy.optimize import linear_sum_assignment
+
+        slot_of = np.empty((b, n), dtype=np.int64)
+        for e in range(b):  # past 5 followers the (B, n!, n) costs outgrow the per-env solver
+            _, cols = linear_sum_assignment(cost[e])
+            slot_of[e] = cols
     for head in platoons.heads:
         members = platoons.members(head)
         if len(members) < 2:
@@ -67,6 +77,9 @@ class Scenario:
         self._earlier = np.tril(np.ones((n + 1, n + 1), dtype=bool), k=-1)
         self._spawn_lo = np.array([config.spawn_x_range_m[0], config.spawn_y_range_m[0]])
         self._spawn_hi = np.array([config.spawn_x_range_m[1], config.spawn_y_range_m[1]])
+        # Every slot assignment, for the whole-batch optimal assignment (n! rows; None past 5).
+        self.slot_permutations = (np.array(list(itertools.permutations(range(n))), dtype=np.int64)
+                                  if n <= 5 else None)
 
     @property
     def n_followers(self) -> int:
@@ -80,29 +93,54 @@ class Scenario:
         offsets = self.slots if slot_of is None else self.slots[slot_of]
         return compose(leader_pose[..., None, :], offsets)
 
-    def sample_initial_poses(self, rng: np.random.Generator, batch_size: int) -> np.ndarray:
+    def sample_initial_poses(self, rng: np.random.Generator | Sequence[np.random.Generator],
+                             batch_size: int | None = None) -> np.ndarray:
         """Follower poses ``(batch, N, 3)`` drawn from the config's initial distribution.
 
         Positions are uniform in the spawn rectangle of the leader's initial frame,
         no two robots (leader included) closer than ``min_spawn_separation_m``;
         headings are uniform. Robots that conflict with a lower-indexed one are
         redrawn together until none does.
+
+        ``rng`` is one generator, drawing ``batch_size`` fleets, or a sequence of
+        generators, one fleet each (``batch_size`` is then their number): fleet
+        ``i`` is then what ``sample_initial_poses(rng[i], 1)`` draws, so envs with
+        their own generators reset together, the rejection checks whole-batch.
         """
         cfg = self.config
         n = cfg.n_followers
         lo, hi, earlier = self._spawn_lo, self._spawn_hi, self._earlier
         sep = cfg.min_spawn_separation_m
+        each = not isinstance(rng, np.random.Generator)
+        if each:
+            rngs = list(rng)
+            if batch_size is not None and batch_size != len(rngs):
+                raise ValueError(f"batch_size: {batch_size} given with {len(rngs)} generators")
+            batch_size = len(rngs)
+        elif batch_size is None:
+            raise ValueError("batch_size is required with one generator")
         pts = np.zeros((batch_size, n + 1, 2))  # index 0: the leader at the origin
-        pts[:, 1:] = rng.uniform(lo, hi, size=(batch_size, n, 2))
+        if each:
+            for i, g in enumerate(rngs):  # one call per fleet: each env's stream is its own
+                pts[i, 1:] = g.uniform(lo, hi, size=(n, 2))
+        else:
+            pts[:, 1:] = rng.uniform(lo, hi, size=(batch_size, n, 2))
         for _ in range(10_000):
             dist = pairwise_distances(pts)
             bad = ((dist < sep) & earlier).any(axis=-1)
             if not bad.any():
                 break
-            pts[bad] = rng.uniform(lo, hi, size=(int(bad.sum()), 2))
+            if each:
+                for i in np.flatnonzero(bad.any(axis=1)):
+                    pts[i, bad[i]] = rngs[i].uniform(lo, hi, size=(int(bad[i].sum()), 2))
+            else:
+                pts[bad] = rng.uniform(lo, hi, size=(int(bad.sum()), 2))
         else:  # pragma: no cover - the config's area check prevents this
             raise RuntimeError("could not draw a non-overlapping initial distribution")
-        heading = rng.uniform(-np.pi, np.pi, size=(batch_size, n))
+        if each:
+            heading = np.stack([g.uniform(-np.pi, np.pi, size=n) for g in rngs])
+        else:
+            heading = rng.uniform(-np.pi, np.pi, size=(batch_size, n))
         local = np.concatenate((pts[:, 1:], heading[..., None]), axis=-1)
         return self.to_world(local)
 

@@ -124,12 +124,11 @@ class FormationTask:
         if len(ids) == 0:
             return
         if initial_poses is None:
-            poses = np.empty((len(ids), self.config.n_followers, 3))
             for i, e in enumerate(ids):  # per env: each has its own seeded generator
                 seed = None if seeds is None else seeds[i]
                 if seed is not None or self._rngs[e] is None:
                     self._rngs[e] = np.random.default_rng(seed)
-                poses[i] = self.scenario.sample_initial_poses(self._rngs[e], 1)[0]
+            poses = self.scenario.sample_initial_poses([self._rngs[e] for e in ids])
         else:
             poses = self.scenario.check_initial_poses(initial_poses)
             if len(poses) != len(ids):
