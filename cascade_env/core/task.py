@@ -100,7 +100,11 @@ class FormationTask:
         # Buffers of the per-step path. Fresh arrays of this size cost as much in page
         # faults as the arithmetic on them (glibc returns freed blocks to the system).
         r, k = config.n_robots, self._k
-        self._obs_columns = np.empty((self.obs_dim, n, b), dtype=np.float32)
+        # The staging rows are padded to 8 floats past a multiple of 16: with B a power
+        # of two, the transposing copy's feature-to-feature stride would map every
+        # element of an output row to one cache set (measured: twice as slow at B = 4096).
+        row = -(-b // 16) * 16 + 8
+        self._obs_columns = np.empty((self.obs_dim, n, row), dtype=np.float32)[:, :, :b]
         # Overlap depth of every pair's clearance circles, 0 apart to 1 at body contact:
         # summed into the reward's intrusion, and each neighbour's "contact" feature.
         self.pair_contact_rnb = np.zeros((r, n, b))
