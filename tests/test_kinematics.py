@@ -76,18 +76,3 @@ def test_straight_limit_is_continuous():
     b = unicycle_step(pose, np.array([0.8, 1e-12]), 0.05)
     assert np.allclose(a, b, atol=1e-12)
     assert np.allclose(a[:2], pose[:2] + 0.8 * 0.05 * np.array([np.cos(0.7), np.sin(0.7)]))
-
-
-@given(st.lists(st.floats(-0.6, 0.6, allow_nan=False), min_size=1, max_size=64))
-def test_half_turn_series_agrees_with_libm_to_an_ulp_or_two(halves):
-    # Below 0.25 rad the arc step uses a series (numpy's float64 sin/cos are scalar
-    # libm calls); a batch with any larger turn takes libm for all of it.
-    from cascade_env.core.kinematics import _half_turn
-
-    h = np.array(halves)
-    sin, cos, sinc = _half_turn(h)
-    ref_sinc = np.divide(np.sin(h), h, out=np.ones_like(h), where=h != 0.0)
-    np.testing.assert_allclose(sin, np.sin(h), rtol=4.5e-16, atol=1e-300)
-    np.testing.assert_allclose(cos, np.cos(h), rtol=4.5e-16)
-    np.testing.assert_allclose(sinc, ref_sinc, rtol=4.5e-16)
-    assert np.all(sinc[h == 0.0] == 1.0)

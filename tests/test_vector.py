@@ -155,20 +155,22 @@ def test_expert_drives_the_vector_env_to_success():
     assert info["final_info"]["success"].mean() >= 0.9
 
 
+@pytest.mark.parametrize("batch", [16, 160])
 @pytest.mark.parametrize("n_followers, n_neighbours", [(4, 3), (6, 6), (30, 3)])
-def test_nearest_neighbours_are_argsorts_order(n_followers, n_neighbours):
-    # (4, 3) and (6, 6) take the sorting network, (30, 3) np.partition (past 64 comparators).
+def test_nearest_neighbours_are_argsorts_order(n_followers, n_neighbours, batch):
+    # 16 envs take np.sort; of 160, (4, 3) and (6, 6) the sorting network, (30, 3)
+    # np.partition (past 64 comparators).
     from cascade_env import CascadeFormationConfig
     from cascade_env.core.task import FormationTask
 
     side = max(8.0, 4.0 * np.sqrt(n_followers))
     cfg = CascadeFormationConfig(n_followers=n_followers, n_neighbours=n_neighbours, formation="wedge",
                                  spawn_x_range_m=(-side, 0.0), spawn_y_range_m=(-side / 2, side / 2))
-    task = FormationTask(cfg, 16)
-    task.reset(seeds=list(range(16)))
+    task = FormationTask(cfg, batch)
+    task.reset(seeds=list(range(batch)))
     rng = np.random.default_rng(0)
     for _ in range(3):
-        task.step(rng.uniform(-1, 1, size=(16, n_followers, 2)))
+        task.step(rng.uniform(-1, 1, size=(batch, n_followers, 2)))
     near = task._nearest()  # (K, N, B)
     k = min(n_neighbours, n_followers)
     expected = np.argsort(task.fleet.dist_rnb, axis=0, kind="stable")[:k]

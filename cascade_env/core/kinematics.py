@@ -6,8 +6,6 @@ arrays ``(v_m_s, omega_rad_s)``. Angles are wrapped to ``(-pi, pi]``.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 __all__ = ["wrap_angle", "unicycle_arc", "unicycle_step", "heading_vector", "to_local", "compose"]
@@ -32,36 +30,6 @@ def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
     np.subtract(wrapped, _TWO_PI, out=wrapped, where=wrapped > np.pi)
     np.add(wrapped, _TWO_PI, out=wrapped, where=wrapped <= -np.pi)
     return wrapped
-
-
-# sin(h) / h as a series in h^2, highest power first: below _SERIES_MAX_RAD the
-# first omitted term (h^12 / 13!) is under 1e-17, so the series is exact to rounding.
-_SERIES_MAX_RAD = 0.25
-_SINC_SERIES = tuple((-1) ** k / math.factorial(2 * k + 1) for k in range(5, -1, -1))
-
-
-def _half_turn(half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(sin h, cos h, sin(h) / h)`` of half-step turns ``h``, ``sin(h) / h = 1`` at 0.
-
-    numpy's float64 ``sin`` and ``cos`` are scalar libm calls (13 ns an element on
-    the CI machines, 40 times a multiply): over most of a step's cost. A step's
-    turn is small (``omega_max dt / 2`` is 0.05 rad by default), where a short
-    series in ``h^2`` and ``cos h = sqrt(1 - sin^2 h)`` agree with them to a few ulp.
-    """
-    half = np.asarray(half, dtype=float)
-    if half.size and np.abs(half).max() <= _SERIES_MAX_RAD:
-        h2 = np.multiply(half, half, out=np.empty_like(half))  # out=: arrays even for 0-d input
-        sinc = np.multiply(h2, _SINC_SERIES[0], out=np.empty_like(half))
-        for coefficient in _SINC_SERIES[1:-1]:  # Horner's rule
-            sinc += coefficient
-            sinc *= h2
-        sinc += _SINC_SERIES[-1]
-        sin = np.multiply(sinc, half, out=np.empty_like(half))
-        cos = np.multiply(sin, sin, out=h2)
-        np.subtract(1.0, cos, out=cos)
-        return sin, np.sqrt(cos, out=cos), sinc
-    sin, cos = np.sin(half), np.cos(half)
-    return sin, cos, np.divide(sin, half, out=np.ones(np.shape(half)), where=half != 0.0)
 
 
 def heading_vector(theta_rad: np.ndarray) -> np.ndarray:
@@ -96,7 +64,8 @@ def unicycle_arc(x_m: np.ndarray, y_m: np.ndarray, theta_rad: np.ndarray, v_m_s:
     """
     dtheta = omega_rad_s * dt_s
     half = 0.5 * dtheta
-    sin_half, cos_half, sinc_half = _half_turn(half)
+    sin_half, cos_half = np.sin(half), np.cos(half)
+    sinc_half = np.divide(sin_half, half, out=np.ones(np.shape(half)), where=half != 0.0)
     c = np.cos(theta_rad) if cos_theta is None else cos_theta
     s = np.sin(theta_rad) if sin_theta is None else sin_theta
     c_mid = c * cos_half - s * sin_half

@@ -240,7 +240,10 @@ class FormationTask:
         distance's IEEE-754 pattern (which orders like the distance for
         non-negative floats), so the swaps need no index bookkeeping; the change
         to the distance is a few ulp, and ties go to the lower index. Past ~64
-        comparators ``np.partition`` along the leading axis is cheaper.
+        comparators ``np.partition`` along the leading axis is cheaper; up to 128
+        envs one ``np.sort`` of the keys is (the network's ~30 calls cost a
+        microsecond each at any batch). The keys are distinct, so all three
+        give the same robots in the same order.
         """
         dist = self.fleet.dist_rnb
         r, k = dist.shape[0], self._k
@@ -250,7 +253,9 @@ class FormationTask:
         np.minimum(dist, 1e300, out=key.view(np.float64))
         key &= ~low
         key |= self._robot_id
-        if k * (r - 1) <= 64:
+        if self.batch_size <= 128:
+            first = np.sort(key, axis=0)[:k]
+        elif k * (r - 1) <= 64:
             rows, spare = list(key), self._key_spare
             for p in range(k):
                 for i in range(r - 1, p, -1):
