@@ -17,6 +17,14 @@ as ``CascadeFormation-v0`` with ``reset(seed=s + i)``.
 otherwise all run in lockstep where nothing terminates them, cover every phase
 of an episode in each rollout (a critic fitted to one phase at a time explains
 little); every later episode is a full one.
+
+``start_pool`` (initial follower poses ``(k, N, 3)``, world frame, as
+``FormationTask.reset(initial_poses=...)`` takes them) with
+``start_pool_fraction`` ``p`` starts each episode that autoresets, with
+probability ``p``, from a pose set drawn uniformly from the pool instead of the
+config's random draw: rare starting situations (those a policy failed from, for
+the PPO fine-tune) seen often enough to learn from. The draws come from a
+generator seeded with the run's seed (``seed(s)``: ``(s, 1)``).
 """
 
 from __future__ import annotations
@@ -40,7 +48,8 @@ class _TaskVecEnv(VecEnv):
     per_follower = False
 
     def __init__(self, n_fleets: int, config: CascadeFormationConfig | None = None, *,
-                 stagger_first_episodes: bool = False, **kwargs: Any) -> None:
+                 stagger_first_episodes: bool = False, start_pool: np.ndarray | None = None,
+                 start_pool_fraction: float = 0.0, **kwargs: Any) -> None:
         if not isinstance(n_fleets, (int, np.integer)) or isinstance(n_fleets, bool) or n_fleets < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {n_fleets!r}")
         if not isinstance(stagger_first_episodes, (bool, np.bool_)):
@@ -48,6 +57,20 @@ class _TaskVecEnv(VecEnv):
         self.stagger_first_episodes = bool(stagger_first_episodes)
         self.config = CascadeFormationConfig.from_kwargs(config, **kwargs)
         self.task = FormationTask(self.config, int(n_fleets))
+        if (isinstance(start_pool_fraction, bool) or not isinstance(start_pool_fraction, (int, float, np.floating))
+                or not 0.0 <= start_pool_fraction <= 1.0):
+            raise ValueError(f"start_pool_fraction must be a number in [0, 1], got {start_pool_fraction!r}")
+        if start_pool is not None:
+            try:
+                start_pool = self.task.scenario.check_initial_poses(start_pool)
+            except ValueError as exc:
+                raise ValueError(f"start_pool: {exc}") from None
+            if len(start_pool) == 0:
+                start_pool = None
+        if start_pool is None and start_pool_fraction > 0.0:
+            raise ValueError(f"start_pool_fraction={start_pool_fraction} needs a non-empty start_pool")
+        self.start_pool, self.start_pool_fraction = start_pool, float(start_pool_fraction)
+        self._pool_rng = np.random.default_rng()
         self.n_fleets = int(n_fleets)
         n, d = self.config.n_followers, self.task.obs_dim
         if self.per_follower:
@@ -89,6 +112,8 @@ class _TaskVecEnv(VecEnv):
             first = self._seeds[0]
             seeds = [None if first is None else first + b for b in range(self.n_fleets)]
         self.task.reset(seeds=seeds)
+        if self._seeds[0] is not None:
+            self._pool_rng = np.random.default_rng((self._seeds[0], 1))
         self._in_first[:] = self.stagger_first_episodes
         self._reset_seeds()
         self.reset_infos = [{} for _ in range(self.num_envs)]
@@ -117,9 +142,21 @@ class _TaskVecEnv(VecEnv):
                     infos[slot] = {**info, "terminal_observation": obs[slot].copy(),
                                    "TimeLimit.truncated": bool(truncated[b] and not terminated[b]),
                                    "episode_end": True}
-            self.task.reset(done_fleets)
+            self._autoreset(done_fleets)
             obs = self._obs()
         return obs, self._rewards(reward).astype(np.float32), self._per_slot(done_fleet), infos
+
+    def _autoreset(self, fleets: np.ndarray) -> None:
+        """New episodes in ``fleets``: a ``start_pool_fraction`` of them from the start pool."""
+        if self.start_pool is None or self.start_pool_fraction == 0.0:
+            self.task.reset(fleets)
+            return
+        from_pool = self._pool_rng.random(len(fleets)) < self.start_pool_fraction
+        if from_pool.any():
+            picks = self._pool_rng.integers(len(self.start_pool), size=int(from_pool.sum()))
+            self.task.reset(fleets[from_pool], initial_poses=self.start_pool[picks])
+        if not from_pool.all():
+            self.task.reset(fleets[~from_pool])
 
     def close(self) -> None:
         return None

@@ -47,7 +47,7 @@ def test_each_trainer_runs_and_saves_a_ppo_model(tmp_path):
     assert (tmp_path / "ppo" / "progress.csv").exists() and any((tmp_path / "ppo").glob("events.out.tfevents*"))
     # PPO fine-tunes the DAgger model, and every result opens with PPO.load.
     tuned = train_ppo(SHORT, tmp_path / "tuned", 300, init=dagger["model"], n_fleets=2, n_steps=32, batch_size=64,
-                      progress_bar=False, eval_episodes=2)
+                      progress_bar=False, eval_episodes=2, finetune_hard_start_probe_episodes=40)
     for result in (bc, dagger, ppo, tuned):
         assert isinstance(PPO.load(result["model"], device="cpu"), PPO)
     # A fine-tune runs at its own, lower learning rate unless told otherwise, after a
@@ -62,6 +62,27 @@ def test_each_trainer_runs_and_saves_a_ppo_model(tmp_path):
     assert ended["train_terminate_on_collision"] is True
     with pytest.raises(ValueError, match=r"finetune_value_warmup_fraction must be in \[0, 1\)"):
         train_ppo(SHORT, tmp_path / "bad", 64, init=dagger["model"], finetune_value_warmup_fraction=1.0)
+    # The fine-tune replays the starts its model failed from (two DAgger iterates of
+    # two episodes fail nearly all): a quarter of its training episodes start there.
+    assert tuned["hard_starts"] > 0 and tuned["hard_start_fraction"] == 0.25
+    assert ppo["hard_starts"] == 0 and ppo["hard_start_fraction"] == 0.0
+    with pytest.raises(ValueError, match=r"finetune_hard_start_fraction must be in \[0, 1\]"):
+        train_ppo(SHORT, tmp_path / "bad", 64, init=dagger["model"], finetune_hard_start_fraction=1.5)
+    with pytest.raises(ValueError, match="finetune_hard_start_probe_episodes must be an integer >= 0"):
+        train_ppo(SHORT, tmp_path / "bad", 64, init=dagger["model"], finetune_hard_start_probe_episodes=-1)
+
+
+def test_hard_starts_are_the_starts_of_the_failed_episodes():
+    from cascade_env import FormationTask
+    from training.ppo import hard_starts
+
+    cfg = CascadeFormationConfig(max_steps=40)
+    # Random actions do not form in 2 s: every episode fails. The expert fails none of its two.
+    starts = hard_starts("random", cfg, 3, seed=500)
+    task = FormationTask(cfg, 3)
+    task.reset(seeds=[500, 501, 502])
+    np.testing.assert_array_equal(starts, task.fleet.follower_pose)
+    assert hard_starts("expert", CascadeFormationConfig(max_steps=1200), 2, seed=500).shape == (0, 4, 3)
 
 
 def test_central_view_trains_and_evaluates(tmp_path):

@@ -217,3 +217,33 @@ def test_batched_resets_draw_what_each_envs_generator_draws_alone(n_followers):
     assert all(sorted(row) == list(range(n_followers)) for row in slot_of.tolist())
     with pytest.raises(ValueError, match="batch_size"):
         scenario.sample_initial_poses(np.random.default_rng(0))
+
+
+def test_sb3_view_starts_a_fraction_of_episodes_from_the_start_pool():
+    from cascade_env import CascadeFormationConfig
+    from cascade_env.core import Scenario
+    from cascade_env.sb3 import FollowerVecEnv
+
+    cfg = CascadeFormationConfig(max_steps=5)
+    pool = Scenario(cfg).sample_initial_poses(np.random.default_rng(3), 2)
+
+    def starts_after_one_episode(fraction, seed=0):
+        venv = FollowerVecEnv(16, cfg, start_pool=pool, start_pool_fraction=fraction)
+        venv.seed(seed)
+        venv.reset()
+        for _ in range(cfg.max_steps):  # every fleet's episode ends, and restarts
+            venv.step_async(np.zeros((venv.num_envs, 2)))
+            venv.step_wait()
+        start = venv.task.fleet.follower_pose
+        return (start[:, None] == pool[None]).all(axis=(2, 3)).any(axis=1)  # fleet b started from the pool
+
+    assert starts_after_one_episode(1.0).all() and not starts_after_one_episode(0.0).any()
+    half = starts_after_one_episode(0.5)
+    assert 0 < half.sum() < 16
+    np.testing.assert_array_equal(half, starts_after_one_episode(0.5))  # seeded: the same draws
+    for kwargs, match in (({"start_pool": pool, "start_pool_fraction": 1.5}, "start_pool_fraction"),
+                          ({"start_pool": pool, "start_pool_fraction": True}, "start_pool_fraction"),
+                          ({"start_pool": pool[:, :2], "start_pool_fraction": 0.5}, "start_pool"),
+                          ({"start_pool_fraction": 0.5}, "needs a non-empty start_pool")):
+        with pytest.raises(ValueError, match=match):
+            FollowerVecEnv(2, cfg, **kwargs)

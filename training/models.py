@@ -32,14 +32,18 @@ def hyperparameters(algo: str) -> dict[str, Any]:
     return dict(table[algo])
 
 
-def make_vec_env(config: CascadeFormationConfig, view: str, n_fleets: int, stagger_first_episodes: bool = False):
-    """The batched SB3 view: ``FollowerVecEnv`` (shared) or ``FormationVecEnv`` (central)."""
+def make_vec_env(config: CascadeFormationConfig, view: str, n_fleets: int, stagger_first_episodes: bool = False,
+                 **view_kwargs: Any):
+    """The batched SB3 view: ``FollowerVecEnv`` (shared) or ``FormationVecEnv`` (central).
+
+    ``view_kwargs`` go to the view (``start_pool``, ``start_pool_fraction``).
+    """
     from cascade_env.sb3 import FollowerVecEnv, FormationVecEnv
 
     if view not in VIEWS:
         raise ValueError(f"view must be one of {VIEWS}, got {view!r}")
-    return (FollowerVecEnv if view == "shared" else FormationVecEnv)(n_fleets, config,
-                                                                      stagger_first_episodes=stagger_first_episodes)
+    return (FollowerVecEnv if view == "shared" else FormationVecEnv)(
+        n_fleets, config, stagger_first_episodes=stagger_first_episodes, **view_kwargs)
 
 
 def make_model(venv, seed: int, net_arch: list[int], log_std_init: float = -1.0, tensorboard_log: str | None = None,

@@ -13,11 +13,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from cascade_env.core.config import CascadeFormationConfig
 
 from .models import hyperparameters, load_model, make_model, make_vec_env
 
-__all__ = ["train_ppo", "fit_critic"]
+__all__ = ["train_ppo", "fit_critic", "hard_starts"]
 
 _PPO_KEYS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range", "ent_coef",
              "vf_coef", "max_grad_norm")
@@ -30,8 +32,13 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     A fine-tune runs at ``finetune_learning_rate`` of the hyperparameters unless
     ``learning_rate`` is given, after :func:`fit_critic` has spent
     ``finetune_value_warmup_fraction`` of ``timesteps`` on the value function
-    alone. With ``train_through_collisions`` (the default) training episodes do
-    not end at a collision; the evaluation's do, as ``config`` says.
+    alone. Before that it runs the starting model on
+    ``finetune_hard_start_probe_episodes`` episodes (seeds from
+    :data:`HARD_START_PROBE_SEED`) and starts ``finetune_hard_start_fraction`` of
+    its training episodes from those it failed (:func:`hard_starts`; the probe's
+    time counts in ``train_wall_s``). With ``train_through_collisions`` (the
+    default) training episodes do not end at a collision; the evaluation's do,
+    as ``config`` says.
     """
     from stable_baselines3.common.callbacks import CheckpointCallback
     from stable_baselines3.common.logger import configure
@@ -56,6 +63,13 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     # reward_collision): the near misses and the formation after them are the states
     # PPO learns least of when a collision ends the episode. Scores use ``config``.
     train_config = config.replace(terminate_on_collision=False) if hp["train_through_collisions"] else config
+    hard_fraction, probe_episodes = hp["finetune_hard_start_fraction"], hp["finetune_hard_start_probe_episodes"]
+    if not isinstance(hard_fraction, (int, float)) or not 0.0 <= hard_fraction <= 1.0:
+        raise ValueError(f"finetune_hard_start_fraction must be in [0, 1], got {hard_fraction!r}")
+    if not isinstance(probe_episodes, int) or probe_episodes < 0:
+        raise ValueError(f"finetune_hard_start_probe_episodes must be an integer >= 0, got {probe_episodes!r}")
+    hard = None
+    t0 = time.perf_counter()
     if init is not None:
         # The saved model decides the view (shared or central) by its observation shape.
         from .models import ModelPolicy
@@ -63,7 +77,15 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
 
         probe = load_model(init)
         view = ModelPolicy(probe, config, FormationTask(config, 1).obs_dim).view
-        venv = VecMonitor(make_vec_env(train_config, view, hp["n_fleets"], hp["stagger_first_episodes"]))
+        pool_kwargs = {}
+        if hard_fraction and probe_episodes:
+            # The starting model's failures are a percent of episodes or less: a fine-tune
+            # of 2 M steps sees a handful, too few to learn from, unless it replays them.
+            hard = hard_starts(probe, config, probe_episodes)
+            if len(hard):
+                pool_kwargs = {"start_pool": hard, "start_pool_fraction": hard_fraction}
+        venv = VecMonitor(make_vec_env(train_config, view, hp["n_fleets"], hp["stagger_first_episodes"],
+                                       **pool_kwargs))
         # PPO.load applies these over the saved settings before building the model.
         model = load_model(init, venv, **ppo_kwargs)
         model.set_random_seed(seed)  # PPO.load leaves torch's, numpy's and the env's seeds as they were
@@ -74,7 +96,6 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
     checkpoint = CheckpointCallback(save_freq=max(hp["checkpoint_every_steps"] // venv.num_envs, 1),
                                     save_path=str(out / "checkpoints"), name_prefix="ppo")
-    t0 = time.perf_counter()
     warmup = int(hp["finetune_value_warmup_fraction"] * timesteps) if init is not None else 0
     if warmup:
         fit_critic(model, warmup, hp["finetune_value_warmup_epochs"], hp["finetune_value_warmup_learning_rate"],
@@ -85,10 +106,39 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     model.save(out / "model.zip")
     result = {"view": view, "timesteps": int(model.num_timesteps), "value_warmup_timesteps": warmup,
               "train_wall_s": wall, "model": str(out / "model.zip"),
-              "train_terminate_on_collision": train_config.terminate_on_collision}
+              "train_terminate_on_collision": train_config.terminate_on_collision,
+              "hard_starts": 0 if hard is None else len(hard),
+              "hard_start_fraction": hard_fraction if hard is not None and len(hard) else 0.0}
     if eval_episodes:
         result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
     return result
+
+
+# Probe episodes for hard starts are seeded from here: apart from the validation
+# (10000 + seed) and the benchmarks' held-out (50000+) episodes.
+HARD_START_PROBE_SEED = 100_000
+
+
+def hard_starts(policy: Any, config: CascadeFormationConfig, episodes: int,
+                seed: int = HARD_START_PROBE_SEED) -> np.ndarray:
+    """Initial follower poses ``(k, N, 3)`` of the episodes ``policy`` fails.
+
+    Runs ``episodes`` episodes of ``config`` seeded ``seed + i`` (as
+    :func:`~training.evaluation.evaluate_batched` does) and returns the starts
+    of those not ending in success (a collision, or not in formation at the
+    end), as ``FormationTask.reset(initial_poses=...)`` takes them.
+    """
+    from cascade_env.core.fleet import Scenario
+
+    from .evaluation import evaluate_batched
+
+    rows = evaluate_batched(config, policy, episodes, seed=seed)["episodes"]
+    failed = [row["seed"] for row in rows if not row["success"]]
+    if not failed:
+        return np.empty((0, config.n_followers, 3))
+    scenario = Scenario(config)
+    # Episode i's start is what a generator seeded seed + i draws first (FormationTask.reset).
+    return scenario.sample_initial_poses([np.random.default_rng(s) for s in failed])
 
 
 def fit_critic(model, timesteps: int, n_epochs: int, learning_rate: float, **learn_kwargs: Any) -> None:
