@@ -24,7 +24,8 @@ def main() -> None:
     args = parser.parse_args()
     config = CascadeFormationConfig()
     out = {}
-    print(f"{'policy':<8} {'success':>8} {'collision':>10} {'t_form [s]':>11} {'switches':>9} {'return':>9} {'wall [s]':>9}")
+    print(f"{'policy':<8} {'success':>8} {'collision':>10} {'t_form [s]':>11} {'switches':>9} {'return':>9} "
+          f"{'wall [s]':>9}")
     for policy in ("expert", "hybrid", "vr"):
         t0 = time.perf_counter()
         result = evaluate_strategy_batched(config, policy, episodes=args.episodes, seed=args.seed)
@@ -33,7 +34,8 @@ def main() -> None:
         switches = sum(r["avoidance_switches"] for r in result["episodes"]) / len(result["episodes"])
         ttf = s["mean_time_to_formation_s"]
         print(f"{policy:<8} {s['success_rate']:>8.3f} {s['collision_rate']:>10.3f} "
-              f"{(ttf if ttf is not None else float('nan')):>11.1f} {switches:>9.2f} {s['mean_return']:>9.1f} {wall:>9.1f}")
+              f"{(ttf if ttf is not None else float('nan')):>11.1f} {switches:>9.2f} {s['mean_return']:>9.1f} "
+              f"{wall:>9.1f}")
         out[policy] = {**s, "mean_avoidance_switches": switches}
     target_ok = out["expert"]["success_rate"] >= 0.98 and out["expert"]["collision_rate"] == 0.0
     print(f"\nexpert target (success >= 0.98, no collision): {'met' if target_ok else 'NOT met'}")

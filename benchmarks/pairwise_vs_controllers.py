@@ -39,7 +39,8 @@ def main() -> None:
         fleet = task.fleet
 
         def geometry() -> None:
-            fleet._pair_geometry(fleet.pose_rb[0], fleet.pose_rb[1], out=(fleet.rel_x_rnb, fleet.rel_y_rnb, fleet.dist_rnb))
+            fleet._pair_geometry(fleet.pose_rb[0], fleet.pose_rb[1],
+                                 out=(fleet.rel_x_rnb, fleet.rel_y_rnb, fleet.dist_rnb))
 
         def decide() -> None:
             policy.strategy.act(fleet)

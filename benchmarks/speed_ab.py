@@ -69,7 +69,8 @@ def main() -> None:
         a = statistics.median(run[name] for run in runs["baseline"])
         b = statistics.median(run[name] for run in runs["this"])
         print(f"{name:<40} {a:>14,.0f} {b:>14,.0f} {b / a:>7.3f}   "
-              f"(runs: {[round(run[name]) for run in runs['baseline']]} / {[round(run[name]) for run in runs['this']]})")
+              f"(runs: {[round(run[name]) for run in runs['baseline']]} / "
+              f"{[round(run[name]) for run in runs['this']]})")
 
 
 if __name__ == "__main__":

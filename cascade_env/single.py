@@ -48,7 +48,8 @@ class SingleFleetView:
             # Other envs' options pass through wrappers and API tests, so they are not an error.
             import gymnasium
 
-            gymnasium.logger.warn(f"reset options: ignoring unknown key(s) {sorted(unknown)}; accepted: ['initial_poses']")
+            gymnasium.logger.warn(f"reset options: ignoring unknown key(s) {sorted(unknown)}; "
+                                  "accepted: ['initial_poses']")
         poses = options.get("initial_poses")
         if poses is not None:
             poses = np.asarray(poses, dtype=float)

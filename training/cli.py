@@ -68,7 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("evaluate", help="score a policy on seeded episodes, against the expert on the same ones")
     ev.add_argument("--policy", default="expert",
-                    help="expert | hybrid | vr | random | PATH of a saved SB3 model | rllib:PATH of an RLlib checkpoint")
+                    help="expert | hybrid | vr | random | PATH of a saved SB3 model | "
+                         "rllib:PATH of an RLlib checkpoint")
     ev.add_argument("--episodes", type=_positive_int, default=20)
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--record", default=None, help="folder for episode_<i>.mp4 of the first episode and "

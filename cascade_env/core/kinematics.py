@@ -73,7 +73,9 @@ def unicycle_arc(x_m: np.ndarray, y_m: np.ndarray, theta_rad: np.ndarray, v_m_s:
     chord = v_m_s * dt_s * sinc_half
     x = x_m + chord * c_mid
     y = y_m + chord * s_mid
-    return x, y, wrap_angle(theta_rad + dtheta), c_mid * cos_half - s_mid * sin_half, s_mid * cos_half + c_mid * sin_half
+    cos_next = c_mid * cos_half - s_mid * sin_half
+    sin_next = s_mid * cos_half + c_mid * sin_half
+    return x, y, wrap_angle(theta_rad + dtheta), cos_next, sin_next
 
 
 def unicycle_step(pose: np.ndarray, command: np.ndarray, dt_s: float) -> np.ndarray:
