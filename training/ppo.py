@@ -96,7 +96,7 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
     checkpoint = CheckpointCallback(save_freq=max(hp["checkpoint_every_steps"] // venv.num_envs, 1),
                                     save_path=str(out / "checkpoints"), name_prefix="ppo")
-    warmup = int(hp["finetune_value_warmup_fraction"] * timesteps) if init is not None else 0
+    warmup = int(fraction * timesteps) if init is not None else 0
     if warmup:
         fit_critic(model, warmup, hp["finetune_value_warmup_epochs"], hp["finetune_value_warmup_learning_rate"],
                    callback=checkpoint, progress_bar=progress_bar)
@@ -128,7 +128,7 @@ def hard_starts(policy: Any, config: CascadeFormationConfig, episodes: int,
     of those not ending in success (a collision, or not in formation at the
     end), as ``FormationTask.reset(initial_poses=...)`` takes them.
     """
-    from cascade_env.core.fleet import Scenario
+    from cascade_env.core.task import FormationTask
 
     from .evaluation import evaluate_batched
 
@@ -136,9 +136,10 @@ def hard_starts(policy: Any, config: CascadeFormationConfig, episodes: int,
     failed = [row["seed"] for row in rows if not row["success"]]
     if not failed:
         return np.empty((0, config.n_followers, 3))
-    scenario = Scenario(config)
-    # Episode i's start is what a generator seeded seed + i draws first (FormationTask.reset).
-    return scenario.sample_initial_poses([np.random.default_rng(s) for s in failed])
+    # The failed episodes' starts, drawn again the way the evaluation drew them.
+    task = FormationTask(config, len(failed))
+    task.reset(seeds=failed)
+    return task.fleet.follower_pose.copy()
 
 
 def fit_critic(model, timesteps: int, n_epochs: int, learning_rate: float, **learn_kwargs: Any) -> None:
