@@ -14,6 +14,9 @@ from training.ppo import train_ppo
 
 # Imitation needs the expert's plan observed, and does better without one's own last action.
 SHORT = CascadeFormationConfig(max_steps=150, observe_plan=True, observe_last_action=False)
+# Three followers spawned in 2.5 m x 2.5 m, on through collisions: near contact from the first steps.
+CROWDED = SHORT.replace(n_followers=3, spawn_x_range_m=(-2.5, 0.0), spawn_y_range_m=(-1.25, 1.25),
+                        terminate_on_collision=False)
 
 
 def test_imitation_without_the_plan_observed_warns(tmp_path):
@@ -264,3 +267,91 @@ def test_fine_tune_follows_its_seed(tmp_path):
     params = [load_model(r["model"]).policy.state_dict() for r in runs]
     assert all(torch.equal(params[0][k], params[1][k]) for k in params[0])
     assert not all(torch.equal(params[0][k], params[2][k]) for k in params[0])
+
+
+@pytest.mark.parametrize("view", ["shared", "central"])
+def test_expert_imitation_labels_the_visited_near_contact_states_with_the_expert(view):
+    """Replaying the rollout's actions on a fresh env, a fresh expert asked once per step gives the kept labels."""
+    from baselines.policies import expert_policy
+    from training.expert_imitation import ExpertImitation
+    from training.imitation import near_contact
+
+    cfg = CROWDED
+    venv = make_vec_env(cfg, view, 4)
+    model = make_model(venv, seed=0, net_arch=[16], n_steps=64, batch_size=64, n_epochs=1)
+    imitation = ExpertImitation(cfg, steps=4, batch_size=32, learning_rate=1e-3, seed=0)
+    model.learn(64, callback=imitation)  # one rollout: the buffer holds every step it kept from
+    # PPO's update left the buffer flattened env-major: back to (step, env, ...).
+    buffer = model.rollout_buffer
+    seen_obs = buffer.observations.reshape(venv.num_envs, 64, -1).swapaxes(0, 1)
+    taken = buffer.actions.reshape(venv.num_envs, 64, -1).swapaxes(0, 1)
+    replay = make_vec_env(cfg, view, 4)
+    replay.seed(0)
+    obs = replay.reset()
+    expert = expert_policy(replay)
+    kept_obs, kept_act = [], []
+    for t in range(64):
+        np.testing.assert_array_equal(obs, seen_obs[t])
+        labels = expert.actions().reshape(replay.num_envs, -1).astype(np.float32)
+        rows = obs.reshape(-1, obs.shape[-1] // (1 if view == "shared" else cfg.n_followers))
+        near = near_contact(cfg, rows).reshape(len(obs), -1).any(axis=1)
+        kept_obs.append(obs[near])
+        kept_act.append(labels[near])
+        obs, *_ = replay.step(np.clip(taken[t], -1.0, 1.0))
+    kept_obs, kept_act = np.concatenate(kept_obs), np.concatenate(kept_act)
+    assert imitation.samples == len(kept_obs) > 0
+    np.testing.assert_array_equal(imitation._obs[:imitation.samples], kept_obs)
+    np.testing.assert_array_equal(imitation._act[:imitation.samples], kept_act)
+
+
+def test_expert_imitation_fits_the_actor_only_and_not_while_it_is_frozen():
+    import torch
+
+    from training.expert_imitation import ExpertImitation
+    from training.ppo import fit_critic
+
+    cfg = CROWDED
+    model = make_model(make_vec_env(cfg, "shared", 4), seed=0, net_arch=[16], n_steps=32, batch_size=64, n_epochs=1)
+    imitation = ExpertImitation(cfg, steps=50, batch_size=64, learning_rate=3e-3, seed=0)
+
+    def state():
+        return {k: v.clone() for k, v in model.policy.state_dict().items()}
+
+    def mse():
+        n = imitation.samples
+        with torch.no_grad():
+            mean = model.policy.get_distribution(torch.as_tensor(imitation._obs[:n])).distribution.mean
+        return float(torch.mean((mean - torch.as_tensor(imitation._act[:n])) ** 2))
+
+    before = state()
+    fit_critic(model, 96, n_epochs=1, learning_rate=1e-3, callback=imitation)  # 3 rollouts, actor frozen
+    after_warmup = state()
+    actor = [k for k in before if k.startswith(("mlp_extractor.policy_net", "action_net"))]
+    assert imitation.samples > 0 and all(torch.equal(before[k], after_warmup[k]) for k in actor)
+    error = mse()
+    model.learn(64, callback=imitation, reset_num_timesteps=False)  # two rollouts, two PPO updates
+    assert mse() < error
+    # log_std is PPO's alone: an imitation fit moves the actor, not the exploration or the critic.
+    snapshot = state()
+    imitation._fit()
+    moved = state()
+    assert any(not torch.equal(snapshot[k], moved[k]) for k in actor)
+    assert all(torch.equal(snapshot[k], moved[k]) for k in moved if k not in actor)
+
+
+def test_fine_tune_with_expert_imitation_reports_its_samples_and_checks_its_settings(tmp_path):
+    dagger = train_dagger(CROWDED, tmp_path / "dagger", iterations=1, episodes_per_iteration=2,
+                          epochs_per_iteration=1, eval_episodes=0, net_arch=[16])
+    common = dict(init=dagger["model"], n_fleets=4, n_steps=32, batch_size=64, progress_bar=False, eval_episodes=0,
+                  finetune_hard_start_probe_episodes=0)
+    tuned = train_ppo(CROWDED, tmp_path / "tuned", 256, finetune_imitation_steps=2, **common)
+    plain = train_ppo(CROWDED, tmp_path / "plain", 256, finetune_imitation_steps=0, **common)
+    assert tuned["imitation_samples"] > 0 and plain["imitation_samples"] == 0
+    for bad, message in [({"finetune_imitation_steps": -1}, "finetune_imitation_steps must be an integer >= 0"),
+                         ({"finetune_imitation_steps": 1.5}, "finetune_imitation_steps must be an integer >= 0"),
+                         ({"finetune_imitation_batch_size": 0},
+                          "finetune_imitation_batch_size must be an integer >= 1"),
+                         ({"finetune_imitation_learning_rate": float("nan")},
+                          "finetune_imitation_learning_rate must be a finite number > 0")]:
+        with pytest.raises(ValueError, match=message):
+            train_ppo(CROWDED, tmp_path / "bad", 64, **{**common, **bad})

@@ -36,7 +36,7 @@ from cascade_env.core.config import CascadeFormationConfig
 
 from .models import hyperparameters, load_model, make_model, make_vec_env
 
-__all__ = ["collect_expert", "bc_fit", "action_error", "train_bc", "train_dagger"]
+__all__ = ["collect_expert", "near_contact", "bc_fit", "action_error", "train_bc", "train_dagger"]
 
 
 def _env_actions(venv, expert_actions: np.ndarray) -> np.ndarray:
@@ -77,23 +77,34 @@ def collect_expert(config: CascadeFormationConfig, view: str, episodes: int, see
     return np.concatenate(all_obs), np.concatenate(all_act)
 
 
-def _sample_weights(config: CascadeFormationConfig, obs: np.ndarray, near_contact_weight: float) -> np.ndarray | None:
-    """Sample weights: ``near_contact_weight`` where the nearest robot is within clearance contact plus 0.2 m, else 1.
+def near_contact(config: CascadeFormationConfig, obs: np.ndarray) -> np.ndarray | None:
+    """Per-follower rows ``(M, D)`` whose nearest robot is within clearance contact plus 0.2 m.
 
     The learner's collisions happen there (a follower on its way to its P.O.P
     braking for one that joins its platoon), and such states are a few per cent
-    of the data; ``None`` (all ones) when the weight is 1 or for the central view.
+    of the data. ``None`` where the observation holds no neighbour.
     """
-    if near_contact_weight == 1.0 or config.n_neighbours == 0:
+    if config.n_neighbours == 0:
         return None
     from cascade_env.core.task import observation_layout
 
-    names = observation_layout(config)
-    if obs.shape[-1] != len(names):  # the central view: one row per fleet, no per-follower weight
-        return None
-    i = names.index("neighbour0_dx")
+    i = observation_layout(config).index("neighbour0_dx")
     dist_m = np.hypot(obs[:, i], obs[:, i + 1]) * config.obs_distance_scale_m
-    return np.where(dist_m < 2.0 * config.clearance_radius_m + 0.2, near_contact_weight, 1.0)
+    return dist_m < 2.0 * config.clearance_radius_m + 0.2
+
+
+def _sample_weights(config: CascadeFormationConfig, obs: np.ndarray, near_contact_weight: float) -> np.ndarray | None:
+    """Sample weights: ``near_contact_weight`` where :func:`near_contact`, else 1.
+
+    ``None`` (all ones) when the weight is 1, without neighbours, or for the
+    central view (one row per fleet, no per-follower weight).
+    """
+    from cascade_env.core.task import observation_layout
+
+    if near_contact_weight == 1.0 or obs.shape[-1] != len(observation_layout(config)):
+        return None
+    near = near_contact(config, obs)
+    return None if near is None else np.where(near, near_contact_weight, 1.0)
 
 
 def bc_fit(model, obs: np.ndarray, act: np.ndarray, epochs: int, batch_size: int, learning_rate: float,

@@ -36,11 +36,14 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     ``finetune_hard_start_probe_episodes`` episodes (seeds from
     :data:`HARD_START_PROBE_SEED`) and starts ``finetune_hard_start_fraction`` of
     its training episodes from those it failed (:func:`hard_starts`; the probe's
-    time counts in ``train_wall_s``). With ``train_through_collisions`` (the
+    time counts in ``train_wall_s``). With ``finetune_imitation_steps`` > 0 it
+    also fits the actor, after each PPO update, to the expert's actions on the
+    near-contact states its rollouts visit
+    (:class:`~training.expert_imitation.ExpertImitation`). With ``train_through_collisions`` (the
     default) training episodes do not end at a collision; the evaluation's do,
     as ``config`` says.
     """
-    from stable_baselines3.common.callbacks import CheckpointCallback
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -68,8 +71,17 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
         raise ValueError(f"finetune_hard_start_fraction must be in [0, 1], got {hard_fraction!r}")
     if not isinstance(probe_episodes, int) or probe_episodes < 0:
         raise ValueError(f"finetune_hard_start_probe_episodes must be an integer >= 0, got {probe_episodes!r}")
+    steps, batch = hp["finetune_imitation_steps"], hp["finetune_imitation_batch_size"]
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+        raise ValueError(f"finetune_imitation_steps must be an integer >= 0, got {steps!r}")
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise ValueError(f"finetune_imitation_batch_size must be an integer >= 1, got {batch!r}")
+    lr = hp["finetune_imitation_learning_rate"]
+    if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not (np.isfinite(lr) and lr > 0.0):
+        raise ValueError(f"finetune_imitation_learning_rate must be a finite number > 0, got {lr!r}")
     hard = None
     t0 = time.perf_counter()
+    imitation = None
     if init is not None:
         # The saved model decides the view (shared or central) by its observation shape.
         from .models import ModelPolicy
@@ -94,13 +106,19 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
         venv = VecMonitor(make_vec_env(train_config, view, hp["n_fleets"], hp["stagger_first_episodes"]))
         model = make_model(venv, seed, hp["net_arch"], hp["log_std_init"], **ppo_kwargs)
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
-    checkpoint = CheckpointCallback(save_freq=max(hp["checkpoint_every_steps"] // venv.num_envs, 1),
-                                    save_path=str(out / "checkpoints"), name_prefix="ppo")
+    callbacks = [CheckpointCallback(save_freq=max(hp["checkpoint_every_steps"] // venv.num_envs, 1),
+                                    save_path=str(out / "checkpoints"), name_prefix="ppo")]
+    if init is not None and steps:
+        from .expert_imitation import ExpertImitation
+
+        imitation = ExpertImitation(train_config, steps, batch, lr, seed)
+        callbacks.append(imitation)
+    callback = CallbackList(callbacks)
     warmup = int(fraction * timesteps) if init is not None else 0
     if warmup:
         fit_critic(model, warmup, hp["finetune_value_warmup_epochs"], hp["finetune_value_warmup_learning_rate"],
-                   callback=checkpoint, progress_bar=progress_bar)
-    model.learn(total_timesteps=timesteps - warmup, callback=checkpoint, progress_bar=progress_bar,
+                   callback=callback, progress_bar=progress_bar)
+    model.learn(total_timesteps=timesteps - warmup, callback=callback, progress_bar=progress_bar,
                 reset_num_timesteps=init is None and not warmup)
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")
@@ -108,7 +126,8 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
               "train_wall_s": wall, "model": str(out / "model.zip"),
               "train_terminate_on_collision": train_config.terminate_on_collision,
               "hard_starts": 0 if hard is None else len(hard),
-              "hard_start_fraction": hard_fraction if hard is not None and len(hard) else 0.0}
+              "hard_start_fraction": hard_fraction if hard is not None and len(hard) else 0.0,
+              "imitation_samples": 0 if imitation is None else imitation.samples}
     if eval_episodes:
         result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
     return result
