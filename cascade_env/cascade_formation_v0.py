@@ -57,11 +57,14 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
     | 4, 5             | ``sin theta_e``, ``cos theta_e``, heading error to the leader's       |
     | 6, 7             | leader's ``v / v_max``, ``omega / omega_max`` now                     |
     | 8, 9             | its own last action (``observe_last_action``, on by default)          |
-    | 10 + 9k ... +8   | k-th nearest robot (leader included), nearest first: present (0 pads  |
+    | 10 + 10k ... +9  | k-th nearest robot (leader included), nearest first: present (0 pads  |
     |                  | past the fleet), ``dx / s``, ``dy / s``, ``sin``/``cos`` of relative  |
     |                  | heading, its velocity in one's frame ``/ v_max`` (x, y), its          |
     |                  | ``omega / omega_max``, clearance overlap                              |
-    |                  | ``clip((2 r_c - d) / (2 (r_c - r_b)), 0, 1)``                         |
+    |                  | ``clip((2 r_c - d) / (2 (r_c - r_b)), 0, 1)``, the body gap along     |
+    |                  | one's heading ``clip((d - 2 r_b) / (cos b 2 (r_c - r_b)), -1, 1)``    |
+    |                  | when it is ahead (bearing ``b``, ``cos b > 0``) and ``d < 2 r_c``,    |
+    |                  | else 1                                                                |
     | +13              | with ``observe_plan``: P.O.P spot ``dx / s``, ``dy / s``; 1 if        |
     |                  | sub-leader (heads a platoon); predecessor's (the leader for a         |
     |                  | sub-leader) ``dx / s``, ``dy / s``, ``sin``/``cos`` of relative       |
@@ -69,7 +72,7 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
     |                  | it (in its frame) ``/ s``; the VR error, predecessor minus one's      |
     |                  | virtual point (paper eq. 6), fine: ``tanh(. / f)``                    |
 
-    ``D = 10 + 9 n_neighbours (+ 13 with observe_plan)``, 2 fewer without
+    ``D = 10 + 10 n_neighbours (+ 13 with observe_plan)``, 2 fewer without
     ``observe_last_action`` (the neighbours start at 8 then). :meth:`state` gives
     the global state ``(6 (N + 1) + 3,)`` for centralized critics.
 

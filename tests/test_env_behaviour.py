@@ -355,3 +355,32 @@ def test_distance_penalty_terms_still_available():
     task.reset(seeds=[0, 1])
     reward, _, _ = task.step(np.zeros((2, 4, 2)))
     np.testing.assert_allclose(reward, -task.pos_err_m - 0.2 * task.head_err_rad, atol=1e-12)
+
+
+@pytest.mark.parametrize("start", [
+    # Followers 0 and 1 head-on 0.46 m apart (each ahead of the other), 2 and 3 side by side, far from both.
+    [[-2.0, 0.0, 0.0], [-1.55, 0.1, np.pi], [-4.0, 1.5, 0.0], [-4.0, 2.1, 0.0]],
+    # 1 is 0.5 m ahead of 0 at a 40 degree bearing and faces away; 3 sits behind 2.
+    [[-2.0, 0.0, 0.0], [-2.0 + 0.5 * np.cos(0.7), 0.5 * np.sin(0.7), 0.0], [-4.0, 1.5, 0.0], [-4.55, 1.5, 0.0]],
+])
+def test_gap_ahead_is_the_body_gap_along_ones_heading_to_a_neighbour_inside_clearance_contact(start):
+    env = cascade_formation_v0.parallel_env()
+    obs, _ = env.reset(seed=0, options={"initial_poses": np.array(start)})
+    cfg, pose = env.config, env.task.fleet.pose[0]
+    names = observation_layout(cfg)
+    band = 2 * (cfg.clearance_radius_m - cfg.body_radius_m)
+    for j in range(cfg.n_followers):
+        me = pose[j + 1]
+        offset = pose[:, :2] - me[:2]
+        dist = np.hypot(*offset.T)
+        dist[j + 1] = np.inf
+        for rank, k in enumerate(np.argsort(dist)[:cfg.n_neighbours]):
+            ahead_m = offset[k, 0] * np.cos(me[2]) + offset[k, 1] * np.sin(me[2])
+            if ahead_m > 0 and dist[k] < 2 * cfg.clearance_radius_m:
+                expected = np.clip((dist[k] - 2 * cfg.body_radius_m) / (ahead_m / dist[k] * band), -1, 1)
+            else:
+                expected = 1.0
+            got = obs[f"follower_{j}"][names.index(f"neighbour{rank}_gap_ahead")]
+            np.testing.assert_allclose(got, expected, atol=1e-6, err_msg=f"follower {j}, neighbour {rank}")
+    gaps = [obs[f"follower_{j}"][names.index("neighbour0_gap_ahead")] for j in range(cfg.n_followers)]
+    assert min(gaps) < 0.9  # the case inside the band is exercised

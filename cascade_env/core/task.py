@@ -21,7 +21,8 @@ from .planning import PopPlan
 __all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "observation_layout"]
 
 OBS_CLIP = 10.0
-NEIGHBOUR_FEATURES = ("present", "dx", "dy", "sin_dtheta", "cos_dtheta", "vx", "vy", "omega", "contact")
+NEIGHBOUR_FEATURES = ("present", "dx", "dy", "sin_dtheta", "cos_dtheta", "vx", "vy", "omega", "contact",
+                      "gap_ahead")
 PLAN_FEATURES = ("pop_dx", "pop_dy", "is_sub_leader", "pred_dx", "pred_dy", "pred_sin_dtheta", "pred_cos_dtheta",
                  "pred_vx", "pred_vy", "pred_slot_dx", "pred_slot_dy", "vr_x_fine", "vr_y_fine")
 
@@ -114,7 +115,7 @@ class FormationTask:
         self._near = np.empty((k, n, b), dtype=np.int64)
         self._pair_index, self._robot_index = np.empty((k, n, b), dtype=np.int64), np.empty((k, n, b), dtype=np.int64)
         self._pair_base, self._robot_base = np.arange(n * b).reshape(n, b), np.arange(b)
-        self._neighbour_work = np.empty((8, k, n, b))
+        self._neighbour_work = np.empty((9, k, n, b))
 
     # -- episodes -------------------------------------------------------------------
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None, seeds: Sequence[int | None] | None = None,
@@ -298,7 +299,7 @@ class FormationTask:
             pair += self._pair_base
             robot = np.multiply(near, b, out=self._robot_index)
             robot += self._robot_base
-            gdx, gdy, ck, sk, vk, wk, t1, t2 = self._neighbour_work
+            gdx, gdy, ck, sk, vk, wk, t1, t2, fwd = self._neighbour_work
             # mode="clip": the indices are in range, and "raise" would buffer the output.
             fleet.rel_x_rnb.reshape(-1).take(pair, out=gdx, mode="clip")
             fleet.rel_y_rnb.reshape(-1).take(pair, out=gdy, mode="clip")
@@ -312,6 +313,7 @@ class FormationTask:
             nb[:, 0] = 1.0
             np.multiply(cs, gdx, out=t1)
             t1 += np.multiply(ss, gdy, out=t2)
+            np.copyto(fwd, t1)  # the offset along one's heading, kept for gap_ahead
             clip(t1, -OBS_CLIP, OBS_CLIP, out=nb[:, 1])
             np.multiply(cs, gdy, out=t1)
             t1 -= np.multiply(ss, gdx, out=t2)
@@ -336,6 +338,20 @@ class FormationTask:
             # to float32 now and then raised a spurious "invalid value encountered in
             # cast" on finite values (numpy 2.4, seen in long evaluations).
             nb[:, 8] = self.pair_contact_rnb.reshape(-1).take(pair, out=t1, mode="clip")
+            # The body gap along one's heading to a neighbour ahead inside clearance contact,
+            # (d - 2 r_body) / cos(bearing), over the 0.4 m band; 1 otherwise. A brake that
+            # caps one's closing speed by the gap (the expert's) is a function of it and one's
+            # own speed; from the offsets alone (0.08 of their scale) its learnt fit was too
+            # flat for the rare states where it acts.
+            dist = fleet.dist_rnb.reshape(-1).take(pair, out=t1, mode="clip")
+            ahead = (fwd > 0.0) & (dist < 2.0 * cfg.clearance_radius_m)
+            gap = np.subtract(dist, 2.0 * cfg.body_radius_m, out=t2)
+            gap *= dist
+            gap *= scale / (2.0 * (cfg.clearance_radius_m - cfg.body_radius_m))
+            np.divide(gap, fwd, out=gap, where=ahead)  # fwd is scaled: gap / (d cos b) * d
+            clip(gap, -1.0, 1.0, out=gap)
+            np.copyto(gap, 1.0, where=~ahead)
+            nb[:, 9] = gap
         cols[col + f * k:col + f * cfg.n_neighbours] = 0.0  # absent neighbours
         col += f * cfg.n_neighbours
         if cfg.observe_plan:
