@@ -5,7 +5,7 @@
         [--seed S] [--skip bc dagger ppo finetune]
 
 Trains BC (200 expert episodes), DAgger (10 iterations), PPO from scratch and PPO
-fine-tuned from the DAgger model on the default scenario. The imitation learners
+fine-tuned from DAgger's last iterate on the default scenario. The imitation learners
 (and the fine-tune, which starts from one) observe it the way imitation needs:
 with the cascade plan (``observe_plan=True``; ``--no-plan`` drops it) and without
 one's own last action (``observe_last_action=False``; ``--last-action`` keeps
@@ -107,10 +107,13 @@ def main() -> None:
         ppo = train_ppo(ppo_config, out / "ppo", args.ppo_timesteps, seed=args.seed, progress_bar=False,
                         eval_episodes=0)
         score("ppo", ppo["model"], time.perf_counter() - t0, {"timesteps": ppo["timesteps"]}, on=ppo_config)
-    if "finetune" not in args.skip and (out / "dagger" / "model.zip").exists():
+    if "finetune" not in args.skip and (out / "dagger" / "last.zip").exists():
         t0 = time.perf_counter()
+        # From DAgger's last iterate, not its best validated one: an early iterate, fitted
+        # mostly on the expert's own states, can score best and still come apart under
+        # PPO's exploration (release 6: iterate 2, 1.000 held out, fine-tuned to 0.290).
         tuned = train_ppo(config, out / "ppo_finetune", args.finetune_timesteps, seed=args.seed,
-                          init=str(out / "dagger" / "model.zip"), progress_bar=False, eval_episodes=0,
+                          init=str(out / "dagger" / "last.zip"), progress_bar=False, eval_episodes=0,
                           learning_rate=args.finetune_lr)
         score("ppo_finetune", tuned["model"], time.perf_counter() - t0, {"timesteps": tuned["timesteps"]})
     for folder, label in (("ppo", "from scratch"), ("ppo_finetune", "fine-tuned from DAgger")):

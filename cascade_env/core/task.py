@@ -116,6 +116,7 @@ class FormationTask:
         self._pair_index, self._robot_index = np.empty((k, n, b), dtype=np.int64), np.empty((k, n, b), dtype=np.int64)
         self._pair_base, self._robot_base = np.arange(n * b).reshape(n, b), np.arange(b)
         self._neighbour_work = np.empty((9, k, n, b))
+        self._ahead = np.empty((k, n, b), dtype=bool)
 
     # -- episodes -------------------------------------------------------------------
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None, seeds: Sequence[int | None] | None = None,
@@ -299,7 +300,7 @@ class FormationTask:
             pair += self._pair_base
             robot = np.multiply(near, b, out=self._robot_index)
             robot += self._robot_base
-            gdx, gdy, ck, sk, vk, wk, t1, t2, fwd = self._neighbour_work
+            gdx, gdy, ck, sk, vk, wk, t1, t2, dk = self._neighbour_work
             # mode="clip": the indices are in range, and "raise" would buffer the output.
             fleet.rel_x_rnb.reshape(-1).take(pair, out=gdx, mode="clip")
             fleet.rel_y_rnb.reshape(-1).take(pair, out=gdy, mode="clip")
@@ -313,7 +314,12 @@ class FormationTask:
             nb[:, 0] = 1.0
             np.multiply(cs, gdx, out=t1)
             t1 += np.multiply(ss, gdy, out=t2)
-            np.copyto(fwd, t1)  # the offset along one's heading, kept for gap_ahead
+            # gap_ahead (below) is 1 but for a neighbour ahead inside clearance contact, a
+            # few per cent of them: its arithmetic runs on those alone.
+            dist = fleet.dist_rnb.reshape(-1).take(pair, out=dk, mode="clip")
+            ahead = np.less(dist, 2.0 * cfg.clearance_radius_m, out=self._ahead)
+            ahead &= t1 > 0.0
+            ahead_fwd, ahead_dist = t1[ahead], dist[ahead]
             clip(t1, -OBS_CLIP, OBS_CLIP, out=nb[:, 1])
             np.multiply(cs, gdy, out=t1)
             t1 -= np.multiply(ss, gdx, out=t2)
@@ -343,15 +349,13 @@ class FormationTask:
             # caps one's closing speed by the gap (the expert's) is a function of it and one's
             # own speed; from the offsets alone (0.08 of their scale) its learnt fit was too
             # flat for the rare states where it acts.
-            dist = fleet.dist_rnb.reshape(-1).take(pair, out=t1, mode="clip")
-            ahead = (fwd > 0.0) & (dist < 2.0 * cfg.clearance_radius_m)
-            gap = np.subtract(dist, 2.0 * cfg.body_radius_m, out=t2)
-            gap *= dist
-            gap *= scale / (2.0 * (cfg.clearance_radius_m - cfg.body_radius_m))
-            np.divide(gap, fwd, out=gap, where=ahead)  # fwd is scaled: gap / (d cos b) * d
-            clip(gap, -1.0, 1.0, out=gap)
-            np.copyto(gap, 1.0, where=~ahead)
-            nb[:, 9] = gap
+            nb[:, 9] = 1.0
+            if len(ahead_dist):
+                # ahead_fwd is d cos(bearing) * scale.
+                gap = (ahead_dist - 2.0 * cfg.body_radius_m) * ahead_dist
+                gap *= scale / (2.0 * (cfg.clearance_radius_m - cfg.body_radius_m))
+                gap /= ahead_fwd
+                nb[:, 9][ahead] = clip(gap, -1.0, 1.0, out=gap)
         cols[col + f * k:col + f * cfg.n_neighbours] = 0.0  # absent neighbours
         col += f * cfg.n_neighbours
         if cfg.observe_plan:
