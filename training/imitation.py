@@ -78,7 +78,7 @@ def collect_expert(config: CascadeFormationConfig, view: str, episodes: int, see
 
 
 def near_contact(config: CascadeFormationConfig, obs: np.ndarray) -> np.ndarray | None:
-    """Per-follower rows ``(M, D)`` whose nearest robot is within clearance contact plus 0.2 m.
+    """Mask ``(M,)``: which per-follower rows ``(M, D)`` have their nearest robot within clearance contact + 0.2 m.
 
     The learner's collisions happen there (a follower on its way to its P.O.P
     braking for one that joins its platoon), and such states are a few per cent

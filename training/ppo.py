@@ -39,9 +39,9 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     time counts in ``train_wall_s``). With ``finetune_imitation_steps`` > 0 it
     also fits the actor, after each PPO update, to the expert's actions on the
     near-contact states its rollouts visit
-    (:class:`~training.expert_imitation.ExpertImitation`). With ``train_through_collisions`` (the
-    default) training episodes do not end at a collision; the evaluation's do,
-    as ``config`` says.
+    (:class:`~training.expert_imitation.ExpertImitation`). With
+    ``train_through_collisions`` (the default) training episodes do not end at a
+    collision; the evaluation's do, as ``config`` says.
     """
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.logger import configure
