@@ -115,7 +115,8 @@ def main() -> None:
         tuned = train_ppo(config, out / "ppo_finetune", args.finetune_timesteps, seed=args.seed,
                           init=str(out / "dagger" / "last.zip"), progress_bar=False, eval_episodes=0,
                           learning_rate=args.finetune_lr)
-        score("ppo_finetune", tuned["model"], time.perf_counter() - t0, {"timesteps": tuned["timesteps"]})
+        score("ppo_finetune", tuned["model"], time.perf_counter() - t0,
+              {"timesteps": tuned["timesteps"], "hard_starts": tuned["hard_starts"]})
     for folder, label in (("ppo", "from scratch"), ("ppo_finetune", "fine-tuned from DAgger")):
         if (out / folder / "progress.csv").exists():
             rows = [r for r in _read_csv(out / folder / "progress.csv") if r.get("rollout/ep_rew_mean")]
