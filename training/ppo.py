@@ -69,13 +69,10 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     hard_fraction, probe_episodes = hp["finetune_hard_start_fraction"], hp["finetune_hard_start_probe_episodes"]
     if not isinstance(hard_fraction, (int, float)) or not 0.0 <= hard_fraction <= 1.0:
         raise ValueError(f"finetune_hard_start_fraction must be in [0, 1], got {hard_fraction!r}")
-    if not isinstance(probe_episodes, int) or probe_episodes < 0:
-        raise ValueError(f"finetune_hard_start_probe_episodes must be an integer >= 0, got {probe_episodes!r}")
+    _require_integer("finetune_hard_start_probe_episodes", probe_episodes, 0)
     steps, batch = hp["finetune_imitation_steps"], hp["finetune_imitation_batch_size"]
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
-        raise ValueError(f"finetune_imitation_steps must be an integer >= 0, got {steps!r}")
-    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
-        raise ValueError(f"finetune_imitation_batch_size must be an integer >= 1, got {batch!r}")
+    _require_integer("finetune_imitation_steps", steps, 0)
+    _require_integer("finetune_imitation_batch_size", batch, 1)
     lr = hp["finetune_imitation_learning_rate"]
     if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not (np.isfinite(lr) and lr > 0.0):
         raise ValueError(f"finetune_imitation_learning_rate must be a finite number > 0, got {lr!r}")
@@ -85,10 +82,10 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     if init is not None:
         # The saved model decides the view (shared or central) by its observation shape.
         from .models import ModelPolicy
-        from cascade_env.core.task import FormationTask
+        from cascade_env.core.task import observation_layout
 
         probe = load_model(init)
-        view = ModelPolicy(probe, config, FormationTask(config, 1).obs_dim).view
+        view = ModelPolicy(probe, config, len(observation_layout(config))).view
         pool_kwargs = {}
         if hard_fraction and probe_episodes:
             # The starting model's failures are a percent of episodes or less: a fine-tune
@@ -131,6 +128,11 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     if eval_episodes:
         result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
     return result
+
+
+def _require_integer(name: str, value: Any, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
 # Probe episodes for hard starts are seeded from here: apart from the validation
