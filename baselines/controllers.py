@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cascade_env.core._numpy import as_float
 from cascade_env.core.kinematics import wrap_angle
 
 __all__ = [
@@ -89,15 +90,19 @@ class KanayamaTracking:
     @staticmethod
     def error(pose: np.ndarray, ref_pose: np.ndarray) -> np.ndarray:
         """Tracking error ``(x_e, y_e, theta_e)`` ``(..., 3)`` in the robot frame (paper eq. 5)."""
+        return np.stack(KanayamaTracking._error_components(pose, ref_pose), axis=-1)
+
+    @staticmethod
+    def _error_components(pose: np.ndarray, ref_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         dx = ref_pose[..., 0] - pose[..., 0]
         dy = ref_pose[..., 1] - pose[..., 1]
         c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-        return np.stack((c * dx + s * dy, -s * dx + c * dy, wrap_angle(ref_pose[..., 2] - pose[..., 2])), axis=-1)
+        return c * dx + s * dy, -s * dx + c * dy, wrap_angle(ref_pose[..., 2] - pose[..., 2])
 
     def __call__(self, pose: np.ndarray, ref_pose: np.ndarray, ref_v_m_s: np.ndarray,
                  ref_omega_rad_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        err = self.error(pose, ref_pose)
-        x_e, y_e, th_e = err[..., 0], err[..., 1], err[..., 2]
+        # The error's components as they are, not stacked into error()'s (..., 3).
+        x_e, y_e, th_e = self._error_components(pose, ref_pose)
         v = ref_v_m_s * np.cos(th_e) + self.k_x_per_s * x_e
         omega = ref_omega_rad_s + ref_v_m_s * (self.k_y_per_m2 * y_e + self.k_theta_per_m * np.sin(th_e))
         return saturate(v, omega, self.v_max_m_s, self.omega_max_rad_s)
@@ -142,15 +147,17 @@ class VirtualRobotTracking:
 
     def __call__(self, pose: np.ndarray, target_xy: np.ndarray, target_velocity_xy: np.ndarray,
                  l_m: np.ndarray, r_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        l_m = np.asarray(l_m, dtype=float)
+        l_m = as_float(l_m)
         if np.any(l_m <= 0.0):
             raise ValueError(
                 f"VR offset l must be > 0 (the robot must be behind its target), got min l = {float(np.min(l_m)):.4g} m"
             )
         c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-        p_v = self.virtual_point(pose, l_m, r_m)
-        a = target_velocity_xy + self.gain_per_s * (target_xy - p_v)
-        ax, ay = a[..., 0], a[..., 1]
+        # p_v (virtual_point) from the cosine and sine just taken, per coordinate.
+        p_vx = pose[..., 0] + l_m * c - r_m * s
+        p_vy = pose[..., 1] + l_m * s + r_m * c
+        ax = target_velocity_xy[..., 0] + self.gain_per_s * (target_xy[..., 0] - p_vx)
+        ay = target_velocity_xy[..., 1] + self.gain_per_s * (target_xy[..., 1] - p_vy)
         # B^-1 = (1/l) [[-r s + l c, r c + l s], [-s, c]]
         v = ((l_m * c - r_m * s) * ax + (r_m * c + l_m * s) * ay) / l_m
         omega = (c * ay - s * ax) / l_m

@@ -12,7 +12,8 @@ new episode (``fleet.episode_id`` changed), and its modes advance once per env
 step: calling it twice on the same step returns the same actions, so it can
 label states visited by another policy (DAgger) as long as it is asked once per
 step along that trajectory. Actions are in the env's normalized action space,
-float64 so that the env reproduces the core's trajectory to rounding.
+in the core's dtype (float64 by default) so that the env reproduces the core's
+trajectory to rounding.
 """
 
 from __future__ import annotations
@@ -58,9 +59,9 @@ class StrategyPolicy:
         b = self.task.batch_size
         self._seen_episode = np.zeros(b, dtype=np.int64)
         self._key: tuple | None = None
-        self._action = np.zeros((b, self.task.config.n_followers, 2))
         limits = self.task.config
-        self._limit = np.array([limits.v_max_m_s, limits.omega_max_rad_s])
+        self._action = np.zeros((b, limits.n_followers, 2), dtype=limits.float_dtype)
+        self._limit = np.array([limits.v_max_m_s, limits.omega_max_rad_s], dtype=limits.float_dtype)
 
     def actions(self) -> np.ndarray:
         """Normalized actions ``(B, N, 2)`` for the current state of every env."""

@@ -92,7 +92,9 @@ class FormationStrategy:
         self._higher = np.tril(np.ones((n + 1, n + 1), dtype=bool), k=-1)[1:]
         self.mode = np.zeros((0, n), dtype=np.int8)
         self.phase = np.zeros((0, n), dtype=np.int8)
-        self._slot_xy = np.zeros((0, n, 2))
+        # Floats in the core's dtype: a float32 fleet is then driven in float32.
+        self.dtype = config.float_dtype
+        self._slot_xy = np.zeros((0, n, 2), dtype=self.dtype)
 
     # -- episode start --------------------------------------------------------------
     def reset(self, fleet: Fleet, env_mask: np.ndarray | None = None) -> None:
@@ -101,7 +103,7 @@ class FormationStrategy:
         if self.mode.shape != (b, n):
             self.mode = np.zeros((b, n), dtype=np.int8)
             self.phase = np.zeros((b, n), dtype=np.int8)
-            self._slot_xy = np.zeros((b, n, 2))
+            self._slot_xy = np.zeros((b, n, 2), dtype=self.dtype)
         idx = slice(None) if env_mask is None else np.asarray(env_mask)
         self.phase[idx] = Mode.FOLLOW_LEADER
         self.mode[idx] = Mode.FOLLOW_LEADER
@@ -119,18 +121,18 @@ class FormationStrategy:
         vel[:, 0] = fleet.scenario.leader.command[fleet.step_count]
         return vel
 
-    def follow_leader(self, fleet: Fleet, vel: np.ndarray, rows: np.ndarray | None = None):
+    def follow_leader(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray, rows: np.ndarray | None = None):
         """VR tracking of the slot behind the leader for followers ``rows`` (flat indices; all when None).
 
+        ``pose`` is every follower's pose, flat ``(B N, 3)`` (see :meth:`act`).
         Returns ``(v, omega, slot_xy)`` for those followers.
         """
         n = self.config.n_followers
         if rows is None:
-            pose = fleet.follower_pose.reshape(-1, 3)
             env = np.repeat(np.arange(fleet.batch_size), n)
             slot = self._slot_xy.reshape(-1, 2)
         else:
-            pose = fleet.follower_pose.reshape(-1, 3)[rows]
+            pose = pose[rows]
             env = rows // n
             slot = self._slot_xy.reshape(-1, 2)[rows]
         leader = fleet.leader_pose[env]
@@ -138,14 +140,17 @@ class FormationStrategy:
         v, w = self.vr(pose, leader[:, :2], target_vel, -slot[:, 0], -slot[:, 1])
         return v, w, compose(leader, slot)
 
-    def nominal(self, fleet: Fleet, vel: np.ndarray):
+    def nominal(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray):
         """``(v, omega, goal_xy)`` flat ``(B N,)``, ``(B N, 2)``: every follower's nominal law and goal."""
-        return self.follow_leader(fleet, vel)
+        return self.follow_leader(fleet, vel, pose)
 
     def act(self, fleet: Fleet) -> np.ndarray:
         """Commands ``(B, N, 2)`` for every follower of every env, and update ``mode``."""
         vel = self.velocities(fleet)
-        v, w, goal = self.nominal(fleet, vel)
+        # Flat, env-major (B N, 3), like the rows every law takes: follower_pose is a strided
+        # view of the robot-major state, so each reshape of it is a copy. Made once a step.
+        pose = fleet.follower_pose.reshape(-1, 3)
+        v, w, goal = self.nominal(fleet, vel, pose)
         mode = self.phase.reshape(-1).copy()
         if self.avoidance:
             cfg = self.config
@@ -154,9 +159,9 @@ class FormationStrategy:
             rows = np.flatnonzero(near)
             if len(rows):
                 near_dist = fleet.dist_rnb[:, rows % cfg.n_followers, rows // cfg.n_followers].T  # (rows, R)
-                self._avoid(fleet, rows, near_dist, vel, v, w, goal, mode)
+                self._avoid(fleet, pose, rows, near_dist, vel, v, w, goal, mode)
                 if self.brake_gain_per_s is not None:
-                    self._brake(fleet, rows, near_dist, v)
+                    self._brake(fleet, pose, rows, near_dist, v)
         b, n = fleet.batch_size, self.config.n_followers
         mode = mode.reshape(b, n)
         self._after_avoidance(fleet, mode)
@@ -170,7 +175,7 @@ class FormationStrategy:
         """Which pairs ``(len(rows), R)`` of followers ``rows`` count as conflicts (all, here)."""
         return True
 
-    def _brake(self, fleet: Fleet, rows: np.ndarray, dist: np.ndarray, v: np.ndarray) -> None:
+    def _brake(self, fleet: Fleet, pose: np.ndarray, rows: np.ndarray, dist: np.ndarray, v: np.ndarray) -> None:
         """Limit each follower's own closing speed toward robots inside clearance contact (in place).
 
         Our addition to the paper's safety layer (``brake_gain_per_s=None`` turns it
@@ -187,7 +192,7 @@ class FormationStrategy:
         cfg, n = self.config, self.config.n_followers
         j, env = rows % n, rows // n
         dx, dy = fleet.rel_x_rnb[:, j, env].T, fleet.rel_y_rnb[:, j, env].T  # (rows, R)
-        theta = fleet.follower_pose.reshape(-1, 3)[rows, 2:3]
+        theta = pose[rows, 2:3]
         vr = v[rows]
         closing = vr[:, None] * (np.cos(theta) * dx + np.sin(theta) * dy) / dist
         near = (dist < 2.0 * cfg.clearance_radius_m) & (closing > 0.0)
@@ -197,7 +202,8 @@ class FormationStrategy:
         scale = np.where(near, np.clip(allowed / np.where(near, closing, 1.0), -1.0, 1.0), 1.0).min(axis=-1)
         v[rows] = vr * scale
 
-    def _avoid(self, fleet: Fleet, rows: np.ndarray, dist: np.ndarray, vel, v, w, goal, mode) -> None:
+    def _avoid(self, fleet: Fleet, pose: np.ndarray, rows: np.ndarray, dist: np.ndarray, vel, v, w, goal,
+               mode) -> None:
         """The paper's detection and avoidance for followers ``rows``; writes ``v, w, mode`` in place."""
         cfg, n = self.config, self.config.n_followers
         previous = self.mode.reshape(-1)[rows]
@@ -212,9 +218,9 @@ class FormationStrategy:
         masked = np.where(conflict, dist, np.inf)
         first = np.argmin(masked, axis=-1)
         env = rows // n
-        pose, me = fleet.pose, fleet.follower_pose.reshape(-1, 3)[rows]
+        me, robots = pose[rows], fleet.pose
         l_star = 2.0 * cfg.clearance_radius_m + 2.0 * self.avoid_hysteresis_m
-        p1, v1 = pose[env, first], vel[env, first]
+        p1, v1 = robots[env, first], vel[env, first]
         g = goal[rows]
         # Steer around the conflicting robot toward the side where the goal lies.
         phi_star = wrap_angle(np.arctan2(g[:, 1] - p1[:, 1], g[:, 0] - p1[:, 0]) - p1[:, 2])
@@ -223,7 +229,7 @@ class FormationStrategy:
         if use_ll.any():
             masked[np.arange(len(rows)), first] = np.inf
             second = np.argmin(masked, axis=-1)
-            p2, v2 = pose[env, second], vel[env, second]
+            p2, v2 = robots[env, second], vel[env, second]
             v_ll, w_ll, singular = self.l_l(me, p1, v1[:, 0], p2, v2[:, 0], l_star, l_star)
             # Guard of the l-l singularity: l-phi about the nearer robot instead.
             use_ll &= ~singular
@@ -320,21 +326,21 @@ class CascadeStrategy(FormationStrategy):
         self._allocate(0)
 
     def _allocate(self, b: int) -> None:
-        n = self.config.n_followers
-        self.pop_xy = np.zeros((b, n, 2))
-        self.line_start = np.zeros((b, n, 2))
-        self.line_heading = np.zeros((b, n))
+        n, f = self.config.n_followers, self.dtype
+        self.pop_xy = np.zeros((b, n, 2), dtype=f)
+        self.line_start = np.zeros((b, n, 2), dtype=f)
+        self.line_heading = np.zeros((b, n), dtype=f)
         # cos and sin of line_heading, kept with it: the line's direction is read every step.
-        self.line_cos, self.line_sin = np.ones((b, n)), np.zeros((b, n))
-        self.line_length = np.zeros((b, n))
-        self.ref_progress = np.zeros((b, n))
-        self.turn_origin = np.zeros((b, n, 2))
+        self.line_cos, self.line_sin = np.ones((b, n), dtype=f), np.zeros((b, n), dtype=f)
+        self.line_length = np.zeros((b, n), dtype=f)
+        self.ref_progress = np.zeros((b, n), dtype=f)
+        self.turn_origin = np.zeros((b, n, 2), dtype=f)
         # Per episode, from the fleet's platoon plan: the follower ahead in the platoon
         # (follower index; unused for a sub-leader), the slot offset to it, the platoon
         # circle's radius, and whether the follower is a sub-leader.
         self._pred_robot = np.zeros((b, n), dtype=np.int64)
-        self._pred_offset = np.zeros((b, n, 2))
-        self._join_radius = np.zeros((b, n))
+        self._pred_offset = np.zeros((b, n, 2), dtype=f)
+        self._join_radius = np.zeros((b, n), dtype=f)
         self._is_head = np.ones((b, n), dtype=bool)
 
     def reset(self, fleet: Fleet, env_mask: np.ndarray | None = None) -> None:
@@ -367,14 +373,13 @@ class CascadeStrategy(FormationStrategy):
         self.line_length[idx] = np.hypot(delta[..., 0], delta[..., 1])
         self.ref_progress[idx] = 0.0
 
-    def _update_phases(self, fleet: Fleet) -> None:
+    def _update_phases(self, fleet: Fleet, pose: np.ndarray) -> None:
         """Phase changes of the followers still on their way (turning or going to the P.O.P)."""
         n = self.config.n_followers
         phase = self.phase.reshape(-1)
         rows = np.flatnonzero(phase <= Mode.GO_TO_POP)
         if not len(rows):
             return
-        pose = fleet.follower_pose.reshape(-1, 3)
         me = pose[rows]
         line_heading = self.line_heading.reshape(-1)
         # Turning in place does not move the robot, so aiming every step is aiming once.
@@ -407,16 +412,15 @@ class CascadeStrategy(FormationStrategy):
                        np.where((arrived | joined) & ~is_head, Mode.FOLLOW_PREDECESSOR, phase[rows]))
         phase[rows] = new
 
-    def nominal(self, fleet: Fleet, vel: np.ndarray):
-        self._update_phases(fleet)
+    def nominal(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray):
+        self._update_phases(fleet, pose)
         cfg, n = self.config, self.config.n_followers
         m = fleet.batch_size * n
         phase = self.phase.reshape(-1)
-        pose = fleet.follower_pose.reshape(-1, 3)
-        v, w, goal = np.zeros(m), np.zeros(m), np.empty((m, 2))
+        v, w, goal = np.zeros(m, dtype=self.dtype), np.zeros(m, dtype=self.dtype), np.empty((m, 2), dtype=self.dtype)
         rows = np.flatnonzero(phase == Mode.FOLLOW_LEADER)
         if len(rows):
-            v[rows], w[rows], goal[rows] = self.follow_leader(fleet, vel, rows)
+            v[rows], w[rows], goal[rows] = self.follow_leader(fleet, vel, pose, rows)
         rows = np.flatnonzero(phase == Mode.FOLLOW_PREDECESSOR)
         if len(rows):
             # VR-following the predecessor with the slot offset between them.
@@ -434,7 +438,7 @@ class CascadeStrategy(FormationStrategy):
             cos, sin = self.line_cos.reshape(-1)[rows], self.line_sin.reshape(-1)[rows]
             progress = self.ref_progress.reshape(-1)
             start = self.line_start.reshape(-1, 2)[rows]
-            ref = np.empty((len(rows), 3))
+            ref = np.empty((len(rows), 3), dtype=self.dtype)
             ref[:, 0] = start[:, 0] + progress[rows] * cos
             ref[:, 1] = start[:, 1] + progress[rows] * sin
             ref[:, 2] = heading

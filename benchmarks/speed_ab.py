@@ -26,16 +26,21 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 # Each figure the median of 7 timed runs, as the command takes them.
+# The float32 rows only where the tree has the dtype option (revisions before it: float64 rows alone).
 _PROBE = """
-import json
+import inspect, json
 from training.bench import bench_parallel_env, bench_vector_env
-print(json.dumps({
+figures = {
     "parallel env, N = 4": bench_parallel_env(3000, 7),
     "vector env, random, N = 4, B = 64": bench_vector_env(64, 4, 500, 7, False),
     "vector env, random, N = 4, B = 1024": bench_vector_env(1024, 4, 200, 7, False),
     "vector env, random, N = 4, B = 4096": bench_vector_env(4096, 4, 100, 7, False),
     "vector env + expert, N = 4, B = 4096": bench_vector_env(4096, 4, 50, 7, True),
-}))
+}
+if "dtype" in inspect.signature(bench_vector_env).parameters:
+    figures["vector env, random, N = 4, B = 4096, float32"] = bench_vector_env(4096, 4, 100, 7, False, "float32")
+    figures["vector env + expert, N = 4, B = 4096, float32"] = bench_vector_env(4096, 4, 50, 7, True, "float32")
+print(json.dumps(figures))
 """
 
 
@@ -64,13 +69,16 @@ def main() -> None:
                 print(f"round {r + 1}/{args.rounds} done", file=sys.stderr, flush=True)
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)], check=False)
-    print(f"{'figure':<40} {args.baseline[:12]:>14} {'this':>14} {'ratio':>7}")
+    print(f"{'figure':<46} {args.baseline[:12]:>14} {'this':>14} {'ratio':>7}")
     for name in runs["this"][0]:
-        a = statistics.median(run[name] for run in runs["baseline"])
         b = statistics.median(run[name] for run in runs["this"])
-        print(f"{name:<40} {a:>14,.0f} {b:>14,.0f} {b / a:>7.3f}   "
-              f"(runs: {[round(run[name]) for run in runs['baseline']]} / "
-              f"{[round(run[name]) for run in runs['this']]})")
+        this_runs = [round(run[name]) for run in runs["this"]]
+        if name not in runs["baseline"][0]:  # a figure the baseline revision does not have
+            print(f"{name:<46} {'-':>14} {b:>14,.0f} {'-':>7}   (runs: {this_runs})")
+            continue
+        a = statistics.median(run[name] for run in runs["baseline"])
+        print(f"{name:<46} {a:>14,.0f} {b:>14,.0f} {b / a:>7.3f}   "
+              f"(runs: {[round(run[name]) for run in runs['baseline']]} / {this_runs})")
 
 
 if __name__ == "__main__":

@@ -120,7 +120,8 @@ class _TaskVecEnv(VecEnv):
         return self._obs()
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = check_batched_action(actions, (self.num_envs,) + self.action_space.shape)
+        self._actions = check_batched_action(actions, (self.num_envs,) + self.action_space.shape,
+                                             dtype=self.task.dtype)
 
     def step_wait(self):
         if self._actions is None:

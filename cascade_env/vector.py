@@ -15,16 +15,21 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from .core._numpy import as_float
 from .core.config import CascadeFormationConfig
 from .core.task import OBS_CLIP, FormationTask
 
 __all__ = ["CascadeFormationVectorEnv", "check_batched_action"]
 
 
-def check_batched_action(action: Any, shape: tuple[int, ...], what: str = "actions") -> np.ndarray:
-    """``action`` as float64 of ``shape``; a wrong shape or NaN/inf raises ValueError saying where."""
+def check_batched_action(action: Any, shape: tuple[int, ...], what: str = "actions",
+                         dtype: np.dtype | type = np.float64) -> np.ndarray:
+    """``action`` as ``dtype`` of ``shape``; a wrong shape or NaN/inf raises ValueError saying where.
+
+    Finiteness is checked before the cast to ``dtype``, in the input's float type.
+    """
     try:
-        arr = np.asarray(action, dtype=np.float64)
+        arr = as_float(action)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{what} must be numeric of shape {shape}, got {type(action).__name__}") from exc
     if arr.shape != shape:
@@ -33,7 +38,7 @@ def check_batched_action(action: Any, shape: tuple[int, ...], what: str = "actio
     if bad.any():
         where = np.unravel_index(int(np.argmax(bad)), shape)
         raise ValueError(f"{what} hold NaN or inf, first at index {tuple(int(i) for i in where)}")
-    return arr
+    return arr.astype(dtype, copy=False)
 
 
 class CascadeFormationVectorEnv(VectorEnv):
@@ -99,7 +104,7 @@ class CascadeFormationVectorEnv(VectorEnv):
 
     def step(self, actions):
         n = self.config.n_followers
-        act = check_batched_action(actions, (self.num_envs, 2 * n)).reshape(self.num_envs, n, 2)
+        act = check_batched_action(actions, (self.num_envs, 2 * n), dtype=self.task.dtype).reshape(self.num_envs, n, 2)
         task = self.task
         if self.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP:
             resetting = np.flatnonzero(self._needs_reset)

@@ -36,6 +36,8 @@ from baselines import make_strategy
         (dict(reward_progress=-1.0), r"reward_progress must be >= 0"),
         (dict(reward_proximity_scale_m=0.0), r"reward_proximity_scale_m must be > 0"),
         (dict(reward_proximity_scale_rad=float("inf")), r"reward_proximity_scale_rad must be a finite number"),
+        (dict(dtype="float16"), r"dtype must be 'float32' or 'float64', got 'float16'"),
+        (dict(dtype=None), r"dtype must be 'float32' or 'float64', got None"),
     ],
 )
 def test_bad_config_raises_naming_the_parameter(kwargs, match):

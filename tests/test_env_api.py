@@ -15,6 +15,7 @@ from cascade_env import cascade_formation_v0
 
 def test_pettingzoo_parallel_api_test():
     parallel_api_test(cascade_formation_v0.parallel_env(), num_cycles=200)
+    parallel_api_test(cascade_formation_v0.parallel_env(dtype="float32"), num_cycles=200)
 
 
 def test_pettingzoo_parallel_seed_test():
@@ -41,6 +42,9 @@ def test_gymnasium_env_checker():
         warnings.simplefilter("error")  # the checker's warnings are failures too
         check_env(gym.make("CascadeFormation-v0").unwrapped, skip_render_check=True)
     check_env(gym.make("CascadeFormation-v0", render_mode="rgb_array").unwrapped)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(gym.make("CascadeFormation-v0", dtype="float32").unwrapped, skip_render_check=True)
 
 
 def test_stable_baselines3_env_checker():

@@ -2,7 +2,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cascade_env.core.kinematics import unicycle_step, wrap_angle
+from cascade_env.core.kinematics import unicycle_arc, unicycle_step, wrap_angle
 
 
 def _rk4(pose, cmd, dt, substeps):
@@ -76,3 +76,12 @@ def test_straight_limit_is_continuous():
     b = unicycle_step(pose, np.array([0.8, 1e-12]), 0.05)
     assert np.allclose(a, b, atol=1e-12)
     assert np.allclose(a[:2], pose[:2] + 0.8 * 0.05 * np.array([np.cos(0.7), np.sin(0.7)]))
+
+
+def test_float32_stays_float32_and_anything_else_is_float64():
+    x32 = np.array([0.0, 1.0], dtype=np.float32)
+    assert wrap_angle(x32 * 7).dtype == np.float32
+    assert all(out.dtype == np.float32 for out in unicycle_arc(x32, x32, x32, x32, x32, 0.05, np.cos(x32),
+                                                                 np.sin(x32)))
+    assert wrap_angle(np.array([7])).dtype == np.float64 and wrap_angle(7.0).dtype == np.float64
+    np.testing.assert_allclose(wrap_angle(x32 * 7), wrap_angle(np.array([0.0, 7.0])), atol=1e-6)

@@ -79,6 +79,17 @@ def test_batched_run_equals_runs_one_by_one():
         np.testing.assert_array_equal(alone.mode[:, 0], batched.mode[:, b])
 
 
+@pytest.mark.parametrize("method", ["cascade", "hybrid", "vr"])
+def test_float32_core_follows_the_float64_run_on_the_paper_scenario(method, paper_runs):
+    cfg = paper_config()
+    rec = run_method(method, cfg.replace(dtype="float32"), paper_initial_poses(Scenario(cfg)))
+    reference = paper_runs[method]
+    # Same decisions at every step, positions within 0.1 mm of float64's over the whole run.
+    np.testing.assert_array_equal(rec.mode, reference.mode)
+    np.testing.assert_allclose(rec.pose[..., :2], reference.pose[..., :2], atol=1e-4, rtol=0)
+    assert episode_metrics(rec)["collision"][0] == episode_metrics(reference)["collision"][0]
+
+
 def test_same_seed_same_run():
     cfg = paper_config(max_steps=200)
     runs = []

@@ -106,6 +106,16 @@ def test_saved_model_reloads_and_evaluates_the_same_on_both_paths(tmp_path):
         assert np.isclose(a["return"], b["return"], rtol=1e-5)
 
 
+def test_a_model_trained_on_the_float32_core_runs_on_either(tmp_path, capsys):
+    result = train_bc(SHORT.replace(dtype="float32"), tmp_path / "bc", episodes=2, epochs=2, eval_episodes=0,
+                      net_arch=[32, 32])
+    on_32 = evaluate(SHORT.replace(dtype="float32"), result["model"], episodes=2, seed=3)
+    on_64 = evaluate(SHORT, result["model"], episodes=2, seed=3)
+    assert [e["length"] for e in on_32["episodes"]] == [e["length"] for e in on_64["episodes"]]
+    assert main(["rollout", "--policy", "expert", "--episodes", "1", "--max-steps", "50", "--dtype", "float32"]) == 0
+    assert "expert" in capsys.readouterr().out
+
+
 def test_model_for_another_config_is_a_clear_error(tmp_path):
     result = train_bc(SHORT, tmp_path / "bc", episodes=1, epochs=1, eval_episodes=0, net_arch=[16])
     other = CascadeFormationConfig(max_steps=150, n_neighbours=2)

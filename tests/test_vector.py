@@ -27,9 +27,10 @@ def test_make_vec_builds_the_native_vector_env():
     assert set(info) >= {"success", "collided", "mean_formation_error_m"}
 
 
-def test_vector_env_equals_single_envs_seeded_alike():
-    venv = _make_vec(max_steps=40)
-    singles = [gym.make("CascadeFormation-v0", max_steps=40) for _ in range(B)]
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_vector_env_equals_single_envs_seeded_alike(dtype):
+    venv = _make_vec(max_steps=40, dtype=dtype)
+    singles = [gym.make("CascadeFormation-v0", max_steps=40, dtype=dtype) for _ in range(B)]
     obs, _ = venv.reset(seed=7)
     s_obs = np.stack([e.reset(seed=7 + i)[0] for i, e in enumerate(singles)])
     np.testing.assert_array_equal(obs, s_obs)
@@ -48,6 +49,23 @@ def test_vector_env_equals_single_envs_seeded_alike():
             assert abs(rew[i] - r) < 1e-9 and term[i] == te and trunc[i] == tr
             np.testing.assert_allclose(venv.unwrapped.task.fleet.pose[i], e.unwrapped.task.fleet.pose[0],
                                        atol=1e-9, rtol=0)
+
+
+def test_float32_core_holds_float32_state_and_checks_actions_as_float64_does():
+    venv = CascadeFormationVectorEnv(4, dtype="float32")
+    obs, _ = venv.reset(seed=0)
+    fleet, task = venv.task.fleet, venv.task
+    for arr in (fleet.pose, fleet.command, fleet.dist_rnb, task.slot_error, task.pos_err_m, task.pair_contact_rnb):
+        assert arr.dtype == np.float32
+    # Actions of any float type; a finite value past float32's range is clipped, not refused.
+    act = np.zeros((4, 8))
+    act[0, 0] = 1e300
+    obs, rew, *_ = venv.step(act)
+    assert obs.dtype == np.float32 and rew.dtype == np.float32 and venv.observation_space.contains(obs)
+    assert fleet.command[0, 1, 0] == venv.config.v_max_m_s
+    act[2, 5] = np.inf
+    with pytest.raises(ValueError, match=r"NaN or inf, first at index \(2, 5\)"):
+        venv.step(act)
 
 
 def test_same_step_autoreset_reports_final_observation():

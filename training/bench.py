@@ -47,10 +47,11 @@ def bench_parallel_env(steps: int, repeats: int, n_followers: int = 4) -> float:
     return _median_rate(run, repeats)
 
 
-def bench_vector_env(num_envs: int, n_followers: int, steps: int, repeats: int, expert: bool) -> float:
+def bench_vector_env(num_envs: int, n_followers: int, steps: int, repeats: int, expert: bool,
+                     dtype: str = "float64") -> float:
     from cascade_env.vector import CascadeFormationVectorEnv
 
-    venv = CascadeFormationVectorEnv(num_envs, n_followers=n_followers,
+    venv = CascadeFormationVectorEnv(num_envs, n_followers=n_followers, dtype=dtype,
                                      formation="grid" if n_followers == 4 else "wedge", **_spawn(n_followers))
     venv.reset(seed=0)
     if expert:
@@ -103,6 +104,13 @@ def run_benchmarks(quick: bool = False, repeats: int = 5) -> dict:
         results[f"vector_env_expert_n4_b{b}"] = bench_vector_env(b, 4, steps(max(20, 20000 // b)), repeats, True)
     for n, b in ((16, 256), (64, 64)):
         results[f"vector_env_expert_n{n}_b{b}"] = bench_vector_env(b, n, steps(50), repeats, True)
+    # The same core in float32 (CascadeFormationConfig.dtype), where the batch is large.
+    for b in (1024, 4096):
+        results[f"vector_env_random_n4_b{b}_float32"] = bench_vector_env(b, 4, steps(max(20, 40000 // b)), repeats,
+                                                                         False, "float32")
+    for b in (1024, 4096):
+        results[f"vector_env_expert_n4_b{b}_float32"] = bench_vector_env(b, 4, steps(max(20, 20000 // b)), repeats,
+                                                                         True, "float32")
     results["render_rgb_array_512_fps"] = bench_render(steps(400), repeats)
     return results
 
@@ -110,7 +118,9 @@ def run_benchmarks(quick: bool = False, repeats: int = 5) -> dict:
 TARGETS = {
     "parallel_env_random_n4": 50_000,
     "vector_env_random_n4_b4096": 5_000_000,
+    "vector_env_random_n4_b4096_float32": 5_000_000,
     "vector_env_expert_n4_b4096": 1_500_000,
+    "vector_env_expert_n4_b4096_float32": 1_500_000,
     "render_rgb_array_512_fps": 200,
 }
 

@@ -26,6 +26,9 @@ def _add_config_options(parser: argparse.ArgumentParser) -> None:
                         help="add the cascade plan (P.O.P, role, predecessor) to observations")
     parser.add_argument("--no-last-action", action="store_true",
                         help="leave the agent's own last action out of its observation (better for imitation)")
+    parser.add_argument("--dtype", choices=["float64", "float32"], default=None,
+                        help="floating-point type of the simulation (default: float64; float32 is faster at large "
+                             "batches)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -104,7 +107,8 @@ def config_from_args(args: argparse.Namespace):
                                 ("trajectory", getattr(args, "trajectory", None)),
                                 ("max_steps", getattr(args, "max_steps", None)),
                                 ("observe_plan", getattr(args, "observe_plan", None) or None),
-                                ("observe_last_action", False if getattr(args, "no_last_action", False) else None))
+                                ("observe_last_action", False if getattr(args, "no_last_action", False) else None),
+                                ("dtype", getattr(args, "dtype", None)))
               if v is not None}
     return CascadeFormationConfig(**kwargs)
 

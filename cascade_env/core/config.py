@@ -79,6 +79,11 @@ class CascadeFormationConfig:
         reward_proximity_scale_m, reward_proximity_scale_rad: length and angle scales
             (> 0) of the proximity term ``exp(-|e| / scale_m - |theta_e| / scale_rad)``.
         render_size_px, render_px_per_m: frame size and zoom of ``render()``.
+        dtype: floating-point type of the simulation's state and per-step arrays,
+            ``"float64"`` (the default, in which every figure of the README was
+            measured) or ``"float32"``: about 1.5 times the steps per second at
+            thousands of envs (half the memory traffic, twice the SIMD lanes), with
+            positions resolved to ~1e-5 m at 100 m. Observations are float32 either way.
     """
 
     n_followers: int = 4
@@ -118,6 +123,7 @@ class CascadeFormationConfig:
     reward_in_formation: float = 0.5
     render_size_px: int = 512
     render_px_per_m: float = 40.0
+    dtype: str = "float64"
     _slots: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -150,6 +156,13 @@ class CascadeFormationConfig:
                 _check(f.name, getattr(self, f.name), 0.0, low_open=f.name.startswith("reward_proximity_scale"))
         _check("render_size_px", self.render_size_px, 16, 4096, low_open=False, integer=True)
         _check("render_px_per_m", self.render_px_per_m, 0.0)
+        try:  # np.dtype(None) would be float64: None is refused with the rest
+            dtype_name = None if self.dtype is None else np.dtype(self.dtype).name
+        except TypeError:
+            dtype_name = None
+        if dtype_name not in ("float32", "float64"):
+            raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
+        object.__setattr__(self, "dtype", dtype_name)
         _check("formation_tolerance_m", self.formation_tolerance_m, 0.0)
         _check("formation_tolerance_rad", self.formation_tolerance_rad, 0.0, math.pi)
         for name in ("spawn_x_range_m", "spawn_y_range_m"):
@@ -196,6 +209,11 @@ class CascadeFormationConfig:
     def slots(self) -> np.ndarray:
         """Slot offsets ``(N, 2)`` in the leader frame (read-only)."""
         return self._slots
+
+    @property
+    def float_dtype(self) -> np.dtype:
+        """:attr:`dtype` as a numpy dtype."""
+        return np.dtype(self.dtype)
 
     @property
     def n_robots(self) -> int:

@@ -190,6 +190,8 @@ class Fleet:
       ``(v_m_s, omega_rad_s)``; robot 0 is the leader;
     * ``step_count (B,)``, ``episode_id (B,)``, ``slot_of (B, N)``.
 
+    Floating-point arrays are of the config's ``dtype`` (:attr:`dtype`).
+
     Derived, refreshed by :meth:`reset` and :meth:`step` in place (read-only for others):
 
     * ``cos_rb``, ``sin_rb`` ``(R, B)``: of every robot's heading;
@@ -208,10 +210,11 @@ class Fleet:
             raise ValueError(f"batch_size (num_envs) must be an integer >= 1, got {batch_size!r}")
         self.scenario = scenario
         self.batch_size = b = int(batch_size)
+        self.dtype = f = scenario.config.float_dtype
         n = scenario.n_followers
         r = n + 1
-        self.pose_rb = np.zeros((3, r, b))
-        self.command_rb = np.zeros((2, r, b))
+        self.pose_rb = np.zeros((3, r, b), dtype=f)
+        self.command_rb = np.zeros((2, r, b), dtype=f)
         self.pose = self.pose_rb.transpose(2, 1, 0)
         self.command = self.command_rb.transpose(2, 1, 0)
         self.step_count = np.zeros(b, dtype=np.int64)
@@ -219,15 +222,15 @@ class Fleet:
         # (the cascade expert) re-plans where it changed.
         self.episode_id = np.zeros(b, dtype=np.int64)
         self.slot_of = np.broadcast_to(np.arange(n), (b, n)).copy()
-        self.slot_x_nb = np.repeat(scenario.slots[:, :1], b, axis=1)
-        self.slot_y_nb = np.repeat(scenario.slots[:, 1:], b, axis=1)
+        self.slot_x_nb = np.repeat(scenario.slots[:, :1].astype(f), b, axis=1)
+        self.slot_y_nb = np.repeat(scenario.slots[:, 1:].astype(f), b, axis=1)
         self.pred_robot = np.zeros((b, n), dtype=np.int64)
-        self.pred_offset = np.zeros((b, n, 2))
+        self.pred_offset = np.zeros((b, n, 2), dtype=f)
         self.is_head = np.ones((b, n), dtype=bool)
-        self.cos_rb, self.sin_rb = np.ones((r, b)), np.zeros((r, b))
-        self.rel_x_rnb, self.rel_y_rnb = np.zeros((r, n, b)), np.zeros((r, n, b))
-        self.dist_rnb = np.full((r, n, b), np.inf)
-        self._work = np.empty((r, n, b))
+        self.cos_rb, self.sin_rb = np.ones((r, b), dtype=f), np.zeros((r, b), dtype=f)
+        self.rel_x_rnb, self.rel_y_rnb = np.zeros((r, n, b), dtype=f), np.zeros((r, n, b), dtype=f)
+        self.dist_rnb = np.full((r, n, b), np.inf, dtype=f)
+        self._work = np.empty((r, n, b), dtype=f)
         self._self_robot, self._self_follower = np.arange(1, r), np.arange(n)
 
     @property
@@ -319,11 +322,12 @@ class Fleet:
         """
         r, k = x_rb.shape
         shape = (r, r - 1, k)
-        rel_x, rel_y, dist = out if out is not None else (np.empty(shape), np.empty(shape), np.empty(shape))
+        fresh = out is None
+        rel_x, rel_y, dist = tuple(np.empty(shape, dtype=self.dtype) for _ in range(3)) if fresh else out
         np.subtract(x_rb[:, None, :], x_rb[None, 1:, :], out=rel_x)
         np.subtract(y_rb[:, None, :], y_rb[None, 1:, :], out=rel_y)
         np.multiply(rel_x, rel_x, out=dist)
-        dist += np.multiply(rel_y, rel_y, out=None if out is None else self._work)
+        dist += np.multiply(rel_y, rel_y, out=None if fresh else self._work)
         np.sqrt(dist, out=dist)
         dist[self._self_robot, self._self_follower] = np.inf
         return rel_x, rel_y, dist

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._numpy import as_float
+
 __all__ = ["wrap_angle", "unicycle_arc", "unicycle_step", "heading_vector", "to_local", "compose"]
 
 _TWO_PI = 2.0 * np.pi
@@ -21,7 +23,7 @@ def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
     ``np.mod``'s float modulo on the hot paths; the error is a few ulp of the
     input (1e-14 rad at 50 rad).
     """
-    angle = np.asarray(angle_rad, dtype=float)
+    angle = as_float(angle_rad)
     wrapped = np.multiply(angle, _INV_TWO_PI, out=np.empty_like(angle))
     np.rint(wrapped, out=wrapped)
     wrapped *= -_TWO_PI
@@ -65,7 +67,7 @@ def unicycle_arc(x_m: np.ndarray, y_m: np.ndarray, theta_rad: np.ndarray, v_m_s:
     dtheta = omega_rad_s * dt_s
     half = 0.5 * dtheta
     sin_half, cos_half = np.sin(half), np.cos(half)
-    sinc_half = np.divide(sin_half, half, out=np.ones(np.shape(half)), where=half != 0.0)
+    sinc_half = np.divide(sin_half, half, out=np.ones_like(half), where=half != 0.0)
     c = np.cos(theta_rad) if cos_theta is None else cos_theta
     s = np.sin(theta_rad) if sin_theta is None else sin_theta
     c_mid = c * cos_half - s * sin_half

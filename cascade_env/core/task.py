@@ -70,24 +70,25 @@ class FormationTask:
         self.fleet = Fleet(self.scenario, batch_size)
         b, n = self.fleet.batch_size, config.n_followers
         self.batch_size = b
-        self.last_action = np.zeros((b, n, 2))
+        self.dtype = f = config.float_dtype
+        self.last_action = np.zeros((b, n, 2), dtype=f)
         self.collided = np.zeros(b, dtype=bool)
         self.formed_since = np.full(b, -1, dtype=np.int64)
-        self.pop_xy = np.zeros((b, n, 2))
+        self.pop_xy = np.zeros((b, n, 2), dtype=f)
         self.display_mode = np.full((b, n), -1, dtype=np.int8)
         self._rngs: list[np.random.Generator | None] = [None] * b
-        self._limit = np.array([config.v_max_m_s, config.omega_max_rad_s])
+        self._limit = np.array([config.v_max_m_s, config.omega_max_rad_s], dtype=f)
         self._pop_plan = PopPlan(self.scenario)
         self.obs_dim = len(observation_layout(config))
         self.state_dim = 6 * config.n_robots + 3
         self._k = min(config.n_neighbours, n)
-        self.slot_error_nb = np.zeros((2, n, b))
-        self.slot_heading_error_nb = np.zeros((n, b))
-        self.sin_head_nb, self.cos_head_nb = np.zeros((n, b)), np.ones((n, b))
-        self.pos_err_nb = np.zeros((n, b))
-        self.head_err_nb = np.zeros((n, b))
-        self.min_dist_nb = np.full((n, b), np.inf)
-        self.intrusion_nb = np.zeros((n, b))
+        self.slot_error_nb = np.zeros((2, n, b), dtype=f)
+        self.slot_heading_error_nb = np.zeros((n, b), dtype=f)
+        self.sin_head_nb, self.cos_head_nb = np.zeros((n, b), dtype=f), np.ones((n, b), dtype=f)
+        self.pos_err_nb = np.zeros((n, b), dtype=f)
+        self.head_err_nb = np.zeros((n, b), dtype=f)
+        self.min_dist_nb = np.full((n, b), np.inf, dtype=f)
+        self.intrusion_nb = np.zeros((n, b), dtype=f)
         self.clearance_contacts_nb = np.zeros((n, b), dtype=np.int64)
         self.body_contact_nb = np.zeros((n, b), dtype=bool)
         self.in_formation_nb = np.zeros((n, b), dtype=bool)
@@ -108,14 +109,16 @@ class FormationTask:
         self._obs_columns = np.empty((self.obs_dim, n, row), dtype=np.float32)[:, :, :b]
         # Overlap depth of every pair's clearance circles, 0 apart to 1 at body contact:
         # summed into the reward's intrusion, and each neighbour's "contact" feature.
-        self.pair_contact_rnb = np.zeros((r, n, b))
+        self.pair_contact_rnb = np.zeros((r, n, b), dtype=f)
+        # The nearest-neighbour keys are float64 bit patterns whatever the dtype: a float32
+        # distance widens exactly, and the index bits then move it by a few float64 ulp.
         self._key = np.empty((r, n, b), dtype=np.int64)
         self._key_spare = np.empty((n, b), dtype=np.int64)
         self._robot_id = np.arange(r).reshape(r, 1, 1)
         self._near = np.empty((k, n, b), dtype=np.int64)
         self._pair_index, self._robot_index = np.empty((k, n, b), dtype=np.int64), np.empty((k, n, b), dtype=np.int64)
         self._pair_base, self._robot_base = np.arange(n * b).reshape(n, b), np.arange(b)
-        self._neighbour_work = np.empty((9, k, n, b))
+        self._neighbour_work = np.empty((9, k, n, b), dtype=f)
         self._ahead = np.empty((k, n, b), dtype=bool)
 
     # -- episodes -------------------------------------------------------------------
@@ -151,9 +154,9 @@ class FormationTask:
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Apply normalized actions ``(B, N, 2)`` (clipped to ``[-1, 1]``).
 
-        Returns ``reward (B, N)``, ``terminated (B,)``, ``truncated (B,)``.
+        Returns ``reward (B, N)`` (of the config's dtype), ``terminated (B,)``, ``truncated (B,)``.
         """
-        action = clip(action, -1.0, 1.0)
+        action = clip(np.asarray(action, dtype=self.dtype), -1.0, 1.0)
         previous = self.last_action
         cfg = self.config
         if cfg.reward_progress:
@@ -162,7 +165,8 @@ class FormationTask:
         self.last_action = action
         self._update_status()
         a_v, a_w = action[..., 0].T, action[..., 1].T
-        reward = cfg.reward_in_formation * self.in_formation_nb - cfg.reward_collision * self.body_contact_nb
+        reward = np.multiply(self.in_formation_nb, cfg.reward_in_formation, dtype=self.dtype)
+        reward -= np.multiply(self.body_contact_nb, cfg.reward_collision, dtype=self.dtype)
         reward -= cfg.reward_clearance * self.intrusion_nb
         if cfg.reward_progress:
             # Closing speed on the slot as a fraction of v_max: its sum over an episode
@@ -252,7 +256,8 @@ class FormationTask:
         low = (1 << self._neighbour_key_bits) - 1
         key = self._key
         # Finite first: an inf bit pattern with index bits set would read as NaN.
-        np.minimum(dist, 1e300, out=key.view(np.float64))
+        # A float64 bound (a Python float would take a float32 dist's type, and overflow).
+        np.minimum(dist, np.float64(1e300), out=key.view(np.float64))
         key &= ~low
         key |= self._robot_id
         if self.batch_size <= 128:
