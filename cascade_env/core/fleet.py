@@ -52,14 +52,11 @@ def assign_slots(scenario: "Scenario", follower_pose: np.ndarray, rule: str) -> 
         for e in range(b):  # past 5 followers the (B, n!, n) costs outgrow the per-env solver
             _, cols = linear_sum_assignment(cost[e])
             slot_of[e] = cols
-    for head in platoons.heads:
-        members = platoons.members(head)
-        if len(members) < 2:
-            continue
+    for head, members in scenario.platoon_members:
         holds = platoons.head[slot_of] == head  # (B, N): followers in this platoon
         # Followers in the platoon, in index order, take its slots front to back.
         ranks = np.cumsum(holds, axis=1) - 1
-        slot_of = np.where(holds, members[np.clip(ranks, 0, len(members) - 1)], slot_of)
+        slot_of = np.where(holds, members[clip(ranks, 0, len(members) - 1)], slot_of)
     return slot_of
 
 
@@ -70,6 +67,10 @@ class Scenario:
         self.config = config
         self.slots = config.slots
         self.platoons: Platoons = decompose_platoons(self.slots)
+        # (head slot, its slots front to back) of each platoon of two or more: what the
+        # optimal assignment re-orders at every reset.
+        self.platoon_members = [(int(h), self.platoons.members(h)) for h in self.platoons.heads
+                                if len(self.platoons.members(h)) >= 2]
         self.leader = LeaderPlan(make_trajectory(config.trajectory, config.leader_speed_m_s),
                                  config.dt_s, config.max_steps)
         self.start_slot_xy = self.slot_positions(self.leader.pose[0])  # (N, 2) at t = 0

@@ -107,6 +107,15 @@ class FormationTask:
         # element of an output row to one cache set (measured: twice as slow at B = 4096).
         row = -(-b // 16) * 16 + 8
         self._obs_columns = np.empty((self.obs_dim, n, row), dtype=np.float32)[:, :, :b]
+        # Rows that never change, written once: each observed neighbour's "present" = 1,
+        # the padding past the fleet's N - 1 others 0.
+        names = observation_layout(config)
+        for k_pad in range(config.n_neighbours):
+            first = names.index(f"neighbour{k_pad}_present")
+            if k_pad < self._k:
+                self._obs_columns[first] = 1.0
+            else:
+                self._obs_columns[first:first + len(NEIGHBOUR_FEATURES)] = 0.0
         # Overlap depth of every pair's clearance circles, 0 apart to 1 at body contact:
         # summed into the reward's intrusion, and each neighbour's "contact" feature.
         self.pair_contact_rnb = np.zeros((r, n, b), dtype=f)
@@ -316,7 +325,6 @@ class FormationTask:
             c, s = fleet.cos_rb[1:], fleet.sin_rb[1:]
             cs, ss = c * scale, s * scale
             nb = cols[col:col + f * k].reshape(k, f, n, b)  # per neighbour, its f features
-            nb[:, 0] = 1.0
             np.multiply(cs, gdx, out=t1)
             t1 += np.multiply(ss, gdy, out=t2)
             # gap_ahead (below) is 1 but for a neighbour ahead inside clearance contact, a
@@ -361,7 +369,6 @@ class FormationTask:
                 gap *= scale / (2.0 * (cfg.clearance_radius_m - cfg.body_radius_m))
                 gap /= ahead_fwd
                 nb[:, 9][ahead] = clip(gap, -1.0, 1.0, out=gap)
-        cols[col + f * k:col + f * cfg.n_neighbours] = 0.0  # absent neighbours
         col += f * cfg.n_neighbours
         if cfg.observe_plan:
             me = fleet.follower_pose
