@@ -300,7 +300,11 @@ class Fleet:
         v, omega = command[0, 1:], command[1, 1:]
         clip(follower_command[..., 0].T, -cfg.v_max_m_s, cfg.v_max_m_s, out=v)
         clip(follower_command[..., 1].T, -cfg.omega_max_rad_s, cfg.omega_max_rad_s, out=omega)
-        command[:, 0] = leader.command[self.step_count].T
+        # The leader's rows of B, each one 1-D take from its table (mode="clip": the steps
+        # are in the table, ensured above, and "raise" would buffer the output).
+        pose_rows, command_rows, cos_rows, sin_rows = leader.rows(self.dtype)
+        for table, row in ((command_rows[0], command[0, 0]), (command_rows[1], command[1, 0])):
+            table.take(self.step_count, out=row, mode="clip")
         # The headings' cosines and sines are carried by rotation (see unicycle_arc):
         # trigonometry of whole angles would cost more than the rest of the step.
         x, y, theta, cos, sin = unicycle_arc(pose[0, 1:], pose[1, 1:], pose[2, 1:], v, omega, cfg.dt_s,
@@ -309,8 +313,9 @@ class Fleet:
         self.cos_rb[1:], self.sin_rb[1:] = cos, sin
         self.step_count += 1
         # The leader comes from its table, integrated once with the same arc step.
-        pose[:, 0] = leader.pose[self.step_count].T
-        self.cos_rb[0], self.sin_rb[0] = leader.heading_cos[self.step_count], leader.heading_sin[self.step_count]
+        for table, row in ((pose_rows[0], pose[0, 0]), (pose_rows[1], pose[1, 0]), (pose_rows[2], pose[2, 0]),
+                           (cos_rows, self.cos_rb[0]), (sin_rows, self.sin_rb[0])):
+            table.take(self.step_count, out=row, mode="clip")
         self._pair_geometry(pose[0], pose[1], out=(self.rel_x_rnb, self.rel_y_rnb, self.dist_rnb))
         return self.command[:, 1:]
 

@@ -299,9 +299,9 @@ class FormationTask:
         np.tanh(self.slot_error_nb * (1.0 / cfg.obs_fine_scale_m), out=cols[2:4])
         cols[4] = self.sin_head_nb
         cols[5] = self.cos_head_nb
-        leader_cmd = self.scenario.leader.command[fleet.step_count]
-        cols[6] = leader_cmd[:, 0] * (1.0 / cfg.v_max_m_s)
-        cols[7] = leader_cmd[:, 1] * (1.0 / cfg.omega_max_rad_s)
+        leader_v, leader_omega = self.scenario.leader.rows(fleet.dtype)[1]
+        np.multiply(leader_v.take(fleet.step_count, mode="clip"), 1.0 / cfg.v_max_m_s, out=cols[6])
+        np.multiply(leader_omega.take(fleet.step_count, mode="clip"), 1.0 / cfg.omega_max_rad_s, out=cols[7])
         col = 8
         if cfg.observe_last_action:
             cols[8] = self.last_action[..., 0].T

@@ -238,6 +238,20 @@ class LeaderPlan:
         self.pose = np.concatenate((self.pose, poses))
         self.command = np.concatenate((self.command, cmd))
         self.heading_cos, self.heading_sin = np.cos(self.pose[:, 2]), np.sin(self.pose[:, 2])
+        self._rows: dict[np.dtype, tuple[np.ndarray, ...]] = {}
+
+    def rows(self, dtype: np.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The tables by step as contiguous rows of ``dtype``: pose ``(3, T)``, command ``(2, T)``, cos, sin ``(T,)``.
+
+        A batch's per-step lookup is then one 1-D ``take`` per row, straight into the
+        fleet's robot-major rows. Cached until the tables grow.
+        """
+        rows = self._rows.get(dtype)
+        if rows is None:
+            rows = tuple(np.ascontiguousarray(table, dtype=dtype) for table in
+                         (self.pose.T, self.command.T, self.heading_cos, self.heading_sin))
+            self._rows[dtype] = rows
+        return rows
 
     def ensure(self, step: int) -> None:
         """Make sure ``pose[step]`` and ``command[step]`` exist."""
