@@ -122,7 +122,9 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
 
     ``config`` (a :class:`~cascade_env.core.config.CascadeFormationConfig`) and/or
     its fields as keywords (``n_followers=8, formation="wedge"``), and
-    ``render_mode`` (``"rgb_array"`` or ``"human"``).
+    ``render_mode`` (``"rgb_array"`` or ``"human"``). ``dtype="float32"`` runs the
+    simulation in float32 (a speed option for large batches: see the config); the
+    spaces are the same either way.
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "name": "cascade_formation_v0", "is_parallelizable": True,

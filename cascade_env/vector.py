@@ -45,7 +45,8 @@ class CascadeFormationVectorEnv(VectorEnv):
     """``num_envs`` copies of ``CascadeFormation-v0`` on one batched :class:`FormationTask`.
 
     Observations ``(B, N D)`` float32, actions ``(B, 2 N)``, rewards ``(B,)`` (the
-    mean over followers), as the single env. ``autoreset_mode`` is gymnasium 1.x's
+    mean over followers, of the config's ``dtype``: float64 unless ``dtype="float32"``),
+    as the single env. ``autoreset_mode`` is gymnasium 1.x's
     ``NEXT_STEP`` by default (the step after an episode ends resets that sub-env
     and ignores its action, returning reward 0) or ``SAME_STEP`` (the sub-env is
     reset within the step that ended it; its last observation and info are in
