@@ -81,9 +81,10 @@ class CascadeFormationConfig:
         render_size_px, render_px_per_m: frame size and zoom of ``render()``.
         dtype: floating-point type of the simulation's state and per-step arrays,
             ``"float64"`` (the default, in which every figure of the README was
-            measured) or ``"float32"``: about 1.5 times the steps per second at
-            thousands of envs (half the memory traffic, twice the SIMD lanes), with
-            positions resolved to ~1e-5 m at 100 m. Observations are float32 either way.
+            measured) or ``"float32"``: about 1.4 times the steps per second at
+            4096 envs (half the memory traffic, twice the SIMD lanes; no gain for one
+            env), positions within ~1e-5 m of float64's over the paper's scenario.
+            Observations are float32 either way.
     """
 
     n_followers: int = 4
