@@ -38,7 +38,10 @@ def check_batched_action(action: Any, shape: tuple[int, ...], what: str = "actio
     if bad.any():
         where = np.unravel_index(int(np.argmax(bad)), shape)
         raise ValueError(f"{what} hold NaN or inf, first at index {tuple(int(i) for i in where)}")
-    return arr.astype(dtype, copy=False)
+    if arr.dtype != dtype:
+        with np.errstate(over="ignore"):  # a finite value past float32's range: inf, which steps clip to +-1
+            arr = arr.astype(dtype)
+    return arr
 
 
 class CascadeFormationVectorEnv(VectorEnv):

@@ -1,5 +1,7 @@
 """The batched views: equal to the single env, gymnasium/SB3 conventions, experts vectorized."""
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -60,7 +62,13 @@ def test_float32_core_holds_float32_state_and_checks_actions_as_float64_does():
     # Actions of any float type; a finite value past float32's range is clipped, not refused.
     act = np.zeros((4, 8))
     act[0, 0] = 1e300
-    obs, rew, *_ = venv.step(act)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow warning on the way to float32
+        obs, rew, *_ = venv.step(act)
+        gym_env = gym.make("CascadeFormation-v0", dtype="float32")
+        gym_env.reset(seed=0)
+        gym_env.step(act[0])
+    assert gym_env.unwrapped.task.fleet.command[0, 1, 0] == venv.config.v_max_m_s
     assert obs.dtype == np.float32 and rew.dtype == np.float32 and venv.observation_space.contains(obs)
     assert fleet.command[0, 1, 0] == venv.config.v_max_m_s
     act[2, 5] = np.inf

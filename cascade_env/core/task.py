@@ -108,7 +108,7 @@ class FormationTask:
         row = -(-b // 16) * 16 + 8
         self._obs_columns = np.empty((self.obs_dim, n, row), dtype=np.float32)[:, :, :b]
         # Rows that never change, written once: each observed neighbour's "present" = 1,
-        # the padding past the fleet's N - 1 others 0.
+        # the padding past the fleet's N others (the leader and N - 1 followers) 0.
         names = observation_layout(config)
         for k_pad in range(config.n_neighbours):
             first = names.index(f"neighbour{k_pad}_present")
@@ -165,7 +165,9 @@ class FormationTask:
 
         Returns ``reward (B, N)`` (of the config's dtype), ``terminated (B,)``, ``truncated (B,)``.
         """
-        action = clip(np.asarray(action, dtype=self.dtype), -1.0, 1.0)
+        # Clipped in the input's float type, then cast: a float64 action past float32's range
+        # is +-1, not an overflow.
+        action = clip(action, -1.0, 1.0).astype(self.dtype, copy=False)
         previous = self.last_action
         cfg = self.config
         if cfg.reward_progress:
