@@ -32,7 +32,8 @@ def _median_rate(run: Callable[[], int], repeats: int) -> float:
 def bench_parallel_env(steps: int, repeats: int, n_followers: int = 4) -> float:
     from cascade_env import cascade_formation_v0
 
-    env = cascade_formation_v0.parallel_env(n_followers=n_followers, formation="grid")
+    env = cascade_formation_v0.parallel_env(n_followers=n_followers, formation="grid" if n_followers == 4 else "wedge",
+                                            **_spawn(n_followers))
     env.reset(seed=0)
     pool = np.random.default_rng(0).uniform(-1, 1, size=(256, n_followers, 2)).astype(np.float32)
 
