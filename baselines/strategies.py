@@ -121,13 +121,15 @@ class FormationStrategy:
         vel[:, 0] = fleet.scenario.leader.command[fleet.step_count]
         return vel
 
-    def follow_leader(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray, rows: np.ndarray | None = None):
+    def follow_leader(self, fleet: Fleet, vel: np.ndarray, rows: np.ndarray | None = None,
+                      pose: np.ndarray | None = None):
         """VR tracking of the slot behind the leader for followers ``rows`` (flat indices; all when None).
 
-        ``pose`` is every follower's pose, flat ``(B N, 3)`` (see :meth:`act`).
+        ``pose``: every follower's pose, flat ``(B N, 3)``, if the caller has it (see :meth:`act`).
         Returns ``(v, omega, slot_xy)`` for those followers.
         """
         n = self.config.n_followers
+        pose = fleet.follower_pose.reshape(-1, 3) if pose is None else pose
         if rows is None:
             env = np.repeat(np.arange(fleet.batch_size), n)
             slot = self._slot_xy.reshape(-1, 2)
@@ -140,9 +142,12 @@ class FormationStrategy:
         v, w = self.vr(pose, leader[:, :2], target_vel, -slot[:, 0], -slot[:, 1])
         return v, w, compose(leader, slot)
 
-    def nominal(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray):
-        """``(v, omega, goal_xy)`` flat ``(B N,)``, ``(B N, 2)``: every follower's nominal law and goal."""
-        return self.follow_leader(fleet, vel, pose)
+    def nominal(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray | None = None):
+        """``(v, omega, goal_xy)`` flat ``(B N,)``, ``(B N, 2)``: every follower's nominal law and goal.
+
+        ``pose`` as in :meth:`follow_leader`.
+        """
+        return self.follow_leader(fleet, vel, pose=pose)
 
     def act(self, fleet: Fleet) -> np.ndarray:
         """Commands ``(B, N, 2)`` for every follower of every env, and update ``mode``."""
@@ -412,7 +417,8 @@ class CascadeStrategy(FormationStrategy):
                        np.where((arrived | joined) & ~is_head, Mode.FOLLOW_PREDECESSOR, phase[rows]))
         phase[rows] = new
 
-    def nominal(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray):
+    def nominal(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray | None = None):
+        pose = fleet.follower_pose.reshape(-1, 3) if pose is None else pose
         self._update_phases(fleet, pose)
         cfg, n = self.config, self.config.n_followers
         m = fleet.batch_size * n
@@ -420,7 +426,7 @@ class CascadeStrategy(FormationStrategy):
         v, w, goal = np.zeros(m, dtype=self.dtype), np.zeros(m, dtype=self.dtype), np.empty((m, 2), dtype=self.dtype)
         rows = np.flatnonzero(phase == Mode.FOLLOW_LEADER)
         if len(rows):
-            v[rows], w[rows], goal[rows] = self.follow_leader(fleet, vel, pose, rows)
+            v[rows], w[rows], goal[rows] = self.follow_leader(fleet, vel, rows, pose=pose)
         rows = np.flatnonzero(phase == Mode.FOLLOW_PREDECESSOR)
         if len(rows):
             # VR-following the predecessor with the slot offset between them.
