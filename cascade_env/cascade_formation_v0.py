@@ -174,25 +174,26 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"actions missing for agent(s) {missing}")
-        action = np.zeros((1, self.config.n_followers, 2))
+        # Agents live and end together: self.agents is possible_agents until the episode ends,
+        # so the stacked actions are the fleet's, in follower order.
         try:
             stacked = np.asarray([actions[a] for a in self.agents], dtype=np.float64)
         except (TypeError, ValueError):
             stacked = None
         if stacked is None or stacked.shape != (len(self.agents), 2) or not np.isfinite(stacked).all():
-            for a in self.agents:  # only to name the agent whose action is bad
-                check_action(a, actions[a])
-        action[0, [self._index[a] for a in self.agents]] = stacked
-        reward, terminated, truncated = self.task.step(action)
+            # Agent by agent, to name the one whose action is bad.
+            stacked = np.stack([check_action(a, actions[a]) for a in self.agents])
+        reward, terminated, truncated = self.task.step(stacked[None])
         self._after_step()
         obs = self.task.observe()[0]
         agents = self.agents
-        observations = {a: obs[self._index[a]] for a in agents}
-        rewards = {a: float(reward[0, self._index[a]]) for a in agents}
-        terminations = {a: bool(terminated[0]) for a in agents}
-        truncations = {a: bool(truncated[0]) for a in agents}
+        observations = {a: obs[j] for j, a in enumerate(agents)}
+        rewards = dict(zip(agents, reward[0].tolist()))
+        ended, cut = bool(terminated[0]), bool(truncated[0])
+        terminations = {a: ended for a in agents}
+        truncations = {a: cut for a in agents}
         infos = self._infos()
-        if terminated[0] or truncated[0]:
+        if ended or cut:
             self.agents = []
         return observations, rewards, terminations, truncations, infos
 

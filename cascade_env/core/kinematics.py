@@ -28,9 +28,11 @@ def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
     np.rint(wrapped, out=wrapped)
     wrapped *= -_TWO_PI
     wrapped += angle
-    # The edges, in place where they occur: np.where would compute both branches whole.
-    np.subtract(wrapped, _TWO_PI, out=wrapped, where=wrapped > np.pi)
-    np.add(wrapped, _TWO_PI, out=wrapped, where=wrapped <= -np.pi)
+    # The edges, in place where they occur (np.where would compute both branches whole),
+    # and only when one does: two reductions cost less than the two masked passes.
+    if wrapped.size and (wrapped.max() > np.pi or wrapped.min() <= -np.pi):
+        np.subtract(wrapped, _TWO_PI, out=wrapped, where=wrapped > np.pi)
+        np.add(wrapped, _TWO_PI, out=wrapped, where=wrapped <= -np.pi)
     return wrapped
 
 
