@@ -45,6 +45,15 @@ class Mode(IntEnum):
 AVOIDANCE_MODES = (Mode.L_PHI, Mode.L_L)
 
 
+# Rows of a 2-D array, by flat follower indices: ``a.take(rows, axis=0)`` gathers them
+# ~7 times faster than ``a[rows]`` at B N = 16k (numpy's fancy indexing copies each
+# row as a subspace); writes go column by column (3 times faster than ``a[rows] = x``).
+def _set_rows(a: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
+    """``a[rows] = values`` for a 2-D ``a``, one 1-D assignment per column."""
+    for c in range(a.shape[1]):  # the coordinates (2), not the followers
+        a[:, c][rows] = values[:, c]
+
+
 class FormationStrategy:
     """Base of the batched strategies: a nominal law per phase, under an optional safety layer.
 
@@ -134,11 +143,11 @@ class FormationStrategy:
             env = np.repeat(np.arange(fleet.batch_size), n)
             slot = self._slot_xy.reshape(-1, 2)
         else:
-            pose = pose[rows]
+            pose = pose.take(rows, axis=0)
             env = rows // n
-            slot = self._slot_xy.reshape(-1, 2)[rows]
-        leader = fleet.leader_pose[env]
-        target_vel = vel[env, 0, :1] * heading_vector(leader[:, 2])
+            slot = self._slot_xy.reshape(-1, 2).take(rows, axis=0)
+        leader = fleet.leader_pose.take(env, axis=0)
+        target_vel = vel[:, 0, 0].take(env)[:, None] * heading_vector(leader[:, 2])
         v, w = self.vr(pose, leader[:, :2], target_vel, -slot[:, 0], -slot[:, 1])
         return v, w, compose(leader, slot)
 
@@ -385,32 +394,33 @@ class CascadeStrategy(FormationStrategy):
         rows = np.flatnonzero(phase <= Mode.GO_TO_POP)
         if not len(rows):
             return
-        me = pose[rows]
+        me = pose.take(rows, axis=0)
         line_heading = self.line_heading.reshape(-1)
         # Turning in place does not move the robot, so aiming every step is aiming once.
         turning = rows[phase[rows] == Mode.TURN_TO_POP]
         if len(turning):
-            delta = self.pop_xy.reshape(-1, 2)[turning] - pose[turning, :2]
+            turner = pose.take(turning, axis=0)
+            delta = self.pop_xy.reshape(-1, 2).take(turning, axis=0) - turner[:, :2]
             line_heading[turning] = np.arctan2(delta[:, 1], delta[:, 0])
             # 1 -> 2: the feed-forward turn is complete (it ends exactly on the line's heading),
             # or the robot has left the spot it turns on: another policy drives it (DAgger),
             # and a turn in place would never end; the line is then aimed from where it is.
-            origin = self.turn_origin.reshape(-1, 2)[turning]
-            moved = np.hypot(*(pose[turning, :2] - origin).T) > self.turn_drift_m
-            turned = turning[(np.abs(wrap_angle(line_heading[turning] - pose[turning, 2])) < self.turn_tolerance_rad)
+            origin = self.turn_origin.reshape(-1, 2).take(turning, axis=0)
+            moved = np.hypot(*(turner[:, :2] - origin).T) > self.turn_drift_m
+            turned = turning[(np.abs(wrap_angle(line_heading[turning] - turner[:, 2])) < self.turn_tolerance_rad)
                              | moved]
             if len(turned):
                 b_idx, j_idx = np.divmod(turned, n)
                 self._plan_lines(fleet, (b_idx, j_idx))
                 phase[turned] = Mode.GO_TO_POP
         # 2 -> 3 / 4: arrival at the spot (the line's end reached or passed).
-        start = self.line_start.reshape(-1, 2)[rows]
+        start = self.line_start.reshape(-1, 2).take(rows, axis=0)
         cos, sin = self.line_cos.reshape(-1)[rows], self.line_sin.reshape(-1)[rows]
         along = (me[:, 0] - start[:, 0]) * cos + (me[:, 1] - start[:, 1]) * sin
         arrived = (phase[rows] == Mode.GO_TO_POP) & (along >= self.line_length.reshape(-1)[rows])
         # Members join their predecessor on entering its platoon circle.
         is_head = self._is_head.reshape(-1)[rows]
-        pred = pose[(rows // n) * n + self._pred_robot.reshape(-1)[rows], :2]
+        pred = pose.take((rows // n) * n + self._pred_robot.reshape(-1)[rows], axis=0)
         gap = np.hypot(me[:, 0] - pred[:, 0], me[:, 1] - pred[:, 1])
         joined = ~is_head & (gap < self._join_radius.reshape(-1)[rows])
         new = np.where(arrived & is_head, Mode.FOLLOW_LEADER,
@@ -426,16 +436,17 @@ class CascadeStrategy(FormationStrategy):
         v, w, goal = np.zeros(m, dtype=self.dtype), np.zeros(m, dtype=self.dtype), np.empty((m, 2), dtype=self.dtype)
         rows = np.flatnonzero(phase == Mode.FOLLOW_LEADER)
         if len(rows):
-            v[rows], w[rows], goal[rows] = self.follow_leader(fleet, vel, rows, pose=pose)
+            v[rows], w[rows], slot_xy = self.follow_leader(fleet, vel, rows, pose=pose)
+            _set_rows(goal, rows, slot_xy)
         rows = np.flatnonzero(phase == Mode.FOLLOW_PREDECESSOR)
         if len(rows):
             # VR-following the predecessor with the slot offset between them.
             pred = (rows // n) * n + self._pred_robot.reshape(-1)[rows]
-            p_pose = pose[pred]
-            p_vel = vel[:, 1:].reshape(-1, 2)[pred, :1] * heading_vector(p_pose[:, 2])
-            rel = self._pred_offset.reshape(-1, 2)[rows]
-            v[rows], w[rows] = self.vr(pose[rows], p_pose[:, :2], p_vel, -rel[:, 0], -rel[:, 1])
-            goal[rows] = compose(p_pose, rel)
+            p_pose = pose.take(pred, axis=0)
+            p_vel = vel[:, 1:, 0].reshape(-1).take(pred)[:, None] * heading_vector(p_pose[:, 2])
+            rel = self._pred_offset.reshape(-1, 2).take(rows, axis=0)
+            v[rows], w[rows] = self.vr(pose.take(rows, axis=0), p_pose[:, :2], p_vel, -rel[:, 0], -rel[:, 1])
+            _set_rows(goal, rows, compose(p_pose, rel))
         pop = self.pop_xy.reshape(-1, 2)
         rows = np.flatnonzero(phase == Mode.GO_TO_POP)
         if len(rows):
@@ -443,23 +454,24 @@ class CascadeStrategy(FormationStrategy):
             heading = self.line_heading.reshape(-1)[rows]
             cos, sin = self.line_cos.reshape(-1)[rows], self.line_sin.reshape(-1)[rows]
             progress = self.ref_progress.reshape(-1)
-            start = self.line_start.reshape(-1, 2)[rows]
+            start = self.line_start.reshape(-1, 2).take(rows, axis=0)
             ref = np.empty((len(rows), 3), dtype=self.dtype)
             ref[:, 0] = start[:, 0] + progress[rows] * cos
             ref[:, 1] = start[:, 1] + progress[rows] * sin
             ref[:, 2] = heading
-            v[rows], w[rows] = self.kanayama(pose[rows], ref, self.pop_speed_m_s, 0.0)
-            goal[rows] = pop[rows]
+            me = pose.take(rows, axis=0)
+            v[rows], w[rows] = self.kanayama(me, ref, self.pop_speed_m_s, 0.0)
+            _set_rows(goal, rows, pop.take(rows, axis=0))
             # The reference waits for a robot that lags (under another policy, in DAgger):
             # it never runs more than ``reference_lead_m`` ahead of the robot's own progress.
-            along = (pose[rows, 0] - start[:, 0]) * cos + (pose[rows, 1] - start[:, 1]) * sin
+            along = (me[:, 0] - start[:, 0]) * cos + (me[:, 1] - start[:, 1]) * sin
             progress[rows] = np.minimum(progress[rows] + self.pop_speed_m_s * cfg.dt_s, along + self.reference_lead_m)
         rows = np.flatnonzero(phase == Mode.TURN_TO_POP)
         if len(rows):
             # Turning in place: feed-forward by the remaining angle, completed within the limit.
-            turn = wrap_angle(self.line_heading.reshape(-1)[rows] - pose[rows, 2])
+            turn = wrap_angle(self.line_heading.reshape(-1)[rows] - pose[:, 2].take(rows))
             w[rows] = np.clip(turn / cfg.dt_s, -cfg.omega_max_rad_s, cfg.omega_max_rad_s)
-            goal[rows] = pop[rows]
+            _set_rows(goal, rows, pop.take(rows, axis=0))
         return v, w, goal
 
     def _conflict_mask(self, fleet: Fleet, rows: np.ndarray) -> np.ndarray | bool:

@@ -373,34 +373,46 @@ class FormationTask:
                 nb[:, 9][ahead] = clip(gap, -1.0, 1.0, out=gap)
         col += f * cfg.n_neighbours
         if cfg.observe_plan:
-            me = fleet.follower_pose
-            pop = to_local(self.pop_xy, me) * scale
-            clip(pop.transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[col:col + 2])
-            pred, ref_offset = fleet.pred_robot, fleet.pred_offset
+            # Robot-major (N, B) rows like the rest, and the headings' cos and sin taken once
+            # for both changes of frame (to_local's arithmetic, term for term).
+            x, y, theta = fleet.pose_rb[0, 1:], fleet.pose_rb[1, 1:], fleet.pose_rb[2, 1:]
+            c, s = np.cos(theta), np.sin(theta)
+            dx, dy = self.pop_xy[..., 0].T - x, self.pop_xy[..., 1].T - y
+            clip((c * dx + s * dy) * scale, -OBS_CLIP, OBS_CLIP, out=cols[col])
+            clip((-s * dx + c * dy) * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 1])
             cols[col + 2] = fleet.is_head.T
-            env = np.arange(b)[:, None]
-            p = fleet.pose[env, pred]
-            rel_m = to_local(p[..., :2], me)
-            clip((rel_m * scale).transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[col + 3:col + 5])
-            dtheta = p[..., 2] - me[..., 2]
+            # The predecessor (robot pred of env e) is entry pred * B + e of a robot-major row.
+            pred = fleet.pred_robot.T * b
+            pred += self._robot_base
+            dx = fleet.pose_rb[0].reshape(-1).take(pred) - x
+            dy = fleet.pose_rb[1].reshape(-1).take(pred) - y
+            rel_x, rel_y = c * dx + s * dy, -s * dx + c * dy
+            clip(rel_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 3])
+            clip(rel_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 4])
+            dtheta = fleet.pose_rb[2].reshape(-1).take(pred) - theta
             sin_p, cos_p = np.sin(dtheta), np.cos(dtheta)
-            cols[col + 5], cols[col + 6] = sin_p.T, cos_p.T
+            cols[col + 5], cols[col + 6] = sin_p, cos_p
             # The predecessor's velocity in one's frame, over v_max: the VR law's feed-forward
             # (communicated velocities, assumption V). Not relative to one's own: without
             # one's last action observed, a relative velocity would hide it.
-            v_p = fleet.command[env, pred, 0] / cfg.v_max_m_s
-            cols[col + 7] = (v_p * cos_p).T
-            cols[col + 8] = (v_p * sin_p).T
+            v_p = fleet.command_rb[0].reshape(-1).take(pred) / cfg.v_max_m_s
+            cols[col + 7] = v_p * cos_p
+            cols[col + 8] = v_p * sin_p
             # The slot offset to the predecessor, constant over an episode: the VR law's
             # gains are 1 / l and r / l of it, so without it its actions are not a
             # function of the observation.
-            clip((ref_offset * scale).transpose(2, 1, 0), -OBS_CLIP, OBS_CLIP, out=cols[col + 9:col + 11])
+            off_x, off_y = fleet.pred_offset[..., 0].T, fleet.pred_offset[..., 1].T
+            clip(off_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 9])
+            clip(off_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 10])
             # What the VR law drives to zero: the predecessor minus one's virtual point
             # p + R(theta) (l, r), (l, r) = -offset, in one's frame: rel + offset. It equals
             # the error to the slot behind the predecessor only once the headings agree.
-            vr_err = rel_m + ref_offset
-            vr_err *= 1.0 / cfg.obs_fine_scale_m
-            np.tanh(vr_err.transpose(2, 1, 0), out=cols[col + 11:col + 13])
+            rel_x += off_x
+            rel_y += off_y
+            rel_x *= 1.0 / cfg.obs_fine_scale_m
+            rel_y *= 1.0 / cfg.obs_fine_scale_m
+            np.tanh(rel_x, out=cols[col + 11])
+            np.tanh(rel_y, out=cols[col + 12])
         return np.ascontiguousarray(cols.transpose(2, 1, 0))
 
     def state(self) -> np.ndarray:
