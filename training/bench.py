@@ -49,10 +49,10 @@ def bench_parallel_env(steps: int, repeats: int, n_followers: int = 4) -> float:
 
 
 def bench_vector_env(num_envs: int, n_followers: int, steps: int, repeats: int, expert: bool,
-                     dtype: str = "float64") -> float:
+                     dtype: str = "float64", observe_plan: bool = False) -> float:
     from cascade_env.vector import CascadeFormationVectorEnv
 
-    venv = CascadeFormationVectorEnv(num_envs, n_followers=n_followers, dtype=dtype,
+    venv = CascadeFormationVectorEnv(num_envs, n_followers=n_followers, dtype=dtype, observe_plan=observe_plan,
                                      formation="grid" if n_followers == 4 else "wedge", **_spawn(n_followers))
     venv.reset(seed=0)
     if expert:
@@ -105,6 +105,9 @@ def run_benchmarks(quick: bool = False, repeats: int = 5) -> dict:
         results[f"vector_env_expert_n4_b{b}"] = bench_vector_env(b, 4, steps(max(20, 20000 // b)), repeats, True)
     for n, b in ((16, 256), (64, 64)):
         results[f"vector_env_expert_n{n}_b{b}"] = bench_vector_env(b, n, steps(50), repeats, True)
+    # With the cascade plan observed (observe_plan, as the imitation learners train), float64.
+    results["vector_env_random_n4_b4096_plan"] = bench_vector_env(4096, 4, steps(100), repeats, False,
+                                                                  observe_plan=True)
     # The same core in float32 (CascadeFormationConfig.dtype), where the batch is large.
     for b in (1024, 4096):
         results[f"vector_env_random_n4_b{b}_float32"] = bench_vector_env(b, 4, steps(max(20, 40000 // b)), repeats,
