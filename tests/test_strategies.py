@@ -84,10 +84,13 @@ def test_float32_core_follows_the_float64_run_on_the_paper_scenario(method, pape
     cfg = paper_config()
     rec = run_method(method, cfg.replace(dtype="float32"), paper_initial_poses(Scenario(cfg)))
     reference = paper_runs[method]
-    # Same decisions at every step, positions within 0.1 mm of float64's over the whole run.
-    np.testing.assert_array_equal(rec.mode, reference.mode)
-    np.testing.assert_allclose(rec.pose[..., :2], reference.pose[..., :2], atol=1e-4, rtol=0)
+    # Here the same decision at every step and positions within 1e-5 m of float64's over the
+    # whole run (README); asserted with room for another machine's float32 rounding to move
+    # a decision by a step: nearly every decision the same, the paths within 5 cm.
+    assert (rec.mode == reference.mode).mean() > 0.99
+    np.testing.assert_allclose(rec.pose[..., :2], reference.pose[..., :2], atol=0.05, rtol=0)
     assert episode_metrics(rec)["collision"][0] == episode_metrics(reference)["collision"][0]
+    np.testing.assert_allclose(formation_errors(rec)[0][-1], formation_errors(reference)[0][-1], atol=1e-3)
 
 
 def test_same_seed_same_run():

@@ -83,7 +83,7 @@ class CascadeFormationConfig:
             ``"float64"`` (the default, in which every figure of the README was
             measured) or ``"float32"``: about 1.4 times the steps per second at
             4096 envs (half the memory traffic, twice the SIMD lanes; no gain for one
-            env), positions within ~1e-5 m of float64's over the paper's scenario.
+            env), positions within ~2e-5 m of float64's over the paper's scenario.
             Observations are float32 either way.
     """
 
