@@ -33,6 +33,7 @@ import numpy as np
 
 from baselines.policies import expert_policy
 from cascade_env.core.config import CascadeFormationConfig
+from cascade_env.core.task import observation_layout
 
 from .models import hyperparameters, load_model, make_model, make_vec_env
 
@@ -86,8 +87,6 @@ def near_contact(config: CascadeFormationConfig, obs: np.ndarray) -> np.ndarray 
     """
     if config.n_neighbours == 0:
         return None
-    from cascade_env.core.task import observation_layout
-
     i = observation_layout(config).index("neighbour0_dx")
     dist_m = np.hypot(obs[:, i], obs[:, i + 1]) * config.obs_distance_scale_m
     return dist_m < 2.0 * config.clearance_radius_m + 0.2
@@ -99,8 +98,6 @@ def _sample_weights(config: CascadeFormationConfig, obs: np.ndarray, near_contac
     ``None`` (all ones) when the weight is 1, without neighbours, or for the
     central view (one row per fleet, no per-follower weight).
     """
-    from cascade_env.core.task import observation_layout
-
     if near_contact_weight == 1.0 or obs.shape[-1] != len(observation_layout(config)):
         return None
     near = near_contact(config, obs)

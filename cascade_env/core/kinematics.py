@@ -10,7 +10,7 @@ import numpy as np
 
 from ._numpy import as_float
 
-__all__ = ["wrap_angle", "unicycle_arc", "unicycle_step", "heading_vector", "to_local", "compose"]
+__all__ = ["wrap_angle", "unicycle_arc", "unicycle_step", "heading_vector", "into_frame", "to_local", "compose"]
 
 _TWO_PI = 2.0 * np.pi
 _INV_TWO_PI = 1.0 / _TWO_PI
@@ -94,12 +94,17 @@ def unicycle_step(pose: np.ndarray, command: np.ndarray, dt_s: float) -> np.ndar
     return out
 
 
+def into_frame(dx: np.ndarray, dy: np.ndarray, cos_theta: np.ndarray, sin_theta: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """A world offset ``(dx, dy)`` in the frame of heading ``theta`` (given by its cos and sin), per coordinate."""
+    return cos_theta * dx + sin_theta * dy, -sin_theta * dx + cos_theta * dy
+
+
 def to_local(points_xy: np.ndarray, frame_pose: np.ndarray) -> np.ndarray:
     """Express world points ``(..., 2)`` in the frame of ``frame_pose`` ``(..., 3)``."""
     dx = points_xy[..., 0] - frame_pose[..., 0]
     dy = points_xy[..., 1] - frame_pose[..., 1]
-    c, s = np.cos(frame_pose[..., 2]), np.sin(frame_pose[..., 2])
-    return np.stack((c * dx + s * dy, -s * dx + c * dy), axis=-1)
+    return np.stack(into_frame(dx, dy, np.cos(frame_pose[..., 2]), np.sin(frame_pose[..., 2])), axis=-1)
 
 
 def compose(frame_pose: np.ndarray, offset_xy: np.ndarray) -> np.ndarray:

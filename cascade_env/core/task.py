@@ -15,7 +15,7 @@ import numpy as np
 from ._numpy import clip
 from .config import CascadeFormationConfig
 from .fleet import Fleet, Scenario
-from .kinematics import to_local, wrap_angle
+from .kinematics import into_frame, to_local, wrap_angle
 from .planning import PopPlan
 
 __all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "observation_layout"]
@@ -374,19 +374,18 @@ class FormationTask:
         col += f * cfg.n_neighbours
         if cfg.observe_plan:
             # Robot-major (N, B) rows like the rest, and the headings' cos and sin taken once
-            # for both changes of frame (to_local's arithmetic, term for term).
+            # for both changes of frame.
             x, y, theta = fleet.pose_rb[0, 1:], fleet.pose_rb[1, 1:], fleet.pose_rb[2, 1:]
             c, s = np.cos(theta), np.sin(theta)
-            dx, dy = self.pop_xy[..., 0].T - x, self.pop_xy[..., 1].T - y
-            clip((c * dx + s * dy) * scale, -OBS_CLIP, OBS_CLIP, out=cols[col])
-            clip((-s * dx + c * dy) * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 1])
+            pop_x, pop_y = into_frame(self.pop_xy[..., 0].T - x, self.pop_xy[..., 1].T - y, c, s)
+            clip(pop_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[col])
+            clip(pop_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 1])
             cols[col + 2] = fleet.is_head.T
             # The predecessor (robot pred of env e) is entry pred * B + e of a robot-major row.
             pred = fleet.pred_robot.T * b
             pred += self._robot_base
-            dx = fleet.pose_rb[0].reshape(-1).take(pred) - x
-            dy = fleet.pose_rb[1].reshape(-1).take(pred) - y
-            rel_x, rel_y = c * dx + s * dy, -s * dx + c * dy
+            rel_x, rel_y = into_frame(fleet.pose_rb[0].reshape(-1).take(pred) - x,
+                                      fleet.pose_rb[1].reshape(-1).take(pred) - y, c, s)
             clip(rel_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 3])
             clip(rel_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 4])
             dtheta = fleet.pose_rb[2].reshape(-1).take(pred) - theta
