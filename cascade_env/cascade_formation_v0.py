@@ -112,7 +112,8 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
     ## Episode End
 
     Termination (all agents): two bodies overlap, when ``terminate_on_collision``.
-    Truncation (all agents): ``max_steps`` steps. ``infos[agent]`` carries the
+    Truncation (all agents): ``max_steps`` steps (``max_cycles``, PettingZoo's
+    name for it, is accepted too). ``infos[agent]`` carries the
     core's per-step metrics (its formation and heading error, in formation,
     clearance contacts, body collision) and fleet-wide figures; ``success`` (no
     body collision and every follower in formation) is the episode's outcome at
@@ -122,17 +123,20 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
 
     ``config`` (a :class:`~cascade_env.core.config.CascadeFormationConfig`) and/or
     its fields as keywords (``n_followers=8, formation="wedge"``), and
-    ``render_mode`` (``"rgb_array"`` or ``"human"``). ``dtype="float32"`` runs the
-    simulation in float32 (a speed option for large batches: see the config); the
-    spaces are the same either way.
+    ``render_mode`` (``"rgb_array"`` or ``"human"``). ``max_cycles`` (PettingZoo's
+    name, as in MPE) sets ``max_steps``, the episode's length in steps.
+    ``dtype="float32"`` runs the simulation in float32 (a speed option for large
+    batches: see the config); the spaces are the same either way.
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "name": "cascade_formation_v0", "is_parallelizable": True,
                 "render_fps": SingleFleetView.metadata_render_fps}
 
     def __init__(self, config: CascadeFormationConfig | None = None, render_mode: str | None = None,
-                 **kwargs: Any) -> None:
-        EzPickle.__init__(self, config=config, render_mode=render_mode, **kwargs)
+                 max_cycles: int | None = None, **kwargs: Any) -> None:
+        EzPickle.__init__(self, config=config, render_mode=render_mode, max_cycles=max_cycles, **kwargs)
+        if max_cycles is not None:
+            kwargs = _with_max_cycles(max_cycles, kwargs)
         self._init_view(config, render_mode, kwargs)
         n = self.config.n_followers
         self.possible_agents = [f"follower_{j}" for j in range(n)]
@@ -211,12 +215,23 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
         return self.task.state()[0]
 
 
+def _with_max_cycles(max_cycles: Any, kwargs: dict) -> dict:
+    """``kwargs`` with ``max_steps = max_cycles`` (overriding a config's, as any keyword does)."""
+    if not isinstance(max_cycles, (int, np.integer)) or isinstance(max_cycles, bool) or max_cycles < 1:
+        raise ValueError(f"max_cycles must be an integer >= 1 (steps per episode), got {max_cycles!r}")
+    if "max_steps" in kwargs and kwargs["max_steps"] != max_cycles:
+        raise ValueError(f"max_cycles={max_cycles} and max_steps={kwargs['max_steps']!r} disagree; max_cycles "
+                         "is PettingZoo's name for max_steps: give one of them")
+    return {**kwargs, "max_steps": int(max_cycles)}
+
+
 def parallel_env(config: CascadeFormationConfig | None = None, render_mode: str | None = None,
-                 **kwargs: Any) -> raw_env:
+                 max_cycles: int | None = None, **kwargs: Any) -> raw_env:
     """The parallel env (PettingZoo's ``parallel_env``)."""
-    return raw_env(config=config, render_mode=render_mode, **kwargs)
+    return raw_env(config=config, render_mode=render_mode, max_cycles=max_cycles, **kwargs)
 
 
-def env(config: CascadeFormationConfig | None = None, render_mode: str | None = None, **kwargs: Any):
+def env(config: CascadeFormationConfig | None = None, render_mode: str | None = None,
+        max_cycles: int | None = None, **kwargs: Any):
     """The AEC view (PettingZoo's ``env``): ``parallel_to_aec`` of the parallel env, order enforced."""
-    return parallel_to_aec(raw_env(config=config, render_mode=render_mode, **kwargs))
+    return parallel_to_aec(raw_env(config=config, render_mode=render_mode, max_cycles=max_cycles, **kwargs))

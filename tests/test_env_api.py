@@ -6,7 +6,7 @@ import cloudpickle
 import gymnasium as gym
 import numpy as np
 import pytest
-from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
+from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parallel_seed_test, render_test, seed_test
 from pettingzoo.utils.conversions import parallel_to_aec
 
 import cascade_env
@@ -25,6 +25,30 @@ def test_pettingzoo_parallel_seed_test():
 def test_pettingzoo_aec_api_test():
     api_test(parallel_to_aec(cascade_formation_v0.parallel_env()), num_cycles=200)
     api_test(cascade_formation_v0.env(observe_plan=True), num_cycles=100)
+
+
+def test_pettingzoo_aec_seed_render_and_max_cycles_tests():
+    seed_test(lambda: cascade_formation_v0.env(n_followers=3, formation="wedge"))
+    render_test(lambda render_mode=None: cascade_formation_v0.env(render_mode=render_mode))
+    # max_cycles, MPE's keyword, is the episode's length: PettingZoo's own test checks both APIs.
+    max_cycles_test(cascade_formation_v0)
+    par = cascade_formation_v0.parallel_env(max_cycles=7)
+    assert par.config.max_steps == 7
+    par = cascade_formation_v0.parallel_env(config=cascade_env.CascadeFormationConfig(max_steps=50), max_cycles=7)
+    assert par.config.max_steps == 7  # overrides the config's, as any keyword does
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(max_cycles=0), r"max_cycles must be an integer >= 1"),
+    (dict(max_cycles=2.5), r"max_cycles must be an integer >= 1"),
+    (dict(max_cycles=True), r"max_cycles must be an integer >= 1"),
+    (dict(max_cycles=10, max_steps=20), r"max_cycles=10 and max_steps=20 disagree"),
+])
+def test_bad_max_cycles_raises_naming_it(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        cascade_formation_v0.parallel_env(**kwargs)
+    with pytest.raises(ValueError, match=match):
+        cascade_formation_v0.env(**kwargs)
 
 
 def test_module_layout_and_package_entry_point():
