@@ -80,14 +80,15 @@ def measure(num_envs: int, n_followers: int, dtype: str, expert: bool, steps: in
         act = lambda k: pool[k % 8]  # noqa: E731
     for k in range(steps):  # warm-up
         venv.step(act(k))
-    per_round: dict[str, list[float]] = defaultdict(list)
+    per_round: list[dict[str, float]] = []
     for _ in range(rounds):
         totals.clear()
         for k in range(steps):
             venv.step(act(k))
-        for label, seconds in totals.items():
-            per_round[label].append(1e3 * seconds / steps)
-    return {label: statistics.median(values) for label, values in per_round.items()}
+        per_round.append({label: 1e3 * seconds / steps for label, seconds in totals.items()})
+    # A section that ran in some rounds only (autoresets) counts 0 in the others.
+    seen = {label for figures in per_round for label in figures}
+    return {label: statistics.median(figures.get(label, 0.0) for figures in per_round) for label in seen}
 
 
 def main() -> None:
