@@ -18,7 +18,7 @@ import numpy as np
 from cascade_env.core.config import CascadeFormationConfig
 from cascade_env.core.fleet import Fleet, Scenario
 from cascade_env.core.planning import PopPlan
-from cascade_env.core.kinematics import compose, heading_vector, wrap_angle
+from cascade_env.core.kinematics import compose, wrap_angle
 
 from .controllers import (
     KanayamaTracking,
@@ -147,9 +147,13 @@ class FormationStrategy:
             env = rows // n
             slot = self._slot_xy.reshape(-1, 2).take(rows, axis=0)
         leader = fleet.leader_pose.take(env, axis=0)
-        target_vel = vel[:, 0, 0].take(env)[:, None] * heading_vector(leader[:, 2])
+        # The leader's heading cos/sin are the fleet's, from its table: np.cos of the same
+        # headings, so the same numbers as taking them here, without the trigonometry.
+        cos, sin = fleet.cos_rb[0].take(env), fleet.sin_rb[0].take(env)
+        speed = vel[:, 0, 0].take(env)
+        target_vel = np.stack((speed * cos, speed * sin), axis=-1)
         v, w = self.vr(pose, leader[:, :2], target_vel, -slot[:, 0], -slot[:, 1])
-        return v, w, compose(leader, slot)
+        return v, w, compose(leader, slot, cos, sin)
 
     def nominal(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray | None = None):
         """``(v, omega, goal_xy)`` flat ``(B N,)``, ``(B N, 2)``: every follower's nominal law and goal.
@@ -443,10 +447,12 @@ class CascadeStrategy(FormationStrategy):
             # VR-following the predecessor with the slot offset between them.
             pred = (rows // n) * n + self._pred_robot.reshape(-1)[rows]
             p_pose = pose.take(pred, axis=0)
-            p_vel = vel[:, 1:, 0].reshape(-1).take(pred)[:, None] * heading_vector(p_pose[:, 2])
+            p_cos, p_sin = np.cos(p_pose[:, 2]), np.sin(p_pose[:, 2])  # once, for its velocity and the goal
+            p_speed = vel[:, 1:, 0].reshape(-1).take(pred)
+            p_vel = np.stack((p_speed * p_cos, p_speed * p_sin), axis=-1)
             rel = self._pred_offset.reshape(-1, 2).take(rows, axis=0)
             v[rows], w[rows] = self.vr(pose.take(rows, axis=0), p_pose[:, :2], p_vel, -rel[:, 0], -rel[:, 1])
-            _set_rows(goal, rows, compose(p_pose, rel))
+            _set_rows(goal, rows, compose(p_pose, rel, p_cos, p_sin))
         pop = self.pop_xy.reshape(-1, 2)
         rows = np.flatnonzero(phase == Mode.GO_TO_POP)
         if len(rows):

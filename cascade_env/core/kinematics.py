@@ -107,9 +107,14 @@ def to_local(points_xy: np.ndarray, frame_pose: np.ndarray) -> np.ndarray:
     return np.stack(into_frame(dx, dy, np.cos(frame_pose[..., 2]), np.sin(frame_pose[..., 2])), axis=-1)
 
 
-def compose(frame_pose: np.ndarray, offset_xy: np.ndarray) -> np.ndarray:
-    """World position of an ``offset_xy`` ``(..., 2)`` given in the frame ``frame_pose``."""
-    c, s = np.cos(frame_pose[..., 2]), np.sin(frame_pose[..., 2])
+def compose(frame_pose: np.ndarray, offset_xy: np.ndarray, cos_theta: np.ndarray | None = None,
+            sin_theta: np.ndarray | None = None) -> np.ndarray:
+    """World position of an ``offset_xy`` ``(..., 2)`` given in the frame ``frame_pose``.
+
+    ``cos_theta``, ``sin_theta``: of the frame's heading, if the caller has them.
+    """
+    c = np.cos(frame_pose[..., 2]) if cos_theta is None else cos_theta
+    s = np.sin(frame_pose[..., 2]) if sin_theta is None else sin_theta
     ox, oy = offset_xy[..., 0], offset_xy[..., 1]
     return np.stack(
         (frame_pose[..., 0] + c * ox - s * oy, frame_pose[..., 1] + s * ox + c * oy), axis=-1
