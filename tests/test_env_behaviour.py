@@ -274,6 +274,26 @@ def test_predecessor_velocity_in_the_plan_features():
         np.testing.assert_allclose(got, np.array(expected) / cfg.v_max_m_s, atol=1e-6)
 
 
+def test_plan_features_are_the_pop_and_the_predecessor_in_the_followers_frame():
+    # Against world-frame geometry with fresh trigonometry: the observation takes the
+    # headings' carried cos/sin (rotated step by step), which must agree to rounding.
+    env, _, obs = _expert_driven(seed=4, steps=120)
+    names = observation_layout(env.config)
+    task, cfg = env.task, env.config
+    pose, s = task.fleet.pose[0], cfg.obs_distance_scale_m
+    for j in range(cfg.n_followers):
+        x, y, theta = pose[j + 1]
+        frame = lambda dx, dy: (np.cos(theta) * dx + np.sin(theta) * dy, -np.sin(theta) * dx + np.cos(theta) * dy)  # noqa: E731
+        pred = int(task.fleet.pred_robot[0, j])
+        pop_dx, pop_dy = frame(*(task.pop_xy[0, j] - (x, y)))
+        pred_dx, pred_dy = frame(*(pose[pred, :2] - (x, y)))
+        expected = np.clip([pop_dx / s, pop_dy / s, pred_dx / s, pred_dy / s, np.sin(pose[pred, 2] - theta),
+                            np.cos(pose[pred, 2] - theta)], -10, 10)
+        got = obs[f"follower_{j}"][[names.index(f) for f in ("pop_dx", "pop_dy", "pred_dx", "pred_dy",
+                                                              "pred_sin_dtheta", "pred_cos_dtheta")]]
+        np.testing.assert_allclose(got, expected, atol=1e-6)
+
+
 def test_neighbour_features_hold_the_nearest_robots_velocity_turn_rate_and_contact():
     env = cascade_formation_v0.parallel_env(observe_plan=True)
     # Followers 0 and 1 start 0.45 m apart: their clearance circles overlap.

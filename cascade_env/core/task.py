@@ -373,10 +373,10 @@ class FormationTask:
                 nb[:, 9][ahead] = clip(gap, -1.0, 1.0, out=gap)
         col += f * cfg.n_neighbours
         if cfg.observe_plan:
-            # Robot-major (N, B) rows like the rest, and the headings' cos and sin taken once
-            # for both changes of frame.
-            x, y, theta = fleet.pose_rb[0, 1:], fleet.pose_rb[1, 1:], fleet.pose_rb[2, 1:]
-            c, s = np.cos(theta), np.sin(theta)
+            # Robot-major (N, B) rows like the rest, in the frames of the headings' carried
+            # cos and sin (the fleet's, as the neighbours'): no new trigonometry.
+            x, y = fleet.pose_rb[0, 1:], fleet.pose_rb[1, 1:]
+            c, s = fleet.cos_rb[1:], fleet.sin_rb[1:]
             pop_x, pop_y = into_frame(self.pop_xy[..., 0].T - x, self.pop_xy[..., 1].T - y, c, s)
             clip(pop_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[col])
             clip(pop_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 1])
@@ -388,8 +388,10 @@ class FormationTask:
                                       fleet.pose_rb[1].reshape(-1).take(pred) - y, c, s)
             clip(rel_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 3])
             clip(rel_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 4])
-            dtheta = fleet.pose_rb[2].reshape(-1).take(pred) - theta
-            sin_p, cos_p = np.sin(dtheta), np.cos(dtheta)
+            # The relative heading's sine and cosine by angle subtraction, as the neighbours'.
+            c_p, s_p = fleet.cos_rb.reshape(-1).take(pred), fleet.sin_rb.reshape(-1).take(pred)
+            sin_p = s_p * c - c_p * s
+            cos_p = c_p * c + s_p * s
             cols[col + 5], cols[col + 6] = sin_p, cos_p
             # The predecessor's velocity in one's frame, over v_max: the VR law's feed-forward
             # (communicated velocities, assumption V). Not relative to one's own: without
