@@ -26,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 # Each figure the median of 7 timed runs, as the command takes them.
-# The float32 rows only where the tree has the dtype option (revisions before it: float64 rows alone).
+# The float32 and plan rows only where the tree has those options (revisions before them: the rows above).
 _PROBE = """
 import inspect, json
 from training.bench import bench_parallel_env, bench_vector_env
@@ -40,6 +40,11 @@ figures = {
 if "dtype" in inspect.signature(bench_vector_env).parameters:
     figures["vector env, random, N = 4, B = 4096, float32"] = bench_vector_env(4096, 4, 100, 7, False, "float32")
     figures["vector env + expert, N = 4, B = 4096, float32"] = bench_vector_env(4096, 4, 50, 7, True, "float32")
+if "observe_plan" in inspect.signature(bench_vector_env).parameters:
+    figures["vector env, random, N = 4, B = 4096, plan observed"] = bench_vector_env(4096, 4, 100, 7, False,
+                                                                                    observe_plan=True)
+    figures["vector env + expert, N = 4, B = 4096, plan observed"] = bench_vector_env(4096, 4, 50, 7, True,
+                                                                                     observe_plan=True)
 print(json.dumps(figures))
 """
 
