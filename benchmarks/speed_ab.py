@@ -74,15 +74,16 @@ def main() -> None:
                 print(f"round {r + 1}/{args.rounds} done", file=sys.stderr, flush=True)
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)], check=False)
-    print(f"{'figure':<46} {args.baseline[:12]:>14} {'this':>14} {'ratio':>7}")
+    width = max(len(name) for name in runs["this"][0])
+    print(f"{'figure':<{width}} {args.baseline[:12]:>14} {'this':>14} {'ratio':>7}")
     for name in runs["this"][0]:
         b = statistics.median(run[name] for run in runs["this"])
         this_runs = [round(run[name]) for run in runs["this"]]
         if name not in runs["baseline"][0]:  # a figure the baseline revision does not have
-            print(f"{name:<46} {'-':>14} {b:>14,.0f} {'-':>7}   (runs: {this_runs})")
+            print(f"{name:<{width}} {'-':>14} {b:>14,.0f} {'-':>7}   (runs: {this_runs})")
             continue
         a = statistics.median(run[name] for run in runs["baseline"])
-        print(f"{name:<46} {a:>14,.0f} {b:>14,.0f} {b / a:>7.3f}   "
+        print(f"{name:<{width}} {a:>14,.0f} {b:>14,.0f} {b / a:>7.3f}   "
               f"(runs: {[round(run[name]) for run in runs['baseline']]} / {this_runs})")
 
 
