@@ -105,9 +105,12 @@ def run_benchmarks(quick: bool = False, repeats: int = 5) -> dict:
         results[f"vector_env_expert_n4_b{b}"] = bench_vector_env(b, 4, steps(max(20, 20000 // b)), repeats, True)
     for n, b in ((16, 256), (64, 64)):
         results[f"vector_env_expert_n{n}_b{b}"] = bench_vector_env(b, n, steps(50), repeats, True)
-    # With the cascade plan observed (observe_plan, as the imitation learners train), float64.
+    # With the cascade plan observed (observe_plan, as the imitation learners train), float64;
+    # with the expert, that is DAgger's labelling loop.
     results["vector_env_random_n4_b4096_plan"] = bench_vector_env(4096, 4, steps(100), repeats, False,
                                                                   observe_plan=True)
+    results["vector_env_expert_n4_b4096_plan"] = bench_vector_env(4096, 4, steps(max(20, 20000 // 4096)), repeats,
+                                                                  True, observe_plan=True)
     # The same core in float32 (CascadeFormationConfig.dtype), where the batch is large.
     for b in (1024, 4096):
         results[f"vector_env_random_n4_b{b}_float32"] = bench_vector_env(b, 4, steps(max(20, 40000 // b)), repeats,
