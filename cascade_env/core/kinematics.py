@@ -10,7 +10,8 @@ import numpy as np
 
 from ._numpy import as_float
 
-__all__ = ["wrap_angle", "unicycle_arc", "unicycle_step", "heading_vector", "into_frame", "to_local", "compose"]
+__all__ = ["wrap_angle", "unicycle_arc", "unicycle_step", "heading_vector", "into_frame", "heading_difference",
+           "to_local", "compose"]
 
 _TWO_PI = 2.0 * np.pi
 _INV_TWO_PI = 1.0 / _TWO_PI
@@ -98,6 +99,12 @@ def into_frame(dx: np.ndarray, dy: np.ndarray, cos_theta: np.ndarray, sin_theta:
                ) -> tuple[np.ndarray, np.ndarray]:
     """A world offset ``(dx, dy)`` in the frame of heading ``theta`` (given by its cos and sin), per coordinate."""
     return cos_theta * dx + sin_theta * dy, -sin_theta * dx + cos_theta * dy
+
+
+def heading_difference(cos_a: np.ndarray, sin_a: np.ndarray, cos_b: np.ndarray, sin_b: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """``(sin(a - b), cos(a - b))`` from the headings' own cosines and sines: no new trigonometry."""
+    return sin_a * cos_b - cos_a * sin_b, cos_a * cos_b + sin_a * sin_b
 
 
 def to_local(points_xy: np.ndarray, frame_pose: np.ndarray) -> np.ndarray:

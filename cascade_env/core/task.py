@@ -15,7 +15,7 @@ import numpy as np
 from ._numpy import clip
 from .config import CascadeFormationConfig
 from .fleet import Fleet, Scenario
-from .kinematics import into_frame, to_local, wrap_angle
+from .kinematics import heading_difference, into_frame, to_local, wrap_angle
 from .planning import PopPlan
 
 __all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "observation_layout"]
@@ -223,8 +223,7 @@ class FormationTask:
         self.slot_error_nb[1][:, sel] = c * ey - s * ex
         head = wrap_angle(theta[0] - theta[1:])
         self.slot_heading_error_nb[:, sel] = head
-        self.sin_head_nb[:, sel] = sl * c - cl * s  # sin(theta_L - theta), without new trigonometry
-        self.cos_head_nb[:, sel] = cl * c + sl * s
+        self.sin_head_nb[:, sel], self.cos_head_nb[:, sel] = heading_difference(cl, sl, c, s)  # of theta_L - theta
         pos_err = np.sqrt(ex * ex + ey * ey)
         abs_head = np.abs(head)
         self.pos_err_nb[:, sel] = pos_err
@@ -339,7 +338,8 @@ class FormationTask:
             np.multiply(cs, gdy, out=t1)
             t1 -= np.multiply(ss, gdx, out=t2)
             clip(t1, -OBS_CLIP, OBS_CLIP, out=nb[:, 2])
-            # Relative heading from the headings' own sines and cosines: no new trigonometry.
+            # Relative heading from the headings' own sines and cosines: heading_difference's
+            # arithmetic, written into kept buffers.
             sin_rel, cos_rel = gdx, gdy  # reused: the offsets are written already
             np.multiply(sk, c, out=sin_rel)
             sin_rel -= np.multiply(ck, s, out=t2)
@@ -389,9 +389,8 @@ class FormationTask:
             clip(rel_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 3])
             clip(rel_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 4])
             # The relative heading's sine and cosine by angle subtraction, as the neighbours'.
-            c_p, s_p = fleet.cos_rb.reshape(-1).take(pred), fleet.sin_rb.reshape(-1).take(pred)
-            sin_p = s_p * c - c_p * s
-            cos_p = c_p * c + s_p * s
+            sin_p, cos_p = heading_difference(fleet.cos_rb.reshape(-1).take(pred), fleet.sin_rb.reshape(-1).take(pred),
+                                              c, s)
             cols[col + 5], cols[col + 6] = sin_p, cos_p
             # The predecessor's velocity in one's frame, over v_max: the VR law's feed-forward
             # (communicated velocities, assumption V). Not relative to one's own: without
