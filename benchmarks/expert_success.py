@@ -9,10 +9,10 @@ Episode i starts as ``reset(seed=seed + i)`` of ``CascadeFormation-v0``.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 from cascade_env import CascadeFormationConfig
+from cascade_env.io import write_json_atomic
 from training.evaluation import evaluate_strategy_batched
 
 
@@ -40,8 +40,7 @@ def main() -> None:
     target_ok = out["expert"]["success_rate"] >= 0.98 and out["expert"]["collision_rate"] == 0.0
     print(f"\nexpert target (success >= 0.98, no collision): {'met' if target_ok else 'NOT met'}")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
+        write_json_atomic(args.json, out)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from cascade_env import CascadeFormationConfig
+from cascade_env.io import write_json_atomic
 from training.evaluation import evaluate_batched
 from training.figures import plot_learning_curves
 from training.imitation import train_bc, train_dagger
@@ -75,14 +76,14 @@ def main() -> None:
                                  seed=eval_seed)["summary"]
         results["policies"][name] = {**summary, "success_rate_at_0.1m": loose["success_rate"], "train_wall_s": wall,
                                      **(extra or {})}
-        (out / "results.json").write_text(json.dumps(results, indent=2))
+        write_json_atomic(out / "results.json", results)
         print(f"{name:<14} success {summary['success_rate']:.3f} (at 0.1 m {loose['success_rate']:.3f})  "
               f"collision {summary['collision_rate']:.3f}  "
               f"t_form {summary['mean_time_to_formation_s']}  wall {wall:.0f} s", flush=True)
 
     score("expert", None, 0.0)
     results["policies"].update((name, row) for name, row in kept.items() if name in skipped)
-    (out / "results.json").write_text(json.dumps(results, indent=2))
+    write_json_atomic(out / "results.json", results)
     if "bc" not in args.skip:
         t0 = time.perf_counter()
         bc = train_bc(config, out / "bc", episodes=200, seed=args.seed, eval_episodes=0)

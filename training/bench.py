@@ -7,7 +7,6 @@ each figure is the median of ``repeats`` timed runs after a warm-up.
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
 from pathlib import Path
@@ -142,4 +141,7 @@ def format_results(results: dict) -> str:
 
 
 def write_json(results: dict, path: str | Path) -> None:
-    Path(path).write_text(json.dumps(results, indent=2))
+    """``results`` as JSON to ``path``, atomically (a crash leaves the previous file)."""
+    from cascade_env.io import write_json_atomic
+
+    write_json_atomic(path, results)

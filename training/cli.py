@@ -3,17 +3,40 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+from pathlib import Path
 from typing import Sequence
 
 __all__ = ["main", "build_parser"]
 
+BUILTIN_POLICIES = ("expert", "hybrid", "vr", "random")  # as training.evaluation's, without importing it
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
-    return value
+
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser, its errors on one line (no usage block): ``prog: error: argument --flag: why``."""
+
+    def error(self, message: str):
+        text = " ".join(message.split())
+        self.exit(2, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
+
+
+def _int_at_least(low: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text}")
+        return value
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+_positive_int = _int_at_least(1)
+_non_negative_int = _int_at_least(0)
 
 
 def _add_config_options(parser: argparse.ArgumentParser) -> None:
@@ -32,7 +55,7 @@ def _add_config_options(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cascade-formation", description=__doc__)
+    parser = _Parser(prog="cascade-formation", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
     rep = sub.add_parser("reproduce", help="compare VR-only, hybrid and cascade on the paper's scenario "
@@ -40,15 +63,17 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", default="runs/reproduce", help="output folder (default: %(default)s)")
     rep.add_argument("--episodes", type=_positive_int, default=200,
                      help="random initial distributions (default: %(default)s)")
-    rep.add_argument("--seed", type=int, default=0, help="seed of the random distributions (default: %(default)s)")
+    rep.add_argument("--seed", type=_non_negative_int, default=0,
+                     help="seed of the random distributions (default: %(default)s)")
     rep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     roll = sub.add_parser("rollout", help="run a policy on the gym env, print a table per episode and a summary")
     roll.add_argument("--policy", default="expert", help="expert | hybrid | vr | random | PATH of a saved model "
                                                          "(default: %(default)s)")
     roll.add_argument("--episodes", type=_positive_int, default=5, help="episodes (default: %(default)s)")
-    roll.add_argument("--seed", type=int, default=0, help="episode i starts from reset(seed=SEED + i)")
+    roll.add_argument("--seed", type=_non_negative_int, default=0, help="episode i starts from reset(seed=SEED + i)")
     _add_config_options(roll)
-    roll.add_argument("--record", default=None, help="write the episodes to FILE.mp4 or FILE.gif")
+    roll.add_argument("--record", default=None, help="write the episodes to FILE.mp4 or FILE.gif, or to a FOLDER "
+                                                     "(no suffix) as episode_0.mp4")
     roll.add_argument("--json", default=None, help="write {'episodes': [...], 'summary': {...}} to FILE")
     train = sub.add_parser("train", help="train a policy: PPO, behaviour cloning or DAgger against the expert")
     train.add_argument("algo", choices=["ppo", "bc", "dagger", "rllib"])
@@ -59,13 +84,14 @@ def build_parser() -> argparse.ArgumentParser:
     budget.add_argument("--iterations", type=_positive_int, default=None, help="DAgger: iterations (default 10)")
     train.add_argument("--init", default=None, help="saved model to start from (fine-tuning)")
     train.add_argument("--out", default=None, help="output folder (default: runs/<algo>)")
-    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--seed", type=_non_negative_int, default=0)
     train.add_argument("--view", choices=["shared", "central"], default=None,
                        help="one policy shared by all followers, or one centralized policy (default: shared)")
     _add_config_options(train)
     train.add_argument("--no-progress", action="store_true", help="hide SB3's progress bar")
-    train.add_argument("--env-runners", type=int, default=2, help="rllib: env runner processes (default 2)")
-    train.add_argument("--learners", type=int, default=0, help="rllib: remote learners (0: one local learner)")
+    train.add_argument("--env-runners", type=_positive_int, default=2, help="rllib: env runner processes (default 2)")
+    train.add_argument("--learners", type=_non_negative_int, default=0,
+                       help="rllib: remote learners (0: one local learner)")
     train.add_argument("--address", default=None, help="rllib: Ray cluster to join ('auto', 'ray://host:10001'); "
                                                        "none starts a local instance")
 
@@ -74,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="expert | hybrid | vr | random | PATH of a saved SB3 model | "
                          "rllib:PATH of an RLlib checkpoint")
     ev.add_argument("--episodes", type=_positive_int, default=20)
-    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--seed", type=_non_negative_int, default=0)
     ev.add_argument("--record", default=None, help="folder for episode_<i>.mp4 of the first episode and "
                                                    "trajectories.png")
     ev.add_argument("--json", default=None, help="write {'episodes', 'summary', 'normalized'} to FILE")
@@ -99,7 +125,11 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def config_from_args(args: argparse.Namespace):
-    """The config the command-line options ask for (defaults where absent)."""
+    """The config the command-line options ask for (defaults where absent).
+
+    A value the config refuses raises its ValueError, prefixed with the flag
+    that gave it (``argument --n-followers: n_followers must be ...``).
+    """
     from cascade_env.core.config import CascadeFormationConfig
 
     kwargs = {k: v for k, v in (("n_followers", getattr(args, "n_followers", None)),
@@ -110,7 +140,114 @@ def config_from_args(args: argparse.Namespace):
                                 ("observe_last_action", False if getattr(args, "no_last_action", False) else None),
                                 ("dtype", getattr(args, "dtype", None)))
               if v is not None}
-    return CascadeFormationConfig(**kwargs)
+    try:
+        return CascadeFormationConfig(**kwargs)
+    except ValueError as exc:
+        text = str(exc)
+        named = [k for k in ("n_followers", "formation", "trajectory", "max_steps", "dtype") if k in kwargs and k in text]
+        if named:  # the field the message names first
+            first = min(named, key=text.index)
+            raise ValueError(f"argument --{first.replace('_', '-')}: {text}") from None
+        raise
+
+
+def _have_module(name: str) -> bool:
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):  # ValueError: a module set to None in sys.modules
+        return False
+
+
+_NEEDS_RAY = "needs Ray RLlib, which is not installed (pip install 'cascade-formation[distributed]')"
+
+
+def _check_model_path(spec: str, flag: str, rllib: bool = True) -> None:
+    """Refuse, naming ``flag``, a ``--policy``/``--init`` that names no saved model, before any work."""
+    import zipfile
+
+    if rllib and spec in BUILTIN_POLICIES:
+        return
+    if rllib and spec.startswith("rllib:"):
+        if not _have_module("ray"):
+            raise ValueError(f"argument {flag}: {spec!r} {_NEEDS_RAY}")
+        folder = Path(spec[len("rllib:"):])
+        if not folder.is_dir():
+            raise ValueError(f"argument {flag}: no RLlib checkpoint folder at {str(folder)!r}")
+        return
+    path = Path(spec)
+    if not path.exists() and path.with_suffix(".zip").exists():
+        path = path.with_suffix(".zip")
+    if not path.exists():
+        accepted = (f"the policy must be one of {', '.join(BUILTIN_POLICIES)}, the path of a saved model (.zip) "
+                    "or rllib:PATH" if rllib else "must be the path of a saved model (.zip)")
+        raise ValueError(f"argument {flag}: {accepted}; there is no file {spec!r}")
+    if path.is_dir():
+        inside = " (it holds model.zip: give that)" if (path / "model.zip").is_file() else ""
+        raise ValueError(f"argument {flag}: {spec!r} is a folder, not a saved model (.zip){inside}")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            ok = "data" in archive.namelist()  # what SB3's save writes first: the model's settings
+    except (OSError, zipfile.BadZipFile):
+        ok = False
+    if not ok:
+        raise ValueError(f"argument {flag}: {spec!r} is not a saved model (a .zip written by "
+                         "'cascade-formation train' or SB3's save)")
+
+
+def _check_file(flag: str, path: str | None) -> None:
+    from cascade_env.io import check_writable_file
+
+    if path is not None:
+        why = check_writable_file(path)
+        if why:
+            raise ValueError(f"argument {flag}: cannot write {path!r}: {why}")
+
+
+def _check_folder(flag: str, path: str | None) -> None:
+    from cascade_env.io import check_writable_dir
+
+    if path is not None:
+        why = check_writable_dir(path)
+        if why:
+            raise ValueError(f"argument {flag}: cannot write into {path!r}: {why}")
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    """Every input and output path checked before any work starts: one ValueError naming the flag."""
+    from cascade_env.video import VIDEO_SUFFIXES
+
+    command = args.command
+    if command in ("rollout", "evaluate"):
+        _check_model_path(args.policy, "--policy")
+    if command == "train":
+        if args.algo == "rllib" and not _have_module("ray"):
+            raise ValueError(f"argument algo: train rllib {_NEEDS_RAY}")
+        if args.init is not None:
+            _check_model_path(args.init, "--init", rllib=False)
+        _check_folder("--out", args.out or f"runs/{args.algo}")
+    if command == "reproduce":
+        _check_folder("--out", args.out)
+    if getattr(args, "json", None) is not None:
+        _check_file("--json", args.json)
+    record = getattr(args, "record", None)
+    if record is not None:
+        suffix = Path(record).suffix.lower()
+        is_folder = Path(record).is_dir()
+        if command == "rollout":
+            if suffix in VIDEO_SUFFIXES and not is_folder:
+                _check_file("--record", record)
+            elif suffix == "" or is_folder:
+                _check_folder("--record", record)
+            else:
+                raise ValueError(f"argument --record: must end in {' or '.join(VIDEO_SUFFIXES)} (one file) or be a "
+                                 f"folder without a suffix (episode_<i>.mp4 in it), got {record!r}")
+        else:  # evaluate: a folder for episode_0.mp4 and trajectories.png
+            if suffix in VIDEO_SUFFIXES and not is_folder:
+                raise ValueError(f"argument --record: evaluate writes episode_0.mp4 and trajectories.png into a "
+                                 f"folder; give a folder, got {record!r}")
+            _check_folder("--record", record)
 
 
 def _rollout(args: argparse.Namespace) -> int:
@@ -202,15 +339,48 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that partly written outputs are removed on the way out."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; every error is one line on stderr.
+
+    Exit status 2: bad input (argparse's convention), found before any work
+    where it can be (paths, policies, config); 1: an OS error during the work
+    (disk full, ...); 130 / 143: interrupted by SIGINT / SIGTERM. Outputs are
+    written atomically, so none of these leaves a half-written file.
+    """
     args = build_parser().parse_args(argv)
     handlers = {"reproduce": _reproduce, "rollout": _rollout, "bench": _bench, "train": _train,
                 "evaluate": _evaluate}
+    prog = f"cascade-formation {args.command}"
     try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread: signals stay as they are
+        previous = None
+    try:
+        _check_args(args)
         return handlers[args.command](args)
     except ValueError as exc:  # bad input: one clear line, not a traceback
-        print(f"cascade-formation {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; no output was left half-written", file=sys.stderr)
+        return 130
+    except _Terminated:
+        print(f"{prog}: terminated; no output was left half-written", file=sys.stderr)
+        return 143
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

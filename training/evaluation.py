@@ -274,10 +274,10 @@ def format_episodes(result: dict) -> str:
 
 
 def write_json(result: dict, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """The episodes, summary (and normalized scores) of ``result`` as JSON, atomically: a crash leaves the old file."""
+    from cascade_env.io import write_json_atomic
+
     data = {"episodes": result["episodes"], "summary": result["summary"]}
     if "normalized" in result:
         data["normalized"] = result["normalized"]
-    path.write_text(json.dumps(data, indent=2))
-    return path
+    return write_json_atomic(path, data)

@@ -12,6 +12,7 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
 from baselines.strategies import Mode  # noqa: E402
+from cascade_env.io import atomic_path  # noqa: E402
 from cascade_env.core.recording import Recording  # noqa: E402
 
 __all__ = ["MODE_COLOURS", "plot_snapshots"]
@@ -85,8 +86,8 @@ def plot_snapshots(recordings: dict[str, Recording], path: str | Path, n_snapsho
     handles = [plt.Line2D([], [], marker="^", ls="", color=c, label=m.name.lower()) for m, c in MODE_COLOURS.items()]
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=7, frameon=False)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:  # savefig picks the format by the suffix, which the temporary keeps
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return path
 
@@ -105,8 +106,8 @@ def plot_learning_curves(curves: dict[str, tuple[list[float], list[float]]], pat
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:  # savefig picks the format by the suffix, which the temporary keeps
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return path
 
@@ -127,7 +128,7 @@ def plot_trajectories(poses: np.ndarray, slots_final: np.ndarray, path: str | Pa
     if title:
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:  # savefig picks the format by the suffix, which the temporary keeps
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return path

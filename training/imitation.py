@@ -35,7 +35,9 @@ from baselines.policies import expert_policy
 from cascade_env.core.config import CascadeFormationConfig
 from cascade_env.core.task import observation_layout
 
-from .models import hyperparameters, load_model, make_model, make_vec_env
+from cascade_env.io import atomic_path
+
+from .models import hyperparameters, load_model, make_model, make_vec_env, save_model
 
 __all__ = ["collect_expert", "near_contact", "bc_fit", "action_error", "train_bc", "train_dagger"]
 
@@ -175,7 +177,7 @@ def _new_model(config, view, seed, net_arch, init: str | None):
 
 
 def _write_curve(path: Path, rows: list[dict]) -> None:
-    with path.open("w", newline="") as f:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
@@ -200,7 +202,7 @@ def train_bc(config: CascadeFormationConfig, out: str | Path, episodes: int | No
            final_lr_fraction=hp.get("final_lr_fraction", 1.0),
            on_epoch=lambda e, loss: curve.append({"epoch": e + 1, "nll": loss,
                                                   "wall_s": time.perf_counter() - t0}))
-    model.save(out / "model.zip")
+    save_model(model, out / "model.zip")
     _write_curve(out / "curve.csv", curve)
     result = {"samples": len(obs), "episodes": episodes, "train_wall_s": time.perf_counter() - t0,
               "model": str(out / "model.zip")}
@@ -262,11 +264,11 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
         curve.append({"iteration": it + 1, "beta": beta, "samples": len(obs_all), "nll": losses[-1],
                       "success_rate": summary.get("success_rate"), "collision_rate": summary.get("collision_rate"),
                       "wall_s": time.perf_counter() - t0})
-        model.save(out / "last.zip")
+        save_model(model, out / "last.zip")
         score = (summary["success_rate"], -summary["collision_rate"]) if summary else None
         if score is None or best is None or score > best:
             best, selected = score, it + 1
-            model.save(out / "model.zip")
+            save_model(model, out / "model.zip")  # the best so far: replaced whole, never half-written
         _write_curve(out / "curve.csv", curve)
     return {"iterations": iterations, "samples": int(sum(len(o) for o in data_obs)), "curve": curve,
             "train_wall_s": time.perf_counter() - t0, "model": str(out / "model.zip"),

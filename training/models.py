@@ -18,7 +18,8 @@ import numpy as np
 
 from cascade_env.core.config import CascadeFormationConfig
 
-__all__ = ["HYPERPARAMETERS", "hyperparameters", "make_vec_env", "make_model", "load_model", "ModelPolicy", "VIEWS"]
+__all__ = ["HYPERPARAMETERS", "hyperparameters", "make_vec_env", "make_model", "load_model", "save_model",
+           "atomic_checkpoint_callback", "ModelPolicy", "VIEWS"]
 
 HYPERPARAMETERS = Path(__file__).with_name("hyperparameters.json")
 VIEWS = ("shared", "central")
@@ -66,6 +67,37 @@ def load_model(path: str | Path, venv=None, **overrides: Any):
     if not path.exists():
         raise ValueError(f"no saved model at {str(path)!r}")
     return PPO.load(path, env=venv, device="cpu", **overrides)
+
+
+def save_model(model, path: str | Path) -> Path:
+    """``model.save(path)`` to a temporary beside ``path``, renamed onto it: a crash mid-save leaves the old model.
+
+    As SB3's ``save``, a path without a suffix gets ``.zip``. Returns the path written.
+    """
+    from cascade_env.io import atomic_path
+
+    path = Path(path)
+    if path.suffix == "":
+        path = Path(f"{path}.zip")
+    with atomic_path(path) as tmp:
+        model.save(tmp)
+    return path
+
+
+def atomic_checkpoint_callback(save_freq: int, save_path: str | Path, name_prefix: str):
+    """SB3's ``CheckpointCallback``, each model checkpoint saved through :func:`save_model` (atomically).
+
+    Only the model is saved (PPO has no replay buffer; no ``VecNormalize`` here).
+    """
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    class AtomicCheckpointCallback(CheckpointCallback):
+        def _on_step(self) -> bool:
+            if self.n_calls % self.save_freq == 0:
+                save_model(self.model, self._checkpoint_path(extension="zip"))
+            return True
+
+    return AtomicCheckpointCallback(save_freq=save_freq, save_path=str(save_path), name_prefix=name_prefix)
 
 
 class ModelPolicy:

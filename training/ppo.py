@@ -17,7 +17,7 @@ import numpy as np
 
 from cascade_env.core.config import CascadeFormationConfig
 
-from .models import hyperparameters, load_model, make_model, make_vec_env
+from .models import atomic_checkpoint_callback, hyperparameters, load_model, make_model, make_vec_env, save_model
 
 __all__ = ["train_ppo", "fit_critic", "hard_starts"]
 
@@ -43,7 +43,7 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     ``train_through_collisions`` (the default) training episodes do not end at a
     collision; the evaluation's do, as ``config`` says.
     """
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -103,8 +103,8 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
         venv = VecMonitor(make_vec_env(train_config, view, hp["n_fleets"], hp["stagger_first_episodes"]))
         model = make_model(venv, seed, hp["net_arch"], hp["log_std_init"], **ppo_kwargs)
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
-    callbacks = [CheckpointCallback(save_freq=max(hp["checkpoint_every_steps"] // venv.num_envs, 1),
-                                    save_path=str(out / "checkpoints"), name_prefix="ppo")]
+    callbacks = [atomic_checkpoint_callback(save_freq=max(hp["checkpoint_every_steps"] // venv.num_envs, 1),
+                                            save_path=out / "checkpoints", name_prefix="ppo")]
     if init is not None and steps:
         from .expert_imitation import ExpertImitation
 
@@ -118,7 +118,7 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     model.learn(total_timesteps=timesteps - warmup, callback=callback, progress_bar=progress_bar,
                 reset_num_timesteps=init is None and not warmup)
     wall = time.perf_counter() - t0
-    model.save(out / "model.zip")
+    save_model(model, out / "model.zip")
     result = {"view": view, "timesteps": int(model.num_timesteps), "value_warmup_timesteps": warmup,
               "train_wall_s": wall, "model": str(out / "model.zip"),
               "train_terminate_on_collision": train_config.terminate_on_collision,

@@ -7,7 +7,6 @@ Runs every method on the paper's scenario and on random initial distributions
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ from cascade_env.core.fleet import Scenario
 from cascade_env.core.metrics import episode_metrics, summarize
 from cascade_env.core.recording import Recording, simulate
 from cascade_env.core.scenarios import paper_config, paper_initial_poses
+from cascade_env.io import write_json_atomic
 
 __all__ = ["METHODS", "TABLE_COLUMNS", "run_method", "reproduce", "format_table"]
 
@@ -96,7 +96,7 @@ def reproduce(out_dir: str | Path = "runs/reproduce", episodes: int = 200, seed:
     result["settings"] = {"episodes": episodes, "seed": seed, "n_followers": config.n_followers,
                           "formation": config.formation, "trajectory": config.trajectory,
                           "dt_s": config.dt_s, "max_steps": config.max_steps}
-    (out / "comparison.json").write_text(json.dumps(result, indent=2))
+    write_json_atomic(out / "comparison.json", result)
     from .figures import plot_snapshots
 
     plot_snapshots({"cascade": paper_runs["cascade"], "hybrid": paper_runs["hybrid"]}, out / "fig5.png",

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from cascade_env.core.config import CascadeFormationConfig
+from cascade_env.io import atomic_path
 
 __all__ = ["ENV_NAME", "MODULE_ID", "build_config", "train_rllib", "load_rllib_policy", "RLlibPolicy"]
 
@@ -96,7 +97,10 @@ def train_rllib(config: CascadeFormationConfig, out: str | Path, timesteps: int,
             sampled = int(runners.get("num_env_steps_sampled_lifetime", sampled))
             history.append({"iteration": iterations, "env_steps": sampled,
                             "episode_return_mean": runners.get("episode_return_mean")})
-        checkpoint = Path(algo.save_to_path(str((out / "checkpoint").resolve())))
+        # Written beside the old checkpoint, then swapped in: a crash mid-save keeps the old one.
+        with atomic_path(out / "checkpoint") as tmp:
+            algo.save_to_path(str(tmp.resolve()))
+        checkpoint = (out / "checkpoint").resolve()
     finally:
         algo.stop()
         if started_here:
