@@ -12,11 +12,13 @@ __version__ = "0.1.0"
 
 ENV_ID = "CascadeFormation-v0"
 if ENV_ID not in _gym.registry:
+    # No TimeLimit: the envs truncate at their config's max_steps themselves, whatever it is
+    # (a registered limit would cut a longer max_steps short, and make_vec would do so silently).
     _gym.register(
         id=ENV_ID,
         entry_point="cascade_env.gym_env:CascadeFormationEnv",
         vector_entry_point="cascade_env.vector:CascadeFormationVectorEnv",
-        max_episode_steps=CascadeFormationConfig().max_steps,
+        max_episode_steps=None,
     )
 
 

@@ -6,8 +6,7 @@ and :class:`raw_env`.
 
 from __future__ import annotations
 
-import functools
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 from gymnasium import spaces
@@ -112,6 +111,7 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
     ## Episode End
 
     Termination (all agents): two bodies overlap, when ``terminate_on_collision``.
+    Stepping or rendering before the first ``reset()`` raises ``ResetNeeded``.
     Truncation (all agents): ``max_steps`` steps (``max_cycles``, PettingZoo's
     name for it, is accepted too). ``infos[agent]`` carries the
     core's per-step metrics (its formation and heading error, in formation,
@@ -142,23 +142,27 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
         self.possible_agents = [f"follower_{j}" for j in range(n)]
         self.agents: list[str] = []
         self._index = {a: j for j, a in enumerate(self.possible_agents)}
-        self._obs_space = spaces.Box(-OBS_CLIP, OBS_CLIP, (self.task.obs_dim,), np.float32)
-        self._act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        # Built once per env, one per agent, as PettingZoo's MPE does. (An lru_cache on the
+        # methods would hold every env that ever asked for a space alive, in a cache of the class.)
+        d = self.task.obs_dim
+        self.observation_spaces = {a: spaces.Box(-OBS_CLIP, OBS_CLIP, (d,), np.float32) for a in self.possible_agents}
+        self.action_spaces = {a: spaces.Box(-1.0, 1.0, (2,), np.float32) for a in self.possible_agents}
         self.state_space = spaces.Box(-OBS_CLIP, OBS_CLIP, (self.task.state_dim,), np.float32)
 
-    @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Box:
-        self._check_agent(agent)
-        return self._obs_space
+        try:
+            return self.observation_spaces[agent]
+        except (KeyError, TypeError):
+            self._unknown_agent(agent)
 
-    @functools.lru_cache(maxsize=None)
     def action_space(self, agent: str) -> spaces.Box:
-        self._check_agent(agent)
-        return self._act_space
+        try:
+            return self.action_spaces[agent]
+        except (KeyError, TypeError):
+            self._unknown_agent(agent)
 
-    def _check_agent(self, agent: str) -> None:
-        if agent not in self._index:
-            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+    def _unknown_agent(self, agent: Any) -> NoReturn:
+        raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         self._reset_task(seed, options)
@@ -169,6 +173,7 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
 
     def step(self, actions: dict):
         if not self.agents:
+            self._check_reset("step()")
             raise RuntimeError("step() called on a finished episode; call reset() first")
         if not isinstance(actions, dict):
             raise ValueError(f"actions must be a dict {{agent: action}}, got {type(actions).__name__}")
@@ -181,12 +186,14 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
         # Agents live and end together: self.agents is possible_agents until the episode ends,
         # so the stacked actions are the fleet's, in follower order.
         try:
-            stacked = np.asarray([actions[a] for a in self.agents], dtype=np.float64)
+            stacked = np.asarray([actions[a] for a in self.agents])
         except (TypeError, ValueError):
             stacked = None
-        if stacked is None or stacked.shape != (len(self.agents), 2) or not np.isfinite(stacked).all():
+        if (stacked is None or stacked.dtype.kind not in "iuf" or stacked.shape != (len(self.agents), 2)
+                or not np.isfinite(stacked).all()):
             # Agent by agent, to name the one whose action is bad.
             stacked = np.stack([check_action(a, actions[a]) for a in self.agents])
+        stacked = stacked.astype(np.float64, copy=False)
         reward, terminated, truncated = self.task.step(stacked[None])
         self._after_step()
         obs = self.task.observe()[0]

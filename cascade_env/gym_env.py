@@ -10,7 +10,7 @@ from gymnasium import spaces
 
 from .core.config import CascadeFormationConfig
 from .core.task import OBS_CLIP
-from .single import RENDER_MODES, SingleFleetView, check_action
+from .single import RENDER_MODES, SingleFleetView, check_action, check_seed, real_array
 
 __all__ = ["CascadeFormationEnv"]
 
@@ -50,8 +50,11 @@ class CascadeFormationEnv(SingleFleetView, gym.Env):
 
     ``gym.make("CascadeFormation-v0", n_followers=8, formation="wedge")``: any field
     of :class:`~cascade_env.core.config.CascadeFormationConfig` as a keyword, or
-    ``config=``; and ``render_mode``. ``max_steps`` above the registered
-    ``max_episode_steps`` (1200) needs ``max_episode_steps=`` as well.
+    ``config=``; and ``render_mode``. The env truncates its episodes itself at
+    ``max_steps`` (the id is registered without a ``TimeLimit``); a
+    ``max_episode_steps=`` given to ``gym.make`` adds one, which can only cut
+    episodes shorter. Stepping or rendering before the first ``reset()``
+    raises ``ResetNeeded``.
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": SingleFleetView.metadata_render_fps}
@@ -62,16 +65,9 @@ class CascadeFormationEnv(SingleFleetView, gym.Env):
         n = self.config.n_followers
         self.observation_space = spaces.Box(-OBS_CLIP, OBS_CLIP, (n * self.task.obs_dim,), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (2 * n,), np.float32)
-        registered = CascadeFormationConfig().max_steps
-        if self.config.max_steps > registered:
-            # The TimeLimit that gym.make adds is outside this env and cannot be seen from here.
-            gym.logger.warn(
-                f"max_steps={self.config.max_steps} is above CascadeFormation-v0's registered "
-                f"max_episode_steps={registered}: unless gym.make was also given "
-                f"max_episode_steps={self.config.max_steps}, TimeLimit truncates episodes at {registered}"
-            )
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        seed = check_seed(seed)  # before gymnasium's own seeding, which takes True for 1
         super().reset(seed=seed)
         if seed is None and self.task._rngs[0] is None:
             seed = int(self.np_random.integers(2**63 - 1))
@@ -79,11 +75,9 @@ class CascadeFormationEnv(SingleFleetView, gym.Env):
         return self.task.observe()[0].reshape(-1), self._info()
 
     def step(self, action):
+        self._check_reset("step()")
         n = self.config.n_followers
-        try:
-            flat = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"action must be numeric of shape ({2 * n},), got {action!r}") from exc
+        flat = real_array(action, "action", (2 * n,)).astype(np.float64, copy=False)
         if flat.shape != (2 * n,):
             raise ValueError(f"action must have shape ({2 * n},) (2 per follower), got shape {flat.shape}")
         pairs = flat.reshape(n, 2)

@@ -37,6 +37,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from .core.config import CascadeFormationConfig
 from .core.task import OBS_CLIP, FormationTask
+from .single import ResetNeeded, check_seed
 from .vector import check_batched_action
 
 __all__ = ["FormationVecEnv", "FollowerVecEnv"]
@@ -87,6 +88,7 @@ class _TaskVecEnv(VecEnv):
         # Fleet b's first episode is cut (truncated) after round(max_steps (b + 1) / B) steps.
         self._first_end = np.round(self.config.max_steps * np.arange(1, self.n_fleets + 1) / self.n_fleets)
         self._in_first = np.zeros(self.n_fleets, dtype=bool)
+        self._has_reset = False
 
     # -- shape adapters ----------------------------------------------------------------
     def _obs(self) -> np.ndarray:
@@ -103,6 +105,10 @@ class _TaskVecEnv(VecEnv):
         return reward.reshape(-1) if self.per_follower else reward.mean(axis=1)
 
     # -- VecEnv API ---------------------------------------------------------------------
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """SB3's ``seed``: slot ``i`` starts its next episode from ``seed + i``; ``seed`` is None or an int >= 0."""
+        return super().seed(check_seed(seed))
+
     def reset(self) -> np.ndarray:
         if not self.per_follower:
             seeds = list(self._seeds)
@@ -117,9 +123,12 @@ class _TaskVecEnv(VecEnv):
         self._in_first[:] = self.stagger_first_episodes
         self._reset_seeds()
         self.reset_infos = [{} for _ in range(self.num_envs)]
+        self._has_reset = True
         return self._obs()
 
     def step_async(self, actions: np.ndarray) -> None:
+        if not self._has_reset:
+            raise ResetNeeded("step() called before reset(): call reset() first to start the episodes")
         self._actions = check_batched_action(actions, (self.num_envs,) + self.action_space.shape,
                                              dtype=self.task.dtype)
 

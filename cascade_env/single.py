@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import gymnasium
 import numpy as np
 
 from .core.config import CascadeFormationConfig
@@ -11,14 +12,82 @@ from .core.task import FormationTask
 
 TRAIL_STEPS = 400
 RENDER_MODES = ("human", "rgb_array")
+RESET_OPTIONS = ("initial_poses",)
+
+
+class ResetNeeded(gymnasium.error.ResetNeeded, RuntimeError):
+    """Stepped or rendered before the first ``reset()``: gymnasium's ``ResetNeeded``, and a ``RuntimeError``.
+
+    Before a reset there is no episode: every robot sits at the origin, and a
+    step would score that as a collision.
+    """
+
+
+def check_seed(seed: Any, what: str = "seed") -> int | None:
+    """``seed`` as an ``int >= 0`` or ``None``; a bool, a float, a string or a negative raise naming ``what``.
+
+    numpy's generators take any integer >= 0; ``True`` would silently be seed 1
+    and ``1.5`` has no generator at all.
+    """
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"{what} must be None or an integer >= 0, got {seed!r} ({type(seed).__name__})")
+    if seed < 0:
+        raise ValueError(f"{what} must be None or an integer >= 0, got {seed!r}")
+    return int(seed)
+
+
+def check_options(options: Any, accepted: tuple[str, ...] = RESET_OPTIONS) -> dict:
+    """``reset``'s ``options`` as a dict (``{}`` for ``None``); anything but a mapping raises TypeError naming it.
+
+    Unknown keys only warn: other envs' options pass through wrappers and API tests.
+    """
+    if options is None:
+        return {}
+    if not isinstance(options, dict):
+        raise TypeError(f"options must be None or a dict with keys among {list(accepted)}, "
+                        f"got {type(options).__name__}")
+    unknown = set(options) - set(accepted)
+    if unknown:
+        gymnasium.logger.warn(f"reset options: ignoring unknown key(s) {sorted(unknown, key=str)}; "
+                              f"accepted: {list(accepted)}")
+    return options
+
+
+def reset_task(task: FormationTask, ids: Any, seeds: list, poses: Any) -> None:
+    """``task.reset``, a refused ``initial_poses`` reported under that name (the option's key)."""
+    try:
+        task.reset(ids, seeds=seeds, initial_poses=poses)
+    except ValueError as exc:
+        if poses is None or "initial_poses" in str(exc):
+            raise
+        raise ValueError(f"initial_poses: {exc}") from None
+
+
+def real_array(value: Any, what: str, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as an array of real numbers (ints or floats of any width), not yet cast.
+
+    A ragged sequence, ``None`` (which a cast to float makes NaN), strings
+    (which it parses), bools and complex numbers (whose imaginary part it drops)
+    raise ValueError naming ``what`` and the expected ``shape``.
+    """
+    try:
+        arr = np.asarray(value)
+        if arr.dtype == object:  # an object array of plain numbers is fine, of None or strings not
+            arr = np.asarray(arr.tolist())
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be real numbers of shape {shape}, got a {type(value).__name__} "
+                         "that is not a rectangular array of numbers") from None
+    if arr.dtype.kind not in "iuf":
+        raise ValueError(f"{what} must be real numbers (int or float) of shape {shape}, got dtype {arr.dtype}"
+                         f"{' (None is not a number)' if arr.dtype == object else ''}")
+    return arr
 
 
 def check_action(name: str, action: Any) -> np.ndarray:
     """One agent's action as float64 ``(2,)``; NaN/inf or a wrong shape raise ValueError naming ``name``."""
-    try:
-        arr = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"action of {name} must be numeric of shape (2,), got {action!r}") from exc
+    arr = real_array(action, f"action of {name}", (2,)).astype(np.float64, copy=False)
     if arr.shape != (2,):
         raise ValueError(f"action of {name} must have shape (2,), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -40,22 +109,22 @@ class SingleFleetView:
         self._renderer = None
         self._trail_buffer = np.zeros((TRAIL_STEPS, self.config.n_robots, 2))
         self._trail_len = 0
+        self._has_reset = False
+
+    def _check_reset(self, call: str) -> None:
+        if not self._has_reset:
+            raise ResetNeeded(f"{call} called before reset(): call reset() first to start an episode")
 
     def _reset_task(self, seed: int | None, options: dict | None) -> None:
-        options = options or {}
-        unknown = set(options) - {"initial_poses"}
-        if unknown:
-            # Other envs' options pass through wrappers and API tests, so they are not an error.
-            import gymnasium
-
-            gymnasium.logger.warn(f"reset options: ignoring unknown key(s) {sorted(unknown)}; "
-                                  "accepted: ['initial_poses']")
+        seed = check_seed(seed)
+        options = check_options(options)
         poses = options.get("initial_poses")
         if poses is not None:
-            poses = np.asarray(poses, dtype=float)
+            poses = real_array(poses, "initial_poses", (self.config.n_followers, 3)).astype(np.float64)
             if poses.ndim == 2:
                 poses = poses[None]
-        self.task.reset([0], seeds=[seed], initial_poses=poses)
+        reset_task(self.task, [0], [seed], poses)
+        self._has_reset = True
         self._trail_buffer = np.repeat(self.task.fleet.pose[:, :, :2], TRAIL_STEPS, axis=0)
         self._trail_len = 1
 
@@ -76,10 +145,9 @@ class SingleFleetView:
 
     def render(self):
         if self.render_mode is None:
-            import gymnasium
-
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
+        self._check_reset("render()")
         if self._renderer is None:
             from .rendering import FleetRenderer
 
@@ -94,3 +162,13 @@ class SingleFleetView:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    def __getstate__(self) -> dict:
+        # The episode travels with a copy (pickle, cloudpickle, deepcopy); the renderer's
+        # pygame surfaces cannot, and a copy draws with a fresh one.
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)

@@ -18,20 +18,20 @@ from gymnasium.vector.utils import batch_space
 from .core._numpy import as_float
 from .core.config import CascadeFormationConfig
 from .core.task import OBS_CLIP, FormationTask
+from .single import RESET_OPTIONS, ResetNeeded, check_options, check_seed, real_array, reset_task
 
-__all__ = ["CascadeFormationVectorEnv", "check_batched_action"]
+__all__ = ["CascadeFormationVectorEnv", "check_batched_action", "check_seeds", "check_reset_mask"]
+
+VECTOR_RESET_OPTIONS = RESET_OPTIONS + ("reset_mask",)
 
 
 def check_batched_action(action: Any, shape: tuple[int, ...], what: str = "actions",
                          dtype: np.dtype | type = np.float64) -> np.ndarray:
-    """``action`` as ``dtype`` of ``shape``; a wrong shape or NaN/inf raises ValueError saying where.
+    """``action`` as ``dtype`` of ``shape``; a wrong shape, NaN/inf or non-numbers raise ValueError saying where.
 
     Finiteness is checked before the cast to ``dtype``, in the input's float type.
     """
-    try:
-        arr = as_float(action)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{what} must be numeric of shape {shape}, got {type(action).__name__}") from exc
+    arr = as_float(real_array(action, what, shape))
     if arr.shape != shape:
         raise ValueError(f"{what} must have shape {shape}, got shape {arr.shape}")
     bad = ~np.isfinite(arr)
@@ -42,6 +42,40 @@ def check_batched_action(action: Any, shape: tuple[int, ...], what: str = "actio
         with np.errstate(over="ignore"):  # a finite value past float32's range: inf, which steps clip to +-1
             arr = arr.astype(dtype)
     return arr
+
+
+def check_seeds(seed: Any, num_envs: int) -> list[int | None]:
+    """A vector ``reset``'s ``seed`` as one seed per env: ``None``, an int ``s`` (env ``i`` gets ``s + i``) or a sequence.
+
+    Each seed is ``None`` or an integer >= 0 (:func:`~cascade_env.single.check_seed`);
+    anything else raises TypeError or ValueError naming ``seed``.
+    """
+    if seed is None:
+        return [None] * num_envs
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_)):
+        first = check_seed(seed)
+        return [first + i for i in range(num_envs)]
+    if isinstance(seed, (str, bytes, dict)) or not isinstance(seed, (Sequence, np.ndarray)):
+        raise TypeError(f"seed must be None or an integer >= 0, or a sequence of {num_envs} of them, "
+                        f"got {seed!r} ({type(seed).__name__})")
+    seeds = list(seed)
+    if len(seeds) != num_envs:
+        raise ValueError(f"seed: expected an integer >= 0 or {num_envs} seeds, got {len(seeds)}")
+    return [check_seed(s, f"seed[{i}]") for i, s in enumerate(seeds)]
+
+
+def check_reset_mask(mask: Any, num_envs: int) -> np.ndarray:
+    """``reset_mask`` as the indices of the envs to reset; it must be a bool array of shape ``(num_envs,)``.
+
+    Gymnasium's convention (``SyncVectorEnv``, ``AsyncVectorEnv``): ``True`` where an
+    env resets. An index array (``[0, 2]``) or a 0/1 int array would read as
+    something else, so any other dtype or shape raises ValueError naming it.
+    """
+    arr = np.asarray(mask) if isinstance(mask, (np.ndarray, list, tuple)) else None
+    if arr is None or arr.dtype != np.bool_ or arr.shape != (num_envs,):
+        got = (f"{type(mask).__name__}" if arr is None else f"dtype {arr.dtype} of shape {arr.shape}")
+        raise ValueError(f"reset_mask must be a bool array of shape ({num_envs},) (True: reset that env), got {got}")
+    return np.flatnonzero(arr)
 
 
 class CascadeFormationVectorEnv(VectorEnv):
@@ -58,6 +92,13 @@ class CascadeFormationVectorEnv(VectorEnv):
     ``infos`` holds, per sub-env, the fleet-wide figures of the single env's
     ``info`` (``success``, ``collided``, ``mean_formation_error_m``,
     ``min_pair_distance_m``, ``time_s``) as arrays.
+
+    Episodes are truncated at the config's ``max_steps``, or at
+    ``max_episode_steps`` (an integer >= 1) where that is smaller.
+    ``reset(options={"reset_mask": m})`` resets only the envs where the bool
+    array ``m`` of shape ``(num_envs,)`` is ``True`` (``initial_poses`` then holds
+    one fleet of poses per such env); stepping or rendering before every env
+    was reset once raises ``ResetNeeded``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20, "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -77,6 +118,11 @@ class CascadeFormationVectorEnv(VectorEnv):
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.render_mode = render_mode
         self.num_envs = int(num_envs)
+        if max_episode_steps is not None and (isinstance(max_episode_steps, (bool, np.bool_))
+                                              or not isinstance(max_episode_steps, (int, np.integer))
+                                              or max_episode_steps < 1):
+            raise ValueError(f"max_episode_steps must be None or an integer >= 1 (steps per episode), "
+                             f"got {max_episode_steps!r}")
         self.max_steps = self.config.max_steps if max_episode_steps is None else min(int(max_episode_steps),
                                                                                     self.config.max_steps)
         self.task = FormationTask(self.config, self.num_envs)
@@ -86,27 +132,32 @@ class CascadeFormationVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
+        self._has_reset = np.zeros(self.num_envs, dtype=bool)  # each env once at least: it has an episode
 
     # -- gymnasium API -----------------------------------------------------------------
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
-        if seed is None:
-            seeds = [None] * self.num_envs
-        elif isinstance(seed, (int, np.integer)):
-            seeds = [int(seed) + i for i in range(self.num_envs)]
-        else:
-            seeds = list(seed)
-            if len(seeds) != self.num_envs:
-                raise ValueError(f"seed: expected an int or {self.num_envs} seeds, got {len(seeds)}")
-        options = options or {}
+        seeds = check_seeds(seed, self.num_envs)
+        options = check_options(options, VECTOR_RESET_OPTIONS)
         ids = np.arange(self.num_envs)
-        if "reset_mask" in options:
-            ids = np.flatnonzero(np.asarray(options["reset_mask"], dtype=bool))
+        if options.get("reset_mask") is not None:
+            ids = check_reset_mask(options["reset_mask"], self.num_envs)
             seeds = [seeds[i] for i in ids]
-        self.task.reset(ids, seeds=seeds, initial_poses=options.get("initial_poses"))
+        poses = options.get("initial_poses")
+        if poses is not None:
+            poses = real_array(poses, "initial_poses", (len(ids), self.config.n_followers, 3)).astype(np.float64)
+        reset_task(self.task, ids, seeds, poses)
         self._needs_reset[ids] = False
+        self._has_reset[ids] = True
         return self._obs(), self._infos()
 
+    def _check_reset(self, call: str) -> None:
+        if not self._has_reset.all():
+            never = np.flatnonzero(~self._has_reset)
+            raise ResetNeeded(f"{call} called before reset(): env(s) {never.tolist()[:8]}"
+                              f"{' ...' if len(never) > 8 else ''} have no episode yet; call reset() first")
+
     def step(self, actions):
+        self._check_reset("step()")
         n = self.config.n_followers
         act = check_batched_action(actions, (self.num_envs, 2 * n), dtype=self.task.dtype).reshape(self.num_envs, n, 2)
         task = self.task
@@ -155,6 +206,7 @@ class CascadeFormationVectorEnv(VectorEnv):
         """The first sub-env's frame (``rgb_array``)."""
         if self.render_mode is None:
             return None
+        self._check_reset("render()")
         if self._renderer is None:
             from .rendering import FleetRenderer
 
@@ -165,3 +217,12 @@ class CascadeFormationVectorEnv(VectorEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    def __getstate__(self) -> dict:
+        # A copy keeps its episodes; the renderer's pygame surfaces cannot be copied.
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)

@@ -79,7 +79,7 @@ def test_stable_baselines3_env_checker():
 
 def test_gym_make_accepts_config_keywords_and_config():
     env = gym.make("CascadeFormation-v0", n_followers=8, formation="wedge")
-    assert env.spec.max_episode_steps == 1200
+    assert env.spec.max_episode_steps is None  # no TimeLimit: the env truncates at its max_steps
     assert env.action_space.shape == (16,)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (8 * env.unwrapped.task.obs_dim,)
@@ -90,10 +90,28 @@ def test_gym_make_accepts_config_keywords_and_config():
         gym.make("CascadeFormation-v0", n_followers=0)
 
 
-def test_max_steps_beyond_the_time_limit_warns():
-    with pytest.warns(UserWarning, match="max_episode_steps=5000"):
-        env = gym.make("CascadeFormation-v0", max_steps=5000, max_episode_steps=5000)
-    assert env.spec.max_episode_steps == 5000
+def _episode_length(env, action) -> tuple[int, bool]:
+    env.reset(seed=0)
+    steps = 0
+    while True:
+        *_, terminated, truncated, _ = env.step(action)
+        steps += 1
+        if terminated or truncated:
+            return steps, bool(truncated)
+
+
+def test_gym_make_truncates_at_the_configs_max_steps_whatever_it_is():
+    # Neither a registered limit nor a warning: a max_steps above the default runs to its end.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make("CascadeFormation-v0", max_steps=1500, terminate_on_collision=False)
+    assert _episode_length(env, np.zeros(8)) == (1500, True)
+    short = gym.make("CascadeFormation-v0", max_steps=30, terminate_on_collision=False)
+    assert _episode_length(short, np.zeros(8)) == (30, True)
+    # A TimeLimit asked of gym.make still applies (it can only cut an episode shorter).
+    cut = gym.make("CascadeFormation-v0", max_steps=30, max_episode_steps=10, terminate_on_collision=False)
+    assert cut.spec.max_episode_steps == 10
+    assert _episode_length(cut, np.zeros(8)) == (10, True)
 
 
 def test_envs_pickle_with_cloudpickle_and_keep_running():
