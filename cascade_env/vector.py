@@ -45,7 +45,7 @@ def check_batched_action(action: Any, shape: tuple[int, ...], what: str = "actio
 
 
 def check_seeds(seed: Any, num_envs: int) -> list[int | None]:
-    """A vector ``reset``'s ``seed`` as one seed per env: ``None``, an int ``s`` (env ``i`` gets ``s + i``) or a sequence.
+    """A vector ``reset``'s ``seed`` as one per env: ``None``, an int ``s`` (env ``i`` gets ``s + i``) or a sequence.
 
     Each seed is ``None`` or an integer >= 0 (:func:`~cascade_env.single.check_seed`);
     anything else raises TypeError or ValueError naming ``seed``.

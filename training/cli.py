@@ -44,7 +44,8 @@ def _add_config_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n-followers", type=_positive_int, default=None, help="followers N (default: 4)")
     parser.add_argument("--formation", default=None, help="formation name (default: grid, the paper's for N = 4)")
     parser.add_argument("--trajectory", default=None, help="leader trajectory (default: straight)")
-    parser.add_argument("--max-steps", type=_positive_int, default=None, help="episode length in steps (default: the config's max_steps)")
+    parser.add_argument("--max-steps", type=_positive_int, default=None,
+                        help="episode length in steps (default: the config's max_steps)")
     parser.add_argument("--observe-plan", action="store_true",
                         help="add the cascade plan (P.O.P, role, predecessor) to observations")
     parser.add_argument("--no-last-action", action="store_true",
@@ -144,7 +145,8 @@ def config_from_args(args: argparse.Namespace):
         return CascadeFormationConfig(**kwargs)
     except ValueError as exc:
         text = str(exc)
-        named = [k for k in ("n_followers", "formation", "trajectory", "max_steps", "dtype") if k in kwargs and k in text]
+        named = [k for k in ("n_followers", "formation", "trajectory", "max_steps", "dtype")
+                 if k in kwargs and k in text]
         if named:  # the field the message names first
             first = min(named, key=text.index)
             raise ValueError(f"argument --{first.replace('_', '-')}: {text}") from None
