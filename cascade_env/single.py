@@ -80,8 +80,13 @@ def real_array(value: Any, what: str, shape: tuple[int, ...]) -> np.ndarray:
         raise ValueError(f"{what} must be real numbers of shape {shape}, got a {type(value).__name__} "
                          "that is not a rectangular array of numbers") from None
     if arr.dtype.kind not in "iuf":
-        raise ValueError(f"{what} must be real numbers (int or float) of shape {shape}, got dtype {arr.dtype}"
-                         f"{' (None is not a number)' if arr.dtype == object else ''}")
+        if arr.dtype != object:
+            got = f"dtype {arr.dtype}"
+        elif any(x is None for x in arr.reshape(-1)):
+            got = "None (not a number)"
+        else:
+            got = f"a {type(value).__name__} of non-numbers"
+        raise ValueError(f"{what} must be real numbers (int or float) of shape {shape}, got {got}")
     return arr
 
 

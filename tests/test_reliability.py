@@ -237,7 +237,7 @@ def _steps():
             ("actions", lambda a: vec.step(np.broadcast_to(np.asarray(a, dtype=object), (2, 8))))]
 
 
-@pytest.mark.parametrize("bad, said", [(None, "None is not a number"), ("0.5", "real numbers"),
+@pytest.mark.parametrize("bad, said", [(None, r"None \(not a number\)"), ("0.5", "real numbers"),
                                        (1 + 2j, "real numbers"), (True, "real numbers"), ({}, "real numbers")])
 def test_actions_that_are_not_real_numbers_are_refused_naming_them(bad, said):
     for name, step in _steps():
