@@ -247,3 +247,18 @@ def test_output_checks_name_what_is_wrong(tmp_path):
     assert "is not a folder" in check_writable_file(afile / "r.json")
     assert "is a folder" in check_writable_file(tmp_path)
     assert "is a file" in check_writable_dir(afile)
+
+
+def test_ppo_checkpoints_are_saved_whole(tmp_path):
+    from stable_baselines3 import PPO
+
+    from cascade_env import CascadeFormationConfig
+    from training.models import atomic_checkpoint_callback, make_model, make_vec_env
+
+    model = make_model(make_vec_env(CascadeFormationConfig(max_steps=20), "shared", 1), seed=0, net_arch=[8],
+                       n_steps=16, batch_size=16, n_epochs=1)
+    callback = atomic_checkpoint_callback(save_freq=8, save_path=tmp_path / "checkpoints", name_prefix="ppo")
+    model.learn(total_timesteps=16 * 4, callback=callback)
+    saved = sorted((tmp_path / "checkpoints").iterdir())
+    assert saved and all(p.name.startswith("ppo_") and p.suffix == ".zip" for p in saved)  # no temporaries left
+    assert isinstance(PPO.load(saved[-1], device="cpu"), PPO)
