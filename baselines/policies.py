@@ -68,16 +68,18 @@ class StrategyPolicy:
         fleet = self.task.fleet
         fresh = fleet.episode_id != self._seen_episode
         if fresh.any():
-            self.strategy.reset(fleet, fresh)
+            if isinstance(self.strategy, CascadeStrategy) and self.strategy.plans_as_task:
+                # The task's own plan, the one it observes: the expert follows what a learner sees.
+                self.strategy.reset(fleet, fresh, pop_xy=self.task.pop_xy[fresh])
+            else:
+                self.strategy.reset(fleet, fresh)
             self._seen_episode = fleet.episode_id.copy()
             self._key = None
         key = (fleet.step_count.tobytes(), fleet.episode_id.tobytes())
         if key != self._key:
             self._action = self.strategy.act(fleet) / self._limit
             self._key = key
-            self.task.display_mode[:] = self.strategy.mode
-            if isinstance(self.strategy, CascadeStrategy):
-                self.task.pop_xy[:] = self.strategy.pop_xy
+            self.task.display_mode[:] = self.strategy.mode  # for the renderer's colours
         return self._action.copy()
 
     @property

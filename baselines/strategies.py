@@ -11,14 +11,13 @@ paper's detection) avoids: l-phi about one conflicting robot, l-l about two.
 
 from __future__ import annotations
 
-from enum import IntEnum
-
 import numpy as np
 
 from cascade_env.core.config import CascadeFormationConfig
 from cascade_env.core.fleet import Fleet, Scenario
-from cascade_env.core.planning import PopPlan
 from cascade_env.core.kinematics import compose, wrap_angle
+from cascade_env.core.modes import AVOIDANCE_MODES, Mode, is_avoiding
+from cascade_env.core.planning import PopPlan
 
 from .controllers import (
     KanayamaTracking,
@@ -31,18 +30,6 @@ __all__ = ["Mode", "AVOIDANCE_MODES", "FormationStrategy", "VROnlyStrategy", "Hy
            "STRATEGIES", "make_strategy"]
 
 
-class Mode(IntEnum):
-    """What a follower is doing, recorded at every step."""
-
-    TURN_TO_POP = 0  #: turning in place toward its P.O.P (feed-forward)
-    GO_TO_POP = 1  #: Kanayama tracking of the straight line to its P.O.P
-    FOLLOW_PREDECESSOR = 2  #: VR-following the robot ahead in its platoon (its sub-leader)
-    FOLLOW_LEADER = 3  #: VR-following the leader (holding its slot)
-    L_PHI = 4  #: avoiding one higher-priority robot (separation-bearing)
-    L_L = 5  #: avoiding two higher-priority robots (separation-separation)
-
-
-AVOIDANCE_MODES = (Mode.L_PHI, Mode.L_L)
 
 
 # Rows of a 2-D array, by flat follower indices: ``a.take(rows, axis=0)`` gathers them
@@ -78,7 +65,8 @@ class FormationStrategy:
 
     def __init__(self, config: CascadeFormationConfig, *, avoidance: bool = True, vr_gain_per_s: float = 1.0,
                  avoid_hysteresis_m: float = 0.05, brake_gain_per_s: float | None = 2.0,
-                 brake_margin_m: float = 0.05) -> None:
+                 brake_margin_m: float = 0.05, yield_speed_m_s: float | None = None,
+                 yield_below: float = 0.9, yield_after_s: float = 1.0, detour: bool = False) -> None:
         if not avoid_hysteresis_m >= 0:
             raise ValueError(f"avoid_hysteresis_m must be >= 0, got {avoid_hysteresis_m!r}")
         if not 0.0 <= brake_margin_m < 2.0 * (config.clearance_radius_m - config.body_radius_m):
@@ -88,6 +76,20 @@ class FormationStrategy:
         if brake_gain_per_s is not None and not brake_gain_per_s > 0:
             raise ValueError(f"brake_gain_per_s must be > 0 or None (no brake), got {brake_gain_per_s!r}")
         self.brake_gain_per_s = brake_gain_per_s
+        if yield_speed_m_s is not None and not 0.0 < yield_speed_m_s <= config.v_max_m_s:
+            raise ValueError(f"yield_speed_m_s must be in (0, v_max_m_s = {config.v_max_m_s:g}] or None "
+                             f"(no yielding), got {yield_speed_m_s!r}")
+        if not 0.0 < yield_below <= 1.0:
+            raise ValueError(f"yield_below must be in (0, 1], got {yield_below!r}")
+        self.yield_speed_m_s = None if yield_speed_m_s is None else float(yield_speed_m_s)
+        # Turning at the speed's share of the limits: the way out is as fast in both.
+        self.yield_turn_rad_s = (None if yield_speed_m_s is None
+                                 else float(yield_speed_m_s) / config.v_max_m_s * config.omega_max_rad_s)
+        self.yield_below = float(yield_below)
+        if not yield_after_s >= 0.0:
+            raise ValueError(f"yield_after_s must be >= 0, got {yield_after_s!r}")
+        self._yield_after_steps = max(1, int(round(yield_after_s / config.dt_s)))
+        self.detour = bool(detour)
         self.config = config
         self.avoidance = avoidance
         limits = dict(v_max_m_s=config.v_max_m_s, omega_max_rad_s=config.omega_max_rad_s)
@@ -101,6 +103,7 @@ class FormationStrategy:
         self._higher = np.tril(np.ones((n + 1, n + 1), dtype=bool), k=-1)[1:]
         self.mode = np.zeros((0, n), dtype=np.int8)
         self.phase = np.zeros((0, n), dtype=np.int8)
+        self._blocked_steps = np.zeros((0, n), dtype=np.int64)
         # Floats in the core's dtype: a float32 fleet is then driven in float32.
         self.dtype = config.float_dtype
         self._slot_xy = np.zeros((0, n, 2), dtype=self.dtype)
@@ -112,10 +115,12 @@ class FormationStrategy:
         if self.mode.shape != (b, n):
             self.mode = np.zeros((b, n), dtype=np.int8)
             self.phase = np.zeros((b, n), dtype=np.int8)
+            self._blocked_steps = np.zeros((b, n), dtype=np.int64)
             self._slot_xy = np.zeros((b, n, 2), dtype=self.dtype)
         idx = slice(None) if env_mask is None else np.asarray(env_mask)
         self.phase[idx] = Mode.FOLLOW_LEADER
         self.mode[idx] = Mode.FOLLOW_LEADER
+        self._blocked_steps[idx] = 0
         self._slot_xy[idx] = fleet.scenario.slots[fleet.slot_of[idx]]
 
     # -- shared pieces --------------------------------------------------------------
@@ -132,7 +137,7 @@ class FormationStrategy:
 
     def follow_leader(self, fleet: Fleet, vel: np.ndarray, rows: np.ndarray | None = None,
                       pose: np.ndarray | None = None):
-        """VR tracking of the slot behind the leader for followers ``rows`` (flat indices; all when None).
+        """VR tracking of the slot's reference, anchored on the leader, for followers ``rows`` (flat; all when None).
 
         ``pose``: every follower's pose, flat ``(B N, 3)``, if the caller has it (see :meth:`act`).
         Returns ``(v, omega, slot_xy)`` for those followers.
@@ -140,20 +145,56 @@ class FormationStrategy:
         n = self.config.n_followers
         pose = fleet.follower_pose.reshape(-1, 3) if pose is None else pose
         if rows is None:
-            env = np.repeat(np.arange(fleet.batch_size), n)
-            slot = self._slot_xy.reshape(-1, 2)
+            rows = np.arange(fleet.batch_size * n)
         else:
             pose = pose.take(rows, axis=0)
-            env = rows // n
-            slot = self._slot_xy.reshape(-1, 2).take(rows, axis=0)
+        env = rows // n
+        slot_index = fleet.slot_of.reshape(-1).take(rows)
+        slot = fleet.scenario.slots.take(slot_index, axis=0).astype(self.dtype, copy=False)
         leader = fleet.leader_pose.take(env, axis=0)
         # The leader's heading cos/sin are the fleet's, from its table: np.cos of the same
         # headings, so the same numbers as taking them here, without the trigonometry.
         cos, sin = fleet.cos_rb[0].take(env), fleet.sin_rb[0].take(env)
         speed = vel[:, 0, 0].take(env)
         target_vel = np.stack((speed * cos, speed * sin), axis=-1)
-        v, w = self.vr(pose, leader[:, :2], target_vel, -slot[:, 0], -slot[:, 1])
+        vr_offset = fleet.scenario.leader_vr_offset.take(slot_index, axis=0).astype(self.dtype, copy=False)
+        v, w = self._track_slot(fleet, vel, env, slot_index, pose, leader[:, :2], target_vel, slot, vr_offset)
         return v, w, compose(leader, slot, cos, sin)
+
+    def _track_slot(self, fleet: Fleet, vel: np.ndarray, env: np.ndarray, slot_index: np.ndarray, pose: np.ndarray,
+                    anchor_xy: np.ndarray, anchor_vel: np.ndarray, anchor_offset: np.ndarray,
+                    vr_offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """VR tracking of each slot's reference robot from an anchor robot (docs/control.md).
+
+        The anchor (the leader, or the predecessor in the platoon) is at slot offset
+        ``anchor_offset`` ``o`` ahead, in the leader's frame; the VR point ``(l, r)`` =
+        ``vr_offset`` tracks the target ``p_a + R(theta_L) o + R(theta_s) (l, r)``, moving
+        at ``p_a' + omega_L R(theta_L) J o + omega_s R(theta_s) J (l, r)``, with
+        ``theta_s``, ``omega_s`` the slot reference's heading and turn rate. With the anchor
+        on its own slot the target is the point ``(l, r)`` off the slot's reference robot, so
+        the slot is an equilibrium with the reference's heading and the feed-forward is
+        the reference's own command: no steady-state error on curves. On a straight path
+        ``theta_s = theta_L``, ``omega = 0`` and ``(l, r) = -o``: the target is the anchor
+        itself, the paper's VR tracking, computed as such.
+        """
+        l_m, r_m = vr_offset[:, 0], vr_offset[:, 1]
+        reference = fleet.scenario.slot_reference
+        if not reference.curved:
+            return self.vr(pose, anchor_xy, anchor_vel, l_m, r_m)
+        _, cos_a, sin_a, _, turn = reference.rows(self.dtype)
+        at = reference.flat_index(slot_index, fleet.step_count.take(env))
+        cos_a, sin_a, turn_s = cos_a.take(at), sin_a.take(at), turn.take(at)
+        cl, sl = fleet.cos_rb[0].take(env), fleet.sin_rb[0].take(env)
+        cs, ss = cl * cos_a - sl * sin_a, sl * cos_a + cl * sin_a  # of theta_s = theta_L + alpha
+        turn_l = vel[:, 0, 1].take(env)
+        ox, oy = anchor_offset[:, 0], anchor_offset[:, 1]
+        # R(theta_L) o + R(theta_s) (l, r); its rate uses R J x = (-c x_y - s x_x, c x_x - s x_y).
+        lead_x, lead_y = cl * ox - sl * oy, sl * ox + cl * oy
+        vr_x, vr_y = cs * l_m - ss * r_m, ss * l_m + cs * r_m
+        target = np.stack((anchor_xy[:, 0] + lead_x + vr_x, anchor_xy[:, 1] + lead_y + vr_y), axis=-1)
+        target_vel = np.stack((anchor_vel[:, 0] - turn_l * lead_y - turn_s * vr_y,
+                               anchor_vel[:, 1] + turn_l * lead_x + turn_s * vr_x), axis=-1)
+        return self.vr(pose, target, target_vel, l_m, r_m)
 
     def nominal(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray | None = None):
         """``(v, omega, goal_xy)`` flat ``(B N,)``, ``(B N, 2)``: every follower's nominal law and goal.
@@ -170,6 +211,10 @@ class FormationStrategy:
         pose = fleet.follower_pose.reshape(-1, 3)
         v, w, goal = self.nominal(fleet, vel, pose)
         mode = self.phase.reshape(-1).copy()
+        yielding = self.yield_speed_m_s is not None
+        if yielding:
+            held = self._blocked_steps.copy()  # steps each follower has been blocked, counted on in _yield
+            self._blocked_steps[:] = 0
         if self.avoidance:
             cfg = self.config
             # (B N,) in env-major order, like the flat rows below.
@@ -179,7 +224,12 @@ class FormationStrategy:
                 near_dist = fleet.dist_rnb[:, rows % cfg.n_followers, rows // cfg.n_followers].T  # (rows, R)
                 self._avoid(fleet, pose, rows, near_dist, vel, v, w, goal, mode)
                 if self.brake_gain_per_s is not None:
-                    self._brake(fleet, pose, rows, near_dist, v)
+                    scale, limiter = self._brake(fleet, pose, rows, near_dist, v)
+                    if yielding:
+                        yielder = self._yield(fleet, pose, rows, scale, limiter, v, w, mode, held)
+                        if len(yielder):  # the brake again, on the way out, toward the others
+                            at = np.searchsorted(rows, yielder)
+                            self._brake(fleet, pose, yielder, near_dist[at], v)
         b, n = fleet.batch_size, self.config.n_followers
         mode = mode.reshape(b, n)
         self._after_avoidance(fleet, mode)
@@ -193,7 +243,8 @@ class FormationStrategy:
         """Which pairs ``(len(rows), R)`` of followers ``rows`` count as conflicts (all, here)."""
         return True
 
-    def _brake(self, fleet: Fleet, pose: np.ndarray, rows: np.ndarray, dist: np.ndarray, v: np.ndarray) -> None:
+    def _brake(self, fleet: Fleet, pose: np.ndarray, rows: np.ndarray, dist: np.ndarray, v: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
         """Limit each follower's own closing speed toward robots inside clearance contact (in place).
 
         Our addition to the paper's safety layer (``brake_gain_per_s=None`` turns it
@@ -215,10 +266,61 @@ class FormationStrategy:
         closing = vr[:, None] * (np.cos(theta) * dx + np.sin(theta) * dy) / dist
         near = (dist < 2.0 * cfg.clearance_radius_m) & (closing > 0.0)
         if not near.any():
-            return
+            return np.ones(len(rows), dtype=dist.dtype), np.zeros(len(rows), dtype=np.int64)
         allowed = self.brake_gain_per_s * (dist - 2.0 * cfg.body_radius_m - self.brake_margin_m)
-        scale = np.where(near, np.clip(allowed / np.where(near, closing, 1.0), -1.0, 1.0), 1.0).min(axis=-1)
+        ratio = np.where(near, np.clip(allowed / np.where(near, closing, 1.0), -1.0, 1.0), 1.0)
+        scale = ratio.min(axis=-1)
         v[rows] = vr * scale
+        return scale, np.argmin(ratio, axis=-1)
+
+    def _yield(self, fleet: Fleet, pose: np.ndarray, rows: np.ndarray, scale: np.ndarray, limiter: np.ndarray,
+               v: np.ndarray, w: np.ndarray, mode: np.ndarray, held: np.ndarray) -> np.ndarray:
+        """The deadlock breaker: a robot that all but stops a higher-priority one by the brake gets out of its way.
+
+        Where the brake has left follower i less than ``yield_below`` of its speed for
+        ``yield_after_s`` in a row (``held``: the steps before this one) and the robot
+        that limits it has a lower priority, that robot drops its own law for this step
+        and backs away from i along its own axis, forward or backward, whichever
+        opens the gap: ``v = v_yield cos b``, ``omega = omega_yield sin 2b``, with ``b``
+        the bearing of the way out (away from i) from its heading. Both laws open the
+        gap or hold it; the brake still applies to the yielding robot toward the others.
+        Without it a knot of robots, each braked by the next, stays put for ever while
+        the leader drives away. Returns the yielding rows (flat indices).
+        """
+        n = self.config.n_followers
+        j = rows % n
+        limited = (scale < self.yield_below) & (limiter > j + 1)  # by a lower-priority robot
+        # Only a block that lasts is a deadlock: ``yield_after_s`` of it, in a row.
+        held = held.reshape(-1)[rows] + 1
+        self._blocked_steps.reshape(-1)[rows[limited]] = held[limited]
+        blocked = limited & (held >= self._yield_after_steps)
+        if not blocked.any():
+            return np.zeros(0, dtype=np.int64)
+        env = rows[blocked] // n
+        yielder = env * n + limiter[blocked] - 1
+        # A robot asked by several yields to the highest-priority one (the lowest index).
+        order = np.lexsort((rows[blocked], yielder))
+        yielder, first = np.unique(yielder[order], return_index=True)
+        blocked_robot = pose.take(rows[blocked][order][first], axis=0)
+        me = pose.take(yielder, axis=0)
+        # The way out: away from every robot within clearance contact, the nearer the more,
+        # so that a robot wedged between two does not back from one into the other.
+        j_y, env_y = yielder % n, yielder // n
+        dist = fleet.dist_rnb[:, j_y, env_y].T  # (yielders, R), inf for itself
+        push = np.clip(2.0 * self.config.clearance_radius_m - dist, 0.0, None) / np.where(np.isfinite(dist), dist, 1.0)
+        out_x = -(push * fleet.rel_x_rnb[:, j_y, env_y].T).sum(axis=-1)
+        out_y = -(push * fleet.rel_y_rnb[:, j_y, env_y].T).sum(axis=-1)
+        # Balanced pushes (of measure zero): away from the blocked robot alone.
+        flat = np.hypot(out_x, out_y) < 1e-6
+        out_x = np.where(flat, me[:, 0] - blocked_robot[:, 0], out_x)
+        out_y = np.where(flat, me[:, 1] - blocked_robot[:, 1], out_y)
+        c, s = np.cos(me[:, 2]), np.sin(me[:, 2])
+        norm = np.maximum(np.hypot(out_x, out_y), 1e-9)
+        cos_b, sin_b = (c * out_x + s * out_y) / norm, (c * out_y - s * out_x) / norm
+        v[yielder] = self.yield_speed_m_s * cos_b
+        w[yielder] = self.yield_turn_rad_s * 2.0 * sin_b * cos_b
+        mode[yielder] = Mode.YIELD
+        return yielder
 
     def _avoid(self, fleet: Fleet, pose: np.ndarray, rows: np.ndarray, dist: np.ndarray, vel, v, w, goal,
                mode) -> None:
@@ -251,10 +353,33 @@ class FormationStrategy:
             v_ll, w_ll, singular = self.l_l(me, p1, v1[:, 0], p2, v2[:, 0], l_star, l_star)
             # Guard of the l-l singularity: l-phi about the nearer robot instead.
             use_ll &= ~singular
+            if self.detour:
+                # l-l holds two separations and has no goal: with the goal beyond the pair it holds
+                # the follower in front of them for ever. There it goes round the nearer robot
+                # on the side away from the other instead (l-phi, bearing stepped the long way).
+                across = use_ll & _segments_cross(me[:, :2], g, p1[:, :2], p2[:, :2])
+                if across.any():
+                    at = np.flatnonzero(across)
+                    _, phi = self.l_phi.separation_bearing(me[at], p1[at])
+                    other = wrap_angle(np.arctan2(p2[at, 1] - p1[at, 1], p2[at, 0] - p1[at, 0]) - p1[at, 2] - phi)
+                    to_goal = wrap_angle(phi_star[at] - phi)
+                    through = (np.sign(other) == np.sign(to_goal)) & (np.abs(other) < np.abs(to_goal))
+                    to_goal = np.where(through, to_goal - 2.0 * np.pi * np.sign(to_goal), to_goal)
+                    step = phi + np.clip(to_goal, -0.5 * np.pi, 0.5 * np.pi)
+                    v_new[at], w_new[at] = self.l_phi(me[at], p1[at], v1[at, 0], v1[at, 1], l_star, step)
+                    use_ll &= ~across
             v_new = np.where(use_ll, v_ll, v_new)
             w_new = np.where(use_ll, w_ll, w_new)
         v[rows], w[rows] = v_new, w_new
         mode[rows] = np.where(use_ll, Mode.L_L, Mode.L_PHI)
+
+
+def _segments_cross(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
+    """Whether segments ``a0 a1`` and ``b0 b1`` (rows of ``(k, 2)``) cross (strict orientation test)."""
+    def side(p, q, r):
+        return (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
+
+    return ((side(a0, a1, b0) * side(a0, a1, b1) < 0.0) & (side(b0, b1, a0) * side(b0, b1, a1) < 0.0))
 
 
 class VROnlyStrategy(FormationStrategy):
@@ -325,8 +450,12 @@ class CascadeStrategy(FormationStrategy):
     def __init__(self, config: CascadeFormationConfig, *, pop_speed_m_s: float | None = None,
                  pop_back_off_m: float | None = None, pop_lateral_margin_m: float | None = None,
                  exempt_predecessor: bool = True, turn_tolerance_rad: float = 0.02, reference_lead_m: float = 1.0,
-                 turn_drift_m: float = 0.1, brake_margin_m: float = 0.15, **kwargs) -> None:
-        super().__init__(config, brake_margin_m=brake_margin_m, **kwargs)
+                 turn_drift_m: float = 0.1, brake_margin_m: float = 0.15, yield_speed_m_s: float | None = None,
+                 detour: bool = True, **kwargs) -> None:
+        if yield_speed_m_s is None:
+            yield_speed_m_s = 0.5 * config.v_max_m_s
+        super().__init__(config, brake_margin_m=brake_margin_m, yield_speed_m_s=yield_speed_m_s, detour=detour,
+                         **kwargs)
         if not turn_drift_m > 0.0:
             raise ValueError(f"turn_drift_m must be > 0, got {turn_drift_m!r}")
         self.turn_drift_m = float(turn_drift_m)
@@ -361,7 +490,17 @@ class CascadeStrategy(FormationStrategy):
         self._join_radius = np.zeros((b, n), dtype=f)
         self._is_head = np.ones((b, n), dtype=bool)
 
-    def reset(self, fleet: Fleet, env_mask: np.ndarray | None = None) -> None:
+    @property
+    def plans_as_task(self) -> bool:
+        """Whether this strategy's P.O.P's are the task's own plan (default P.O.P settings)."""
+        return all(value is None for value in self._pop_args.values())
+
+    def reset(self, fleet: Fleet, env_mask: np.ndarray | None = None, pop_xy: np.ndarray | None = None) -> None:
+        """Plan for the envs in ``env_mask`` (all when ``None``).
+
+        ``pop_xy`` ``(k, N, 2)``: the P.O.P spots of those envs if the caller has them
+        (the task plans them at reset); otherwise they are planned here from the fleet.
+        """
         b = fleet.batch_size
         if self.pop_xy.shape[0] != b:
             self._allocate(b)
@@ -374,7 +513,7 @@ class CascadeStrategy(FormationStrategy):
         self._pred_offset[idx] = rel
         self._join_radius[idx] = np.linalg.norm(rel, axis=-1) + self.config.clearance_radius_m
         self._is_head[idx] = fleet.is_head[idx]
-        self.pop_xy[idx] = self._pop_plan(fleet.follower_pose[idx], fleet.slot_of[idx])
+        self.pop_xy[idx] = self._pop_plan(fleet.follower_pose[idx], fleet.slot_of[idx]) if pop_xy is None else pop_xy
         self.phase[idx] = Mode.TURN_TO_POP
         self.mode[idx] = Mode.TURN_TO_POP
         self.turn_origin[idx] = fleet.follower_pose[idx, :, :2]
@@ -432,53 +571,69 @@ class CascadeStrategy(FormationStrategy):
         phase[rows] = new
 
     def nominal(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray | None = None):
+        """Each follower's law by its phase: one method per :class:`Mode`, on the rows in that phase."""
         pose = fleet.follower_pose.reshape(-1, 3) if pose is None else pose
         self._update_phases(fleet, pose)
-        cfg, n = self.config, self.config.n_followers
-        m = fleet.batch_size * n
+        m = fleet.batch_size * self.config.n_followers
         phase = self.phase.reshape(-1)
         v, w, goal = np.zeros(m, dtype=self.dtype), np.zeros(m, dtype=self.dtype), np.empty((m, 2), dtype=self.dtype)
-        rows = np.flatnonzero(phase == Mode.FOLLOW_LEADER)
-        if len(rows):
-            v[rows], w[rows], slot_xy = self.follow_leader(fleet, vel, rows, pose=pose)
-            _set_rows(goal, rows, slot_xy)
-        rows = np.flatnonzero(phase == Mode.FOLLOW_PREDECESSOR)
-        if len(rows):
-            # VR-following the predecessor with the slot offset between them.
-            pred = (rows // n) * n + self._pred_robot.reshape(-1)[rows]
-            p_pose = pose.take(pred, axis=0)
-            p_cos, p_sin = np.cos(p_pose[:, 2]), np.sin(p_pose[:, 2])  # once, for its velocity and the goal
-            p_speed = vel[:, 1:, 0].reshape(-1).take(pred)
-            p_vel = np.stack((p_speed * p_cos, p_speed * p_sin), axis=-1)
-            rel = self._pred_offset.reshape(-1, 2).take(rows, axis=0)
-            v[rows], w[rows] = self.vr(pose.take(rows, axis=0), p_pose[:, :2], p_vel, -rel[:, 0], -rel[:, 1])
-            _set_rows(goal, rows, compose(p_pose, rel, p_cos, p_sin))
-        pop = self.pop_xy.reshape(-1, 2)
-        rows = np.flatnonzero(phase == Mode.GO_TO_POP)
-        if len(rows):
-            # Straight line to the P.O.P: Kanayama with omega_r = 0.
-            heading = self.line_heading.reshape(-1)[rows]
-            cos, sin = self.line_cos.reshape(-1)[rows], self.line_sin.reshape(-1)[rows]
-            progress = self.ref_progress.reshape(-1)
-            start = self.line_start.reshape(-1, 2).take(rows, axis=0)
-            ref = np.empty((len(rows), 3), dtype=self.dtype)
-            ref[:, 0] = start[:, 0] + progress[rows] * cos
-            ref[:, 1] = start[:, 1] + progress[rows] * sin
-            ref[:, 2] = heading
-            me = pose.take(rows, axis=0)
-            v[rows], w[rows] = self.kanayama(me, ref, self.pop_speed_m_s, 0.0)
-            _set_rows(goal, rows, pop.take(rows, axis=0))
-            # The reference waits for a robot that lags (under another policy, in DAgger):
-            # it never runs more than ``reference_lead_m`` ahead of the robot's own progress.
-            along = (me[:, 0] - start[:, 0]) * cos + (me[:, 1] - start[:, 1]) * sin
-            progress[rows] = np.minimum(progress[rows] + self.pop_speed_m_s * cfg.dt_s, along + self.reference_lead_m)
-        rows = np.flatnonzero(phase == Mode.TURN_TO_POP)
-        if len(rows):
-            # Turning in place: feed-forward by the remaining angle, completed within the limit.
-            turn = wrap_angle(self.line_heading.reshape(-1)[rows] - pose[:, 2].take(rows))
-            w[rows] = np.clip(turn / cfg.dt_s, -cfg.omega_max_rad_s, cfg.omega_max_rad_s)
-            _set_rows(goal, rows, pop.take(rows, axis=0))
+        for mode, law in self._laws.items():
+            rows = np.flatnonzero(phase == mode)
+            if len(rows):
+                v[rows], w[rows], goal_xy = law(fleet, vel, pose, rows)
+                _set_rows(goal, rows, goal_xy)
         return v, w, goal
+
+    @property
+    def _laws(self):
+        return {Mode.FOLLOW_LEADER: self._follow_leader, Mode.FOLLOW_PREDECESSOR: self._follow_predecessor,
+                Mode.GO_TO_POP: self._go_to_pop, Mode.TURN_TO_POP: self._turn_to_pop}
+
+    def _follow_leader(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray, rows: np.ndarray):
+        """Phase 4, a sub-leader holding its slot: its reference tracked from the leader."""
+        return self.follow_leader(fleet, vel, rows, pose=pose)
+
+    def _follow_predecessor(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray, rows: np.ndarray):
+        """Phase 3, a platoon member: its slot's reference tracked from the robot ahead in its platoon."""
+        n = self.config.n_followers
+        env = rows // n
+        pred = env * n + self._pred_robot.reshape(-1)[rows]
+        p_pose = pose.take(pred, axis=0)
+        p_cos, p_sin = np.cos(p_pose[:, 2]), np.sin(p_pose[:, 2])  # once, for its velocity and the goal
+        p_speed = vel[:, 1:, 0].reshape(-1).take(pred)
+        p_vel = np.stack((p_speed * p_cos, p_speed * p_sin), axis=-1)
+        rel = self._pred_offset.reshape(-1, 2).take(rows, axis=0)
+        slot_index = fleet.slot_of.reshape(-1).take(rows)
+        vr_offset = fleet.scenario.platoon_vr_offset.take(slot_index, axis=0).astype(self.dtype, copy=False)
+        v, w = self._track_slot(fleet, vel, env, slot_index, pose.take(rows, axis=0), p_pose[:, :2], p_vel, rel,
+                                vr_offset)
+        return v, w, compose(p_pose, rel, p_cos, p_sin)
+
+    def _go_to_pop(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray, rows: np.ndarray):
+        """Phase 2: Kanayama tracking of a reference on the straight line to the P.O.P (``omega_r = 0``)."""
+        heading = self.line_heading.reshape(-1)[rows]
+        cos, sin = self.line_cos.reshape(-1)[rows], self.line_sin.reshape(-1)[rows]
+        progress = self.ref_progress.reshape(-1)
+        start = self.line_start.reshape(-1, 2).take(rows, axis=0)
+        ref = np.empty((len(rows), 3), dtype=self.dtype)
+        ref[:, 0] = start[:, 0] + progress[rows] * cos
+        ref[:, 1] = start[:, 1] + progress[rows] * sin
+        ref[:, 2] = heading
+        me = pose.take(rows, axis=0)
+        v, w = self.kanayama(me, ref, self.pop_speed_m_s, 0.0)
+        # The reference waits for a robot that lags (under another policy, in DAgger):
+        # it never runs more than ``reference_lead_m`` ahead of the robot's own progress.
+        along = (me[:, 0] - start[:, 0]) * cos + (me[:, 1] - start[:, 1]) * sin
+        progress[rows] = np.minimum(progress[rows] + self.pop_speed_m_s * self.config.dt_s,
+                                    along + self.reference_lead_m)
+        return v, w, self.pop_xy.reshape(-1, 2).take(rows, axis=0)
+
+    def _turn_to_pop(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray, rows: np.ndarray):
+        """Phase 1: turning in place, feed-forward by the remaining angle, completed within the limit."""
+        cfg = self.config
+        turn = wrap_angle(self.line_heading.reshape(-1)[rows] - pose[:, 2].take(rows))
+        w = np.clip(turn / cfg.dt_s, -cfg.omega_max_rad_s, cfg.omega_max_rad_s)
+        return np.zeros(len(rows), dtype=self.dtype), w, self.pop_xy.reshape(-1, 2).take(rows, axis=0)
 
     def _conflict_mask(self, fleet: Fleet, rows: np.ndarray) -> np.ndarray | bool:
         # A member VR-following its predecessor keeps its slot distance from it by

@@ -23,7 +23,7 @@ from .core.config import CascadeFormationConfig  # noqa: E402
 
 __all__ = ["FleetRenderer", "MODE_RGB"]
 
-#: Colours by follower mode (values of ``baselines.Mode``); -1: no expert driving.
+#: Colours by follower mode (values of ``cascade_env.core.modes.Mode``); -1: no expert driving.
 MODE_RGB = {
     -1: (120, 120, 120),
     0: (148, 103, 189),  # turning to its P.O.P
@@ -32,6 +32,7 @@ MODE_RGB = {
     3: (44, 160, 44),  # following the leader
     4: (255, 127, 14),  # l-phi
     5: (214, 39, 40),  # l-l
+    6: (227, 119, 194),  # yielding
 }
 LEADER_RGB = (20, 20, 20)
 

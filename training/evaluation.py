@@ -16,6 +16,7 @@ import numpy as np
 import cascade_env
 from baselines.policies import StrategyPolicy
 from cascade_env.core.config import CascadeFormationConfig
+from cascade_env.core.modes import is_avoiding
 from cascade_env.video import VideoWriter
 
 __all__ = ["BUILTIN_POLICIES", "make_env", "make_policy", "evaluate", "evaluate_strategy_batched", "evaluate_batched",
@@ -104,7 +105,7 @@ def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, se
             action = act(obs)
             if strategy is not None:  # its mode for this step, decided with the action
                 mode = strategy.mode[0].copy()
-                switches += int(np.sum((mode >= 4) & (mode != prev_mode)))
+                switches += int(np.sum(is_avoiding(mode) & (mode != prev_mode)))
                 prev_mode = mode
             obs, reward, terminated, truncated, info = env.step(action)
             ret += reward
@@ -201,7 +202,7 @@ def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int 
         tv += np.where(live, np.abs(cmd - prev_cmd).sum(axis=(1, 2)), 0.0)
         if strategy is not None:
             mode = strategy.mode.copy()
-            switches += np.where(live, ((mode >= 4) & (mode != prev_mode)).sum(axis=1), 0)
+            switches += np.where(live, (is_avoiding(mode) & (mode != prev_mode)).sum(axis=1), 0)
             prev_mode = mode
         min_dist = np.where(live, np.minimum(min_dist, task.min_dist_m.min(axis=1)), min_dist)
         prev_cmd = cmd.copy()

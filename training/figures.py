@@ -11,13 +11,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
-from baselines.strategies import Mode  # noqa: E402
+from cascade_env.core.modes import Mode  # noqa: E402
 from cascade_env.io import atomic_path  # noqa: E402
 from cascade_env.core.recording import Recording  # noqa: E402
 
 __all__ = ["MODE_COLOURS", "plot_snapshots"]
 
-#: One colour per :class:`~baselines.strategies.Mode`, shared with the pygame renderer.
+#: One colour per :class:`~cascade_env.core.modes.Mode`, shared with the pygame renderer.
 MODE_COLOURS = {
     Mode.TURN_TO_POP: "#9467bd",
     Mode.GO_TO_POP: "#1f77b4",
@@ -25,6 +25,7 @@ MODE_COLOURS = {
     Mode.FOLLOW_LEADER: "#2ca02c",
     Mode.L_PHI: "#ff7f0e",
     Mode.L_L: "#d62728",
+    Mode.YIELD: "#e377c2",
 }
 LEADER_COLOUR = "#000000"
 

@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from .formations import FORMATIONS, formation_slots, validate_slots
-from .trajectories import TRAJECTORIES
+from .slot_reference import slot_feasibility_error
+from .trajectories import TRAJECTORIES, make_trajectory
 
 __all__ = ["CascadeFormationConfig"]
 
@@ -51,7 +52,10 @@ class CascadeFormationConfig:
             which followers' initial positions are drawn (headings uniform).
         spawn_separation_m: least distance between initial positions (robots and
             leader); ``None`` means ``2 * clearance_radius_m`` (no detection at start).
-        max_steps: episode length in steps (truncation).
+        max_steps: episode length in steps (truncation). ``None`` (the default) applies
+            the episode-budget rule :meth:`default_max_steps`: 60 s for up to 4 followers
+            and 5 s more per follower past 4, so larger teams, which organize more
+            platoons over a larger area, keep the same margin.
         slot_assignment: which follower holds which slot, fixed at reset: ``"optimal"``
             (least total squared distance from the initial positions, then, within each
             platoon, the higher priority (lower index) in front, as the cascade expert
@@ -100,7 +104,7 @@ class CascadeFormationConfig:
     spawn_x_range_m: tuple[float, float] = (-8.0, 0.0)
     spawn_y_range_m: tuple[float, float] = (-4.0, 4.0)
     spawn_separation_m: float | None = None
-    max_steps: int = 1200
+    max_steps: int | None = None
     slot_assignment: str = "optimal"
     formation_tolerance_m: float = 0.05
     formation_tolerance_rad: float = math.radians(5.0)
@@ -126,6 +130,7 @@ class CascadeFormationConfig:
     render_px_per_m: float = 40.0
     dtype: str = "float64"
     _slots: np.ndarray = field(init=False, repr=False, compare=False)
+    _max_steps_by_rule: bool = field(init=False, repr=False, compare=False, default=False)
 
     def __post_init__(self) -> None:
         _check("n_followers", self.n_followers, 1, 4096, low_open=False, integer=True)
@@ -143,6 +148,9 @@ class CascadeFormationConfig:
         _check("leader_speed_m_s", self.leader_speed_m_s, 0.0, self.v_max_m_s)
         if self.trajectory not in TRAJECTORIES:
             raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)}, got {self.trajectory!r}")
+        if self.max_steps is None:
+            object.__setattr__(self, "_max_steps_by_rule", True)
+            object.__setattr__(self, "max_steps", self.default_max_steps(self.n_followers, self.dt_s))
         _check("max_steps", self.max_steps, 1, low_open=False, integer=True)
         if self.slot_assignment not in ("optimal", "index"):
             raise ValueError(f"slot_assignment must be 'optimal' or 'index', got {self.slot_assignment!r}")
@@ -193,6 +201,22 @@ class CascadeFormationConfig:
         slots.setflags(write=False)
         object.__setattr__(self, "_slots", slots)
         self._check_spawn_area()
+        self._check_slots_holdable()
+
+    def _check_slots_holdable(self) -> None:
+        # Every slot must be a reference robot a unicycle can track within the limits
+        # over the whole episode (cascade_env.core.slot_reference).
+        trajectory = make_trajectory(self.trajectory, self.leader_speed_m_s)
+        t = np.arange(self.max_steps + 1) * self.dt_s
+        v, w = trajectory.velocity(t)
+        why = slot_feasibility_error(self._slots, np.broadcast_to(v, t.shape),
+                                     np.broadcast_to(w, t.shape), self.dt_s, self.v_max_m_s, self.omega_max_rad_s)
+        if why is not None:
+            formation = self.formation if isinstance(self.formation, str) else "custom slots"
+            raise ValueError(
+                f"formation {formation!r} (n_followers={self.n_followers}, slot_spacing_m={self.slot_spacing_m:g}) "
+                f"cannot be held on trajectory {self.trajectory!r} (leader_speed_m_s={self.leader_speed_m_s:g}): {why}"
+            )
 
     def _check_spawn_area(self) -> None:
         # Random sequential placement jams near a packing density of ~0.5; refuse
@@ -205,6 +229,11 @@ class CascadeFormationConfig:
                 f"spawn region of {area:.3g} m^2 is too small for {self.n_followers} followers "
                 f"{sep:.3g} m apart; it needs at least {need:.3g} m^2 (widen spawn_x_range_m / spawn_y_range_m)"
             )
+
+    @staticmethod
+    def default_max_steps(n_followers: int, dt_s: float) -> int:
+        """The episode-budget rule: ``60 s + 5 s * max(0, n_followers - 4)``, in steps of ``dt_s``."""
+        return int(math.ceil(round((60.0 + 5.0 * max(0, int(n_followers) - 4)) / dt_s, 6)))
 
     @property
     def slots(self) -> np.ndarray:
@@ -236,6 +265,8 @@ class CascadeFormationConfig:
         if unknown:
             raise TypeError(f"unknown config field(s) {sorted(unknown)}; fields are {sorted(names)}")
         kwargs = {n: getattr(self, n) for n in names}
+        if self._max_steps_by_rule:  # the rule again, for the new team size and time step
+            kwargs["max_steps"] = None
         kwargs.update(changes)
         return CascadeFormationConfig(**kwargs)
 

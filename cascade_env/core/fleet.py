@@ -18,6 +18,7 @@ from .config import CascadeFormationConfig
 from .formations import Platoons, decompose_platoons
 from .geometry import pairwise_distances
 from .kinematics import compose, unicycle_arc, wrap_angle
+from .slot_reference import SlotReference, vr_offsets
 from .trajectories import LeaderPlan, make_trajectory
 
 __all__ = ["Scenario", "Fleet", "assign_slots"]
@@ -61,7 +62,17 @@ def assign_slots(scenario: "Scenario", follower_pose: np.ndarray, rule: str) -> 
 
 
 class Scenario:
-    """What every episode of a config shares: slots, platoons and the leader's motion."""
+    """What every episode of a config shares: slots, platoons, the leader's motion and the slots' references.
+
+    Attributes:
+        slot_reference: each slot's reference robot by step
+            (:class:`~cascade_env.core.slot_reference.SlotReference`).
+        anchor_offset: ``(N, 2)`` each slot's offset from its platoon predecessor's slot
+            (from the leader, ``(0, 0)``, for a platoon head), in the leader's frame.
+        leader_vr_offset, platoon_vr_offset: ``(N, 2)`` the VR offsets ``(l, r)`` with which
+            each slot's reference is tracked from the leader, or from its platoon anchor
+            (:func:`~cascade_env.core.slot_reference.vr_offsets`).
+    """
 
     def __init__(self, config: CascadeFormationConfig) -> None:
         self.config = config
@@ -74,6 +85,12 @@ class Scenario:
         self.leader = LeaderPlan(make_trajectory(config.trajectory, config.leader_speed_m_s),
                                  config.dt_s, config.max_steps)
         self.start_slot_xy = self.slot_positions(self.leader.pose[0])  # (N, 2) at t = 0
+        self.slot_reference = SlotReference(self.leader, self.slots)
+        parent = self.platoons.parent
+        self.anchor_offset = self.slots - np.where(parent[:, None] < 0, 0.0, self.slots[np.maximum(parent, 0)])
+        command = self.leader.command[: config.max_steps + 1]
+        self.leader_vr_offset = vr_offsets(self.slots, self.slots, command[:, 0], command[:, 1], config.dt_s)
+        self.platoon_vr_offset = vr_offsets(self.slots, self.anchor_offset, command[:, 0], command[:, 1], config.dt_s)
         n = config.n_followers
         self._earlier = np.tril(np.ones((n + 1, n + 1), dtype=bool), k=-1)
         self._spawn_lo = np.array([config.spawn_x_range_m[0], config.spawn_y_range_m[0]])

@@ -6,7 +6,7 @@ Every function returns one value per episode, shape ``(B,)``. Definitions:
 ``collision``               any two bodies overlapped (distance < 2 body radii): a failure
 ``body_collisions``         number of entries of a pair into overlap
 ``clearance_detections``    number of entries of a pair into clearance contact (< 2 clearance radii)
-``avoidance_switches``      number of entries of a follower into l-phi or l-l
+``avoidance_switches``      number of entries of a follower into an avoidance mode (l-phi, l-l, yield)
 ``min_pair_distance_m``     least distance between any two robot centres
 ``time_to_formation_s``     first time after which every follower stays within the formation
                             tolerance of its slot to the end; NaN if not in formation at the end
@@ -23,6 +23,8 @@ import numpy as np
 
 from .geometry import pairwise_distances, upper_pairs
 from .kinematics import compose, wrap_angle
+from .fleet import Scenario
+from .modes import is_avoiding
 from .recording import Recording
 
 __all__ = ["episode_metrics", "formation_errors", "summarize", "METRIC_NAMES"]
@@ -45,7 +47,11 @@ def formation_errors(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
     slot_xy = compose(leader[:, :, None, :], rec.config.slots[rec.slot_of][None])
     follower = rec.pose[:, :, 1:]
     pos_err = np.linalg.norm(follower[..., :2] - slot_xy, axis=-1)
-    head_err = np.abs(wrap_angle(follower[..., 2] - leader[:, :, None, 2]))
+    # Against each slot reference's heading (core.slot_reference), the leader's on a straight path.
+    reference = Scenario(rec.config).slot_reference
+    steps = np.arange(rec.pose.shape[0])[:, None, None]
+    alpha = reference.rows(np.dtype(float))[0].take(reference.flat_index(rec.slot_of[None], steps))
+    head_err = np.abs(wrap_angle(follower[..., 2] - leader[:, :, None, 2] - alpha))
     return pos_err, head_err
 
 
@@ -56,7 +62,7 @@ def episode_metrics(rec: Recording) -> dict[str, np.ndarray]:
     dist = pairwise_distances(rec.pose[..., :2])[..., i, j]  # (T+1, B, pairs)
     touching = dist < 2.0 * cfg.body_radius_m
     detected = dist < 2.0 * cfg.clearance_radius_m
-    avoiding = rec.mode >= 4  # Mode.L_PHI, Mode.L_L
+    avoiding = is_avoiding(rec.mode)
     mode_changed = np.concatenate((np.ones_like(rec.mode[:1], dtype=bool), rec.mode[1:] != rec.mode[:-1]))
     pos_err, head_err = formation_errors(rec)
     ok = ((pos_err < cfg.formation_tolerance_m) & (head_err < cfg.formation_tolerance_rad)).all(axis=-1)

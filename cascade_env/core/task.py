@@ -53,10 +53,13 @@ class FormationTask:
         last_action: ``(B, N, 2)`` the normalized actions applied last step.
         collided: ``(B,)`` whether two bodies overlapped in this episode so far.
         formed_since: ``(B,)`` step from which every follower has stayed in formation, -1 if not now.
-        pop_xy: ``(B, N, 2)`` the cascade plan's P.O.P spots (with ``observe_plan``, or set by the expert).
+        pop_xy: ``(B, N, 2)`` the cascade plan's P.O.P spots, planned at each reset
+            (:class:`~cascade_env.core.planning.PopPlan`): what ``observe_plan`` shows, and what
+            the cascade expert follows.
         display_mode: ``(B, N)`` modes the renderer colours by, ``-1`` when unknown (the expert sets them).
         slot_error: ``(B, N, 2)`` slot minus robot in the robot's frame, m.
-        slot_heading_error: ``(B, N)`` leader heading minus robot heading, wrapped, rad.
+        slot_heading_error: ``(B, N)`` the slot reference's heading minus the robot's, wrapped, rad
+            (the leader's heading on a straight path; see :mod:`~cascade_env.core.slot_reference`).
         pos_err_m, head_err_rad: ``(B, N)`` distance to the slot and ``|slot_heading_error|``.
         min_dist_m: ``(B, N)`` distance from each follower to the nearest other robot (leader included).
         intrusion: ``(B, N)`` summed depth of clearance-circle overlaps, each in ``[0, 1]``.
@@ -156,8 +159,7 @@ class FormationTask:
         self.collided[ids] = False
         self.formed_since[ids] = -1
         self.display_mode[ids] = -1
-        if self.config.observe_plan:
-            self.pop_xy[ids] = self._pop_plan(poses, self.fleet.slot_of[ids])
+        self.pop_xy[ids] = self._pop_plan(poses, self.fleet.slot_of[ids])
         self._update_status(ids)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -221,9 +223,18 @@ class FormationTask:
         ey = y[0] + sl * ox + cl * oy - y[1:]
         self.slot_error_nb[0][:, sel] = c * ex + s * ey
         self.slot_error_nb[1][:, sel] = c * ey - s * ex
-        head = wrap_angle(theta[0] - theta[1:])
+        reference = self.scenario.slot_reference
+        if reference.curved:
+            # The slot's reference heading theta_L + alpha (core.slot_reference), not the leader's.
+            alpha, cos_a, sin_a = reference.rows(self.dtype)[:3]
+            at = reference.flat_index(fleet.slot_of[sel].T, fleet.step_count[sel])
+            cos_a, sin_a = cos_a.take(at), sin_a.take(at)
+            head = wrap_angle(theta[0] + alpha.take(at) - theta[1:])
+            cl, sl = cl * cos_a - sl * sin_a, sl * cos_a + cl * sin_a
+        else:  # the reference heading is the leader's
+            head = wrap_angle(theta[0] - theta[1:])
         self.slot_heading_error_nb[:, sel] = head
-        self.sin_head_nb[:, sel], self.cos_head_nb[:, sel] = heading_difference(cl, sl, c, s)  # of theta_L - theta
+        self.sin_head_nb[:, sel], self.cos_head_nb[:, sel] = heading_difference(cl, sl, c, s)  # of theta_ref - theta
         pos_err = np.sqrt(ex * ex + ey * ey)
         abs_head = np.abs(head)
         self.pos_err_nb[:, sel] = pos_err

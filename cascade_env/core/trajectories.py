@@ -83,7 +83,7 @@ class Circle(LeaderTrajectory):
     """Circle of radius ``radius_m`` counter-clockwise: ``omega = v / R``."""
 
     speed_m_s: float = 0.4
-    radius_m: float = 8.0
+    radius_m: float = 12.0
     name = "circle"
 
     def __post_init__(self) -> None:
@@ -191,6 +191,11 @@ def make_trajectory(name: str, speed_m_s: float = 0.4) -> LeaderTrajectory:
 
     For the figure-eight, whose speed varies, ``speed_m_s`` is its mean speed to
     within a few percent (the period is chosen from it).
+
+    The default shapes (circle of radius 12 m, figure-eight of size 25 m) are wide
+    enough that every slot of the named formations up to 16 followers can be held
+    by a unicycle within the default limits (see
+    :mod:`~cascade_env.core.slot_reference`); tighter curves refuse the wider formations.
     """
     if name == "straight":
         return Straight(speed_m_s)
@@ -199,7 +204,7 @@ def make_trajectory(name: str, speed_m_s: float = 0.4) -> LeaderTrajectory:
     if name == "lane_change":
         return LaneChange(speed_m_s)
     if name == "figure_eight":
-        size = 12.0
+        size = 25.0
         _positive("leader_speed_m_s", speed_m_s)
         # Gerono's lemniscate of size a has length about 6.1 a.
         return FigureEight(size_m=size, period_s=6.1 * size / speed_m_s)
