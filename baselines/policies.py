@@ -89,13 +89,26 @@ class StrategyPolicy:
 
     def predict(self, observation: Any = None, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, None]:
-        """SB3-style: the action for the gym env ``(2 N,)``, or ``(B, 2 N)`` for a vector env of B."""
-        act = self.actions()
+        """SB3-style: the action for the gym env ``(2 N,)``, or ``(B, 2 N)`` for a vector env of B.
+
+        In the action space's dtype, float32, so that ``action_space.contains(action)``
+        holds and clients that check it (Minari's ``DataCollector``, replay buffers
+        with the space's dtype) take the expert's actions as they are. The
+        strategy computes in the core's dtype (:meth:`actions`, float64 by
+        default); an env stepped with these float32 actions follows the core's
+        own simulation to float32 rounding of the actions, not bitwise: where a
+        bitwise reproduction is wanted, step with :meth:`actions`.
+        """
+        act = self.actions().astype(np.float32)
         return (act.reshape(act.shape[0], -1) if self._vector else act.reshape(-1)), None
 
     def __call__(self, observations: Any = None) -> dict[str, np.ndarray]:
-        """For the PettingZoo parallel env: ``{agent: action}`` for its live agents."""
-        act = self.actions()[0]
+        """For the PettingZoo parallel env: ``{agent: action}`` for its live agents, float32 ``(2,)`` each.
+
+        In the agents' action space's dtype, as :meth:`predict` (which says why,
+        and what that means for reproducing the core's simulation).
+        """
+        act = self.actions()[0].astype(np.float32)
         return {f"follower_{j}": act[j] for j in range(act.shape[0])}
 
 

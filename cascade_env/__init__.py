@@ -22,6 +22,11 @@ if ENV_ID not in _gym.registry:
     )
 
 
+# PettingZoo's module layout at the top level (``parallel_env``, ``env``, ``raw_env``), as its test
+# utilities take a module (``pettingzoo.test.max_cycles_test(cascade_env)``). Imported on first
+# use, so that ``import cascade_env`` does not import PettingZoo.
+
+
 def parallel_env(*args, **kwargs):
     """The PettingZoo parallel env ``cascade_formation_v0.parallel_env``."""
     from .cascade_formation_v0 import parallel_env as _parallel_env
@@ -29,5 +34,22 @@ def parallel_env(*args, **kwargs):
     return _parallel_env(*args, **kwargs)
 
 
-__all__ = ["CascadeFormationConfig", "Fleet", "FormationTask", "Scenario", "simulate", "parallel_env", "ENV_ID",
-           "__version__"]
+def env(*args, **kwargs):
+    """The PettingZoo AEC env ``cascade_formation_v0.env``."""
+    from .cascade_formation_v0 import env as _env
+
+    return _env(*args, **kwargs)
+
+
+def __getattr__(name: str):
+    # ``raw_env`` is a class: looked up here on first access (PEP 562), then the module's own.
+    if name == "raw_env":
+        from .cascade_formation_v0 import raw_env
+
+        globals()["raw_env"] = raw_env
+        return raw_env
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["CascadeFormationConfig", "Fleet", "FormationTask", "Scenario", "simulate", "parallel_env", "env",
+           "raw_env", "ENV_ID", "__version__"]

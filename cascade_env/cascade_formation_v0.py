@@ -10,7 +10,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import EzPickle
+from gymnasium.utils import EzPickle, seeding
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
@@ -113,11 +113,23 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
     Termination (all agents): two bodies overlap, when ``terminate_on_collision``.
     Stepping or rendering before the first ``reset()`` raises ``ResetNeeded``.
     Truncation (all agents): ``max_steps`` steps (``max_cycles``, PettingZoo's
-    name for it, is accepted too). ``infos[agent]`` carries the
-    core's per-step metrics (its formation and heading error, in formation,
-    clearance contacts, body collision) and fleet-wide figures; ``success`` (no
-    body collision and every follower in formation) is the episode's outcome at
-    its last step.
+    name for it, is accepted too).
+
+    ## Info
+
+    ``infos[agent]`` has the same keys at ``reset()`` and at every step, every
+    value a finite numpy scalar (what TorchRL's ``PettingZooWrapper``, BenchMARL,
+    Minari and Tianshou store as they are): the agent's own entry of the
+    per-follower metrics and the fleet-wide figures of the gym env's info table
+    (:class:`cascade_env.gym_env.CascadeFormationEnv`): ``formation_error_m``,
+    ``heading_error_rad`` (floats of the config's dtype), ``in_formation``,
+    ``body_collision`` (bools), ``clearance_contacts`` (int64); ``time_s``,
+    ``mean_formation_error_m``, ``min_pair_distance_m`` (float64), ``collided``,
+    ``success`` (no body collision and every follower in formation: the
+    episode's outcome at its last step), ``formation_reached`` (bools) and
+    ``time_to_formation_s`` (float64: since when every follower has been in
+    formation without a break; ``-1.0``, a finite sentinel, while
+    ``formation_reached`` is False).
 
     ## Arguments
 
@@ -126,7 +138,10 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
     ``render_mode`` (``"rgb_array"`` or ``"human"``). ``max_cycles`` (PettingZoo's
     name, as in MPE) sets ``max_steps``, the episode's length in steps.
     ``dtype="float32"`` runs the simulation in float32 (a speed option for large
-    batches: see the config); the spaces are the same either way.
+    batches: see the config); the spaces are the same either way. Any other
+    keyword raises ``TypeError`` in Python's wording (``raw_env.__init__() got
+    an unexpected keyword argument 'x'``), naming the accepted ones.
+    :attr:`np_random` is the env's generator for wrappers' draws.
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "name": "cascade_formation_v0", "is_parallelizable": True,
@@ -137,7 +152,7 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
         EzPickle.__init__(self, config=config, render_mode=render_mode, max_cycles=max_cycles, **kwargs)
         if max_cycles is not None:
             kwargs = _with_max_cycles(max_cycles, kwargs)
-        self._init_view(config, render_mode, kwargs)
+        self._init_view(config, render_mode, kwargs, ("config", "render_mode", "max_cycles"))
         n = self.config.n_followers
         self.possible_agents = [f"follower_{j}" for j in range(n)]
         self.agents: list[str] = []
@@ -148,6 +163,7 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
         self.observation_spaces = {a: spaces.Box(-OBS_CLIP, OBS_CLIP, (d,), np.float32) for a in self.possible_agents}
         self.action_spaces = {a: spaces.Box(-1.0, 1.0, (2,), np.float32) for a in self.possible_agents}
         self.state_space = spaces.Box(-OBS_CLIP, OBS_CLIP, (self.task.state_dim,), np.float32)
+        self._np_random: np.random.Generator | None = None
 
     def observation_space(self, agent: str) -> spaces.Box:
         try:
@@ -166,6 +182,8 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         self._reset_task(seed, options)
+        if seed is not None:
+            self._np_random, _ = seeding.np_random(int(seed))
         self.agents = list(self.possible_agents)
         obs = self.task.observe()[0]
         infos = self._infos()
@@ -208,15 +226,30 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
             self.agents = []
         return observations, rewards, terminations, truncations, infos
 
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The env's own generator, as gymnasium's envs have it: ``reset(seed=s)`` seeds it (``seeding.np_random``).
+
+        The env draws nothing from it (the initial poses come from the task's
+        generator, so that wrappers drawing here do not move later episodes'
+        starts); wrappers that need randomness of the env's seeding read it
+        (SuperSuit's ``frame_skip_v0`` draws each step's skip count here).
+        Unseeded until a reset with a seed.
+        """
+        if self._np_random is None:
+            self._np_random, _ = seeding.np_random()
+        return self._np_random
+
+    @np_random.setter
+    def np_random(self, value: np.random.Generator) -> None:
+        self._np_random = value
+
     def _infos(self) -> dict:
-        per = {k: v.tolist() for k, v in self.task.step_info(0).items()}
+        # Numpy scalars, not Python floats and bools: the same types per key at every step and
+        # in every env of this project (what replay buffers infer their specs from).
+        per = self.task.step_info(0)
         fleet_wide = self.task.episode_info(0)
-        infos = {}
-        for a in self.agents:
-            j = self._index[a]
-            infos[a] = {k: v[j] for k, v in per.items()}
-            infos[a].update(fleet_wide)
-        return infos
+        return {a: {**{k: v[self._index[a]] for k, v in per.items()}, **fleet_wide} for a in self.agents}
 
     def state(self) -> np.ndarray:
         return self.task.state()[0]

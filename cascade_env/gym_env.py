@@ -43,14 +43,44 @@ class CascadeFormationEnv(SingleFleetView, gym.Env):
     ## Episode End
 
     Terminated when two bodies overlap (``terminate_on_collision``), truncated
-    at ``max_steps``. ``info`` holds per-follower arrays of the core's per-step
-    metrics and the fleet-wide figures, ``success`` among them.
+    at ``max_steps``.
+
+    ## Info
+
+    The same keys at ``reset()`` and at every step, every value a finite numpy
+    array or scalar (what TorchRL, Minari and Tianshou store as they are):
+
+    | key                        | value                                                            |
+    |----------------------------|------------------------------------------------------------------|
+    | ``formation_error_m``      | ``(N,)`` float, each follower's distance to its slot             |
+    | ``heading_error_rad``      | ``(N,)`` float, ``|theta_e|`` to its slot's reference heading    |
+    | ``in_formation``           | ``(N,)`` bool, within both formation tolerances                  |
+    | ``clearance_contacts``     | ``(N,)`` int64, robots within ``2 clearance_radius_m``           |
+    | ``body_collision``         | ``(N,)`` bool, its body overlaps another now                     |
+    | ``time_s``                 | float64, time since the episode's start                          |
+    | ``mean_formation_error_m`` | float64, the followers' mean distance to their slots             |
+    | ``min_pair_distance_m``    | float64, least distance between two robots now                   |
+    | ``collided``               | bool, two bodies overlapped in this episode so far               |
+    | ``success``                | bool, every follower in formation and no collision (the          |
+    |                            | episode's outcome at its last step)                              |
+    | ``formation_reached``      | bool, every follower in formation now, without a break           |
+    |                            | since ``time_to_formation_s``                                    |
+    | ``time_to_formation_s``    | float64, when that began; ``-1.0`` while                         |
+    |                            | ``formation_reached`` is False (a finite sentinel, not ``None``) |
+
+    The per-follower floats are of the config's ``dtype``; see
+    :meth:`~cascade_env.core.task.FormationTask.step_info` and
+    :meth:`~cascade_env.core.task.FormationTask.episode_info`.
 
     ## Arguments
 
     ``gym.make("CascadeFormation-v0", n_followers=8, formation="wedge")``: any field
     of :class:`~cascade_env.core.config.CascadeFormationConfig` as a keyword, or
-    ``config=``; and ``render_mode``. The env truncates its episodes itself at
+    ``config=``; and ``render_mode``. Any other keyword raises ``TypeError``
+    in Python's own wording (``__init__() got an unexpected keyword argument
+    'frameskip'``), naming the accepted fields, so that wrappers which probe
+    for optional arguments (TorchRL's ``GymEnv`` tries ``frameskip``) fall back.
+    The env truncates its episodes itself at
     ``max_steps`` (the id is registered without a ``TimeLimit``); a
     ``max_episode_steps=`` given to ``gym.make`` adds one, which can only cut
     episodes shorter. Stepping or rendering before the first ``reset()``

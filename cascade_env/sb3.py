@@ -37,7 +37,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from .core.config import CascadeFormationConfig
 from .core.task import OBS_CLIP, FormationTask
-from .single import ResetNeeded, check_seed
+from .single import ResetNeeded, check_keywords, check_seed
 from .vector import check_batched_action
 
 __all__ = ["FormationVecEnv", "FollowerVecEnv"]
@@ -56,6 +56,8 @@ class _TaskVecEnv(VecEnv):
         if not isinstance(stagger_first_episodes, (bool, np.bool_)):
             raise ValueError(f"stagger_first_episodes must be True or False, got {stagger_first_episodes!r}")
         self.stagger_first_episodes = bool(stagger_first_episodes)
+        check_keywords(f"{type(self).__name__}.__init__", kwargs,
+                       ("num_envs", "config", "stagger_first_episodes", "start_pool", "start_pool_fraction"))
         self.config = CascadeFormationConfig.from_kwargs(config, **kwargs)
         self.task = FormationTask(self.config, int(n_fleets))
         if (isinstance(start_pool_fraction, bool) or not isinstance(start_pool_fraction, (int, float, np.floating))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
 from typing import Any
 
 import gymnasium
@@ -21,6 +22,25 @@ class ResetNeeded(gymnasium.error.ResetNeeded, RuntimeError):
     Before a reset there is no episode: every robot sits at the origin, and a
     step would score that as a collision.
     """
+
+
+def check_keywords(owner: str, kwargs: dict, others: tuple[str, ...] = ()) -> None:
+    """Refuse a keyword that is no config field, as Python refuses one: ``TypeError`` in its own wording.
+
+    ``owner`` is the refusing callable (``"CascadeFormationEnv.__init__"``),
+    ``others`` the keywords it takes besides the config's fields. The message
+    reads ``CascadeFormationEnv.__init__() got an unexpected keyword argument
+    'frameskip'`` and then lists every accepted keyword: wrappers that probe for
+    an optional argument match Python's wording to retry without it (TorchRL's
+    ``GymEnv`` with ``frameskip``), and a person sees what is accepted.
+    """
+    names = [f.name for f in fields(CascadeFormationConfig) if f.init]
+    unknown = [k for k in kwargs if k not in names]
+    if unknown:
+        more = f" (and {unknown[1:]!r})" if len(unknown) > 1 else ""
+        raise TypeError(f"{owner}() got an unexpected keyword argument {unknown[0]!r}{more}; it takes "
+                        f"{', '.join(others) + ' and ' if others else ''}the config's fields "
+                        f"{sorted(names)}")
 
 
 def check_seed(seed: Any, what: str = "seed") -> int | None:
@@ -105,7 +125,9 @@ class SingleFleetView:
 
     metadata_render_fps = 20
 
-    def _init_view(self, config: CascadeFormationConfig | None, render_mode: str | None, kwargs: dict) -> None:
+    def _init_view(self, config: CascadeFormationConfig | None, render_mode: str | None, kwargs: dict,
+                   others: tuple[str, ...] = ("config", "render_mode")) -> None:
+        check_keywords(f"{type(self).__name__}.__init__", kwargs, others)
         self.config = CascadeFormationConfig.from_kwargs(config, **kwargs)
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {RENDER_MODES} or None, got {render_mode!r}")

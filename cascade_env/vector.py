@@ -18,7 +18,7 @@ from gymnasium.vector.utils import batch_space
 from .core._numpy import as_float
 from .core.config import CascadeFormationConfig
 from .core.task import OBS_CLIP, FormationTask
-from .single import RESET_OPTIONS, ResetNeeded, check_options, check_seed, real_array, reset_task
+from .single import RESET_OPTIONS, ResetNeeded, check_keywords, check_options, check_seed, real_array, reset_task
 
 __all__ = ["CascadeFormationVectorEnv", "check_batched_action", "check_seeds", "check_reset_mask"]
 
@@ -83,15 +83,21 @@ class CascadeFormationVectorEnv(VectorEnv):
 
     Observations ``(B, N D)`` float32, actions ``(B, 2 N)``, rewards ``(B,)`` (the
     mean over followers, of the config's ``dtype``: float64 unless ``dtype="float32"``),
-    as the single env. ``autoreset_mode`` is gymnasium 1.x's
-    ``NEXT_STEP`` by default (the step after an episode ends resets that sub-env
-    and ignores its action, returning reward 0) or ``SAME_STEP`` (the sub-env is
-    reset within the step that ended it; its last observation and info are in
-    ``infos["final_obs"]`` and ``infos["final_info"]``, masked by ``"_final_obs"``).
+    as the single env. ``autoreset_mode`` (an attribute, and in ``metadata``) is
+    gymnasium 1.x's ``NEXT_STEP`` by default (the step after an episode ends
+    resets that sub-env and ignores its action, returning reward 0),
+    or ``SAME_STEP`` (the sub-env is reset within the step that ended it; its
+    last observation and info are in ``infos["final_obs"]`` and
+    ``infos["final_info"]``, masked by ``"_final_obs"``; the step's own info is
+    the new episode's there, as gymnasium's ``SyncVectorEnv`` has it): TorchRL's
+    ``GymWrapper`` takes ``SAME_STEP``.
 
-    ``infos`` holds, per sub-env, the fleet-wide figures of the single env's
-    ``info`` (``success``, ``collided``, ``mean_formation_error_m``,
-    ``min_pair_distance_m``, ``time_s``) as arrays.
+    ``infos`` holds every key of the single env's ``info`` (see its table,
+    :class:`~cascade_env.gym_env.CascadeFormationEnv`) at reset and at every
+    step, batched: per-follower figures ``(B, N)``, fleet-wide ones ``(B,)``,
+    all finite numpy arrays (``time_to_formation_s`` is ``-1.0`` where
+    ``formation_reached`` is False). Unknown keyword arguments raise
+    ``TypeError`` in Python's wording, as the single env's.
 
     Episodes are truncated at the config's ``max_steps``, or at
     ``max_episode_steps`` (an integer >= 1) where that is smaller.
@@ -109,10 +115,16 @@ class CascadeFormationVectorEnv(VectorEnv):
         self._renderer = None  # first: VectorEnv.__del__ closes even an env whose construction failed
         if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        check_keywords(f"{type(self).__name__}.__init__", kwargs,
+                       ("num_envs", "config", "autoreset_mode", "max_episode_steps", "render_mode"))
         self.config = CascadeFormationConfig.from_kwargs(config, **kwargs)
-        mode = AutoresetMode(autoreset_mode)
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            mode = None
         if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
-            raise ValueError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {mode}")
+            raise ValueError(f"autoreset_mode must be NEXT_STEP or SAME_STEP (an AutoresetMode or its value, "
+                             f"'NextStep' or 'SameStep'), got {autoreset_mode!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array' for the vector env, got {render_mode!r}")
         self.metadata = {**self.metadata, "autoreset_mode": mode}
@@ -150,6 +162,15 @@ class CascadeFormationVectorEnv(VectorEnv):
         self._has_reset[ids] = True
         return self._obs(), self._infos()
 
+    @property
+    def autoreset_mode(self) -> AutoresetMode:
+        """How sub-envs whose episode ended start the next: ``NEXT_STEP`` or ``SAME_STEP``.
+
+        The attribute gymnasium's own vector envs have (TorchRL reads it);
+        ``metadata["autoreset_mode"]`` holds the same.
+        """
+        return self.metadata["autoreset_mode"]
+
     def _check_reset(self, call: str) -> None:
         if not self._has_reset.all():
             never = np.flatnonzero(~self._has_reset)
@@ -161,7 +182,7 @@ class CascadeFormationVectorEnv(VectorEnv):
         n = self.config.n_followers
         act = check_batched_action(actions, (self.num_envs, 2 * n), dtype=self.task.dtype).reshape(self.num_envs, n, 2)
         task = self.task
-        if self.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP:
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             resetting = np.flatnonzero(self._needs_reset)
             reward, terminated, truncated = task.step(act)
             if len(resetting):
@@ -177,30 +198,25 @@ class CascadeFormationVectorEnv(VectorEnv):
         reward, terminated, truncated = task.step(act)
         truncated = (truncated | (task.fleet.step_count >= self.max_steps)) & ~terminated
         done = np.flatnonzero(terminated | truncated)
+        if not len(done):
+            return self._obs(), reward.mean(axis=1), terminated, truncated, self._infos()
+        # The ended episodes' last observation and info, then the new episodes' (as gymnasium's
+        # SyncVectorEnv: the step's info is the reset's where a sub-env reset).
+        final_obs, final_info = self._obs(), self._infos()
+        task.reset(done)
         infos = self._infos()
-        if len(done):
-            final_obs = self._obs()
-            mask = np.zeros(self.num_envs, dtype=bool)
-            mask[done] = True
-            infos["final_obs"] = final_obs
-            infos["_final_obs"] = mask
-            infos["final_info"] = {k: v.copy() for k, v in infos.items() if not k.startswith(("final", "_final"))}
-            infos["_final_info"] = mask
-            task.reset(done)
+        mask = np.zeros(self.num_envs, dtype=bool)
+        mask[done] = True
+        infos.update(final_obs=final_obs, _final_obs=mask, final_info=final_info, _final_info=mask)
         return self._obs(), reward.mean(axis=1), terminated, truncated, infos
 
     def _obs(self) -> np.ndarray:
         return self.task.observe().reshape(self.num_envs, -1)
 
     def _infos(self) -> dict:
-        task = self.task
-        success = task.in_formation.all(axis=1) & ~task.collided
-        return {
-            "success": success,
-            "collided": task.collided.copy(),
-            "mean_formation_error_m": task.pos_err_m.mean(axis=1),
-            "time_s": task.fleet.time_s,
-        }
+        # The single env's info, batched: (B, N) per-follower arrays and (B,) fleet-wide ones.
+        everyone = slice(None)
+        return {**self.task.step_info(everyone), **self.task.episode_info(everyone)}
 
     def render(self):
         """The first sub-env's frame (``rgb_array``)."""

@@ -233,11 +233,17 @@ def normalize_by_expert(summary: dict, expert_summary: dict, random_summary: dic
 
 def _episode_row(episode: int, seed: int, ret: float, length: int, info: dict, min_dist: float, tv: float,
                  switches: int | None) -> dict[str, Any]:
-    """One episode's figures, as both evaluation paths report them."""
+    """One episode's figures, as both evaluation paths report them.
+
+    ``time_to_formation_s`` is ``None`` where the formation was not reached by the
+    episode's end (the env's info holds a finite sentinel and ``formation_reached``;
+    the rows, read as JSON, say "not formed" with ``null``).
+    """
+    formed = bool(info["formation_reached"])
     return {
         "episode": episode, "seed": seed, "return": float(ret), "length": int(length),
         "success": bool(info["success"]), "collision": bool(info["collided"]),
-        "time_to_formation_s": info["time_to_formation_s"],
+        "time_to_formation_s": float(info["time_to_formation_s"]) if formed else None,
         "final_formation_error_m": float(info["mean_formation_error_m"]), "min_pair_distance_m": float(min_dist),
         "control_total_variation": float(tv), "avoidance_switches": None if switches is None else int(switches),
     }

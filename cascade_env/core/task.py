@@ -444,8 +444,14 @@ class FormationTask:
         out = np.concatenate((per_robot.reshape(self.batch_size, -1), leader_cmd, frac), axis=-1)
         return np.clip(out, -OBS_CLIP, OBS_CLIP).astype(np.float32)
 
-    def step_info(self, b: int) -> dict:
-        """The core's per-step metrics of env ``b`` (per-follower arrays, and fleet-wide figures)."""
+    def step_info(self, b: int | slice | np.ndarray) -> dict[str, np.ndarray]:
+        """The core's per-follower metrics of env ``b`` now: arrays ``(N,)``, or ``(k, N)`` for a slice or index array.
+
+        Every value is a numpy array (floats of the config's dtype, ``int64``
+        counts, bools), finite, under the same keys at every step: what replay
+        buffers and dataset writers (TorchRL, Minari, Tianshou) store without
+        conversion.
+        """
         return {
             "formation_error_m": self.pos_err_m[b].copy(),
             "heading_error_rad": self.head_err_rad[b].copy(),
@@ -454,16 +460,31 @@ class FormationTask:
             "body_collision": self.body_contact[b].copy(),
         }
 
-    def episode_info(self, b: int) -> dict:
-        """Fleet-wide figures of env ``b`` now; ``success`` is meaningful at the episode's end."""
-        all_in = bool(self.in_formation_nb[:, b].all())
-        since = int(self.formed_since[b])
-        pos_err = self.pos_err_nb[:, b].tolist()
-        return {
-            "time_s": int(self.fleet.step_count[b]) * self.config.dt_s,
-            "mean_formation_error_m": sum(pos_err) / len(pos_err),
-            "min_pair_distance_m": float(self.min_dist_nb[:, b].min()),
-            "collided": bool(self.collided[b]),
-            "success": bool(all_in and not self.collided[b]),
-            "time_to_formation_s": since * self.config.dt_s if since >= 0 else None,
+    def episode_info(self, b: int | slice | np.ndarray) -> dict[str, np.generic | np.ndarray]:
+        """Fleet-wide figures of env ``b`` now: numpy scalars for an int ``b``, arrays ``(k,)`` for a slice or indices.
+
+        ``time_s``, ``mean_formation_error_m``, ``min_pair_distance_m`` and
+        ``time_to_formation_s`` are ``float64``; ``collided``, ``success`` and
+        ``formation_reached`` bools. ``formation_reached`` is True while every
+        follower is in formation, as it has been without a break since
+        ``time_to_formation_s``; until then ``time_to_formation_s`` is ``-1.0``,
+        a finite sentinel (not ``None`` or NaN, which buffers and datasets
+        refuse). ``success`` is meaningful at the episode's end. One code path
+        for one env and for many, so a vector env's figures are the single env's.
+        """
+        one = isinstance(b, (int, np.integer))
+        sel = [b] if one else b  # an int as a batch of one: the same arithmetic either way
+        since = self.formed_since[sel]
+        reached = since >= 0
+        collided = self.collided[sel]
+        dt = np.float64(self.config.dt_s)
+        info = {
+            "time_s": self.fleet.step_count[sel] * dt,
+            "mean_formation_error_m": self.pos_err_nb[:, sel].mean(axis=0, dtype=np.float64),
+            "min_pair_distance_m": self.min_dist_nb[:, sel].min(axis=0).astype(np.float64),
+            "collided": collided.copy(),
+            "success": self.in_formation_nb[:, sel].all(axis=0) & ~collided,
+            "formation_reached": reached,
+            "time_to_formation_s": np.where(reached, since * dt, -1.0),
         }
+        return {k: v[0] for k, v in info.items()} if one else info
