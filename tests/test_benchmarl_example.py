@@ -1,0 +1,37 @@
+"""examples/benchmarl_cascade.py: one iteration of MAPPO and of IPPO through BenchMARL, where it is installed."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("benchmarl")
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "benchmarl_cascade.py"
+
+
+def _example():
+    spec = importlib.util.spec_from_file_location("benchmarl_cascade", EXAMPLE)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # importable by name: BenchMARL pickles the task with the experiment
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("algorithm", ["mappo", "ippo"])
+def test_one_iteration_of_the_benchmarl_example(tmp_path, algorithm):
+    example = _example()
+    experiment = example.build_experiment(algorithm, {"max_steps": 20}, iterations=1, frames_per_batch=40,
+                                          envs_per_worker=2, minibatch_size=20, minibatch_iters=2, out=tmp_path)
+    experiment.run()
+    assert experiment.n_iters_performed == 1 and experiment.total_frames == 40
+    assert any(Path(experiment.folder_name).iterdir())  # its CSV logs
+
+
+def test_the_example_refuses_a_bad_task_config_naming_the_field(tmp_path):
+    example = _example()
+    with pytest.raises(ValueError, match="n_followers"):
+        example.build_experiment("mappo", {"n_followers": 0}, out=tmp_path)
+    with pytest.raises(ValueError, match="algorithm must be one of"):
+        example.build_experiment("qmix", out=tmp_path)
