@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from .kinematics import unicycle_step
+from .kinematics import wrap_angle
 
 __all__ = [
     "LeaderTrajectory",
@@ -25,6 +25,7 @@ __all__ = [
     "FigureEight",
     "FunctionTrajectory",
     "LeaderPlan",
+    "integrate_arcs",
     "make_trajectory",
     "TRAJECTORIES",
 ]
@@ -58,7 +59,8 @@ class LeaderTrajectory:
 
 
 def _positive(name: str, value: float) -> float:
-    if not np.isfinite(value) or value <= 0.0:
+    real = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    if not real or not np.isfinite(value) or value <= 0.0:
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
     return float(value)
 
@@ -211,37 +213,126 @@ def make_trajectory(name: str, speed_m_s: float = 0.4) -> LeaderTrajectory:
     raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)}, got {name!r}")
 
 
+#: The running heading sums restart from the wrapped heading at every multiple of this
+#: many steps (see integrate_arcs).
+WRAP_EVERY = 256
+#: Steps integrated per block: bounds the temporaries of a long table.
+_BLOCK = 1 << 16
+
+
+def integrate_arcs(x_m: float, y_m: float, theta_run_rad: float, first_step: int, command: np.ndarray,
+                   dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Hold the commands ``(T, 2)`` in turn from step ``first_step``: the poses after each, and the running headings.
+
+    The arcs of :func:`~cascade_env.core.kinematics.unicycle_arc`, whole-table
+    rather than a Python loop over steps: the heading before step ``k`` is the
+    heading before the last multiple of :data:`WRAP_EVERY` steps, wrapped, plus the
+    turns ``omega dt`` since (running sums, as stepping would take them, kept near
+    ``(-pi, pi]`` so that they carry no more rounding than stepping's wrapped
+    headings); the position is the start's plus the sum of the chords so far, each
+    ``v dt sin(h) / h`` long along the step's mid heading ``theta + h``
+    (``h = omega dt / 2``). The poses agree with stepping the arc once per command
+    to rounding. Since the sums restart at fixed steps, a table built in one call
+    or continued in several from the returned running heading is the same to the bit.
+
+    Args:
+        x_m, y_m: the position at ``first_step``.
+        theta_run_rad: the running heading at ``first_step`` as this function returned
+            it (or the initial heading at step 0).
+        first_step: the step of that pose (the commands are those of steps
+            ``first_step, first_step + 1, ...``).
+        command: ``(T, 2)`` ``(v_m_s, omega_rad_s)``.
+        dt_s: hold time.
+
+    Returns:
+        ``poses (T, 3)`` at steps ``first_step + 1 ... first_step + T`` (headings wrapped
+        to ``(-pi, pi]``) and their running headings ``(T,)``.
+    """
+    n = len(command)
+    dtheta = command[:, 1] * dt_s
+    theta = np.empty(n + 1)  # theta[j]: the heading the step first_step + j starts from
+    start = float(theta_run_rad)
+    a = 0
+    while a < n:
+        k = first_step + a
+        if k % WRAP_EVERY == 0 and k > 0:
+            start = float(wrap_angle(start))
+        b = min(n, a + WRAP_EVERY - k % WRAP_EVERY)
+        part = np.cumsum(np.concatenate(([start], dtheta[a:b])))
+        theta[a:b + 1] = part
+        start, a = float(part[-1]), b
+    if n == 0:
+        theta[0] = start
+    half = 0.5 * dtheta
+    sinc_half = np.divide(np.sin(half), half, out=np.ones_like(half), where=half != 0.0)
+    chord = command[:, 0] * dt_s * sinc_half
+    mid = theta[:-1] + half
+    poses = np.empty((n, 3))
+    # Running sums from the start's own values, in the order stepping would add them.
+    poses[:, 0] = np.cumsum(np.concatenate(([x_m], chord * np.cos(mid))))[1:]
+    poses[:, 1] = np.cumsum(np.concatenate(([y_m], chord * np.sin(mid))))[1:]
+    poses[:, 2] = wrap_angle(theta[1:])
+    return poses, theta[1:]
+
+
 class LeaderPlan:
     """The leader's poses and commands at every step, integrated once and shared by all envs.
 
     Every environment of a batch runs the same deterministic leader, so the
     poses are a table indexed by step: ``pose[k]`` at ``t = k dt``, and
     ``command[k]`` is held over ``[k dt, (k+1) dt)``; ``heading_cos[k]`` and
-    ``heading_sin[k]`` are those of ``pose[k]``. The table grows on demand.
+    ``heading_sin[k]`` are those of ``pose[k]``. The table grows on demand
+    (:meth:`ensure`); its entries do not depend on how it grew
+    (:func:`integrate_arcs`). Look-ups far past it (the P.O.P plan's, of the
+    leader where a platoon can be organized) can be served without growing it
+    (:meth:`at` with ``grow=False``), so that the tables built from it, one entry per
+    slot and step, keep the episode's size.
     """
 
     def __init__(self, trajectory: LeaderTrajectory, dt_s: float, n_steps: int) -> None:
+        if not isinstance(trajectory, LeaderTrajectory):
+            raise TypeError(f"trajectory must be a LeaderTrajectory, got {type(trajectory).__name__}")
         self.trajectory = trajectory
-        self.dt_s = float(dt_s)
+        self.dt_s = _positive("dt_s", dt_s)
+        if not isinstance(n_steps, (int, np.integer)) or isinstance(n_steps, (bool, np.bool_)) or n_steps < 0:
+            raise ValueError(f"n_steps must be an integer >= 0, got {n_steps!r}")
         trajectory.validate(max(n_steps, 1) * dt_s, dt_s)
-        self.pose = np.array([[0.0, 0.0, trajectory.initial_heading_rad()]])
+        heading = trajectory.initial_heading_rad()
+        self.pose = np.array([[0.0, 0.0, heading]])
         self.command = np.empty((0, 2))
+        self._theta_run = np.array([heading])  # integrate_arcs' running headings, by step
+        # Poses past the tables for look-ups only: (first step, poses, running headings).
+        self._far: tuple[int, np.ndarray, np.ndarray] | None = None
         self._extend(n_steps + 1)
 
-    def _extend(self, n_steps: int) -> None:
-        k0 = len(self.command)
-        t = (k0 + np.arange(n_steps)) * self.dt_s
+    def _commands(self, first_step: int, n_steps: int) -> np.ndarray:
+        t = (first_step + np.arange(n_steps)) * self.dt_s
         v, w = self.trajectory.velocity(t)
         cmd = np.stack((np.broadcast_to(v, t.shape), np.broadcast_to(w, t.shape)), axis=-1)
         if np.any(cmd[:, 0] <= 0.0) or not np.all(np.isfinite(cmd)):
             raise ValueError(f"leader trajectory {self.trajectory.name!r}: speed must be finite and > 0")
-        poses = np.empty((n_steps, 3))
-        pose = self.pose[-1]
-        for k in range(n_steps):  # once per table extension, not per env step
-            pose = unicycle_step(pose, cmd[k], self.dt_s)
-            poses[k] = pose
+        return cmd
+
+    def _integrate(self, pose: np.ndarray, theta_run: float, first_step: int, n_steps: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Commands, poses and running headings of ``n_steps`` steps from ``first_step``, in blocks."""
+        commands, poses, runs = [], [], []
+        x, y = float(pose[0]), float(pose[1])
+        for a in range(0, n_steps, _BLOCK):
+            cmd = self._commands(first_step + a, min(_BLOCK, n_steps - a))
+            p, r = integrate_arcs(x, y, theta_run, first_step + a, cmd, self.dt_s)
+            x, y, theta_run = float(p[-1, 0]), float(p[-1, 1]), float(r[-1])
+            commands.append(cmd), poses.append(p), runs.append(r)
+        if not commands:
+            return np.empty((0, 2)), np.empty((0, 3)), np.empty(0)
+        return np.concatenate(commands), np.concatenate(poses), np.concatenate(runs)
+
+    def _extend(self, n_steps: int) -> None:
+        k0 = len(self.command)
+        cmd, poses, runs = self._integrate(self.pose[-1], self._theta_run[-1], k0, n_steps)
         self.pose = np.concatenate((self.pose, poses))
         self.command = np.concatenate((self.command, cmd))
+        self._theta_run = np.concatenate((self._theta_run, runs))
         self.heading_cos, self.heading_sin = np.cos(self.pose[:, 2]), np.sin(self.pose[:, 2])
         self._rows: dict[np.dtype, tuple[np.ndarray, ...]] = {}
 
@@ -263,8 +354,36 @@ class LeaderPlan:
         if step >= len(self.command):
             self._extend(max(step + 1 - len(self.command), len(self.command)))
 
-    def at(self, step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pose ``(..., 3)`` and command ``(..., 2)`` at integer steps ``step``."""
+    def at(self, step: np.ndarray, grow: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Pose ``(..., 3)`` and command ``(..., 2)`` at integer steps ``step``.
+
+        With ``grow=False`` steps past the tables are integrated into a cache of their
+        own (the same poses, :func:`integrate_arcs`) and the tables keep their size.
+        """
         step = np.asarray(step)
-        self.ensure(int(step.max(initial=0)))
-        return self.pose[step], self.command[step]
+        top = int(step.max(initial=0))
+        if grow or top < len(self.command):
+            self.ensure(top)
+            return self.pose[step], self.command[step]
+        first, far_pose, _ = self._far_cover(top)
+        past = step >= len(self.command)
+        pose = np.empty(step.shape + (3,))
+        pose[~past] = self.pose[step[~past]]
+        pose[past] = far_pose[step[past] - first]
+        v, w = self.trajectory.velocity(step * self.dt_s)
+        command = np.stack((np.broadcast_to(v, step.shape), np.broadcast_to(w, step.shape)), axis=-1)
+        return pose, command
+
+    def _far_cover(self, top: int) -> tuple[int, np.ndarray, np.ndarray]:
+        """The look-up cache, grown to cover step ``top`` (it starts where the tables ended when made)."""
+        if self._far is None:
+            k = len(self.command)
+            self._far = (k, self.pose[k:k + 1].copy(), self._theta_run[k:k + 1].copy())
+        first, poses, runs = self._far
+        last = first + len(poses) - 1
+        if top > last:
+            more = top - last
+            more += -more % _BLOCK  # whole blocks: a few look-ups need not each integrate
+            _, p, r = self._integrate(poses[-1], runs[-1], last, more)
+            self._far = first, np.concatenate((poses, p)), np.concatenate((runs, r))
+        return self._far
