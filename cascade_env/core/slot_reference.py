@@ -129,18 +129,35 @@ def slot_feasibility_error(slots: np.ndarray, leader_v_m_s: np.ndarray, leader_o
 
     A slot is refused where its reference speed is above ``v_max_m_s`` or not
     positive (it sits at the leader's centre of turn), or where its reference
-    turn rate is above ``omega_max_rad_s``, at any of the steps given.
+    turn rate is above ``omega_max_rad_s``, at any of the steps given. The first
+    of these found names the slot (the lowest-numbered, at its earliest step).
+
+    The slots are taken a few at a time, so that the check's temporaries stay
+    small whatever the number of slots and steps.
     """
-    _, speed, turn = slot_motion(leader_v_m_s, leader_omega_rad_s, slots, dt_s)
-    steps = np.arange(speed.shape[1])
-    checks = (
-        ("speed", speed > v_max_m_s, speed, f"above v_max_m_s = {v_max_m_s:g} m/s"),
-        ("speed", speed <= 1e-9 * v_max_m_s, speed, "not positive (the slot sits at the leader's centre of turn)"),
-        ("turn rate", np.abs(turn) > omega_max_rad_s, turn, f"above omega_max_rad_s = {omega_max_rad_s:g} rad/s"),
-    )
-    for what, bad, values, limit in checks:
-        if bad.any():
-            slot, step = np.unravel_index(np.argmax(bad), bad.shape)
+    slots = np.asarray(slots, dtype=float)
+    n_steps = max(len(np.atleast_1d(leader_v_m_s)), 1)
+    per_chunk = max(1, _CHECK_ENTRIES // n_steps)
+    found: list[tuple[int, int, float] | None] = [None, None, None]
+    for first in range(0, len(slots), per_chunk):
+        _, speed, turn = slot_motion(leader_v_m_s, leader_omega_rad_s, slots[first:first + per_chunk], dt_s)
+        for i, (bad, values) in enumerate(((speed > v_max_m_s, speed), (speed <= 1e-9 * v_max_m_s, speed),
+                                           (np.abs(turn) > omega_max_rad_s, turn))):
+            if found[i] is None and bad.any():
+                slot, step = np.unravel_index(np.argmax(bad), bad.shape)
+                found[i] = (first + int(slot), int(step), float(values[slot, step]))
+        if found[0] is not None:  # nothing later can come before it
+            break
+    limits = (("speed", f"above v_max_m_s = {v_max_m_s:g} m/s"),
+              ("speed", "not positive (the slot sits at the leader's centre of turn)"),
+              ("turn rate", f"above omega_max_rad_s = {omega_max_rad_s:g} rad/s"))
+    for (what, limit), hit in zip(limits, found):
+        if hit is not None:
+            slot, step, value = hit
             return (f"slot {slot} at ({slots[slot, 0]:.3g}, {slots[slot, 1]:.3g}) m: its reference {what} is "
-                    f"{values[slot, step]:.4g} at t = {steps[step] * dt_s:.2f} s, {limit}")
+                    f"{value:.4g} at t = {step * dt_s:.2f} s, {limit}")
     return None
+
+
+#: Entries (slots times steps) of the feasibility check's tables at a time.
+_CHECK_ENTRIES = 1 << 20
