@@ -20,54 +20,155 @@ from .trajectories import TRAJECTORIES, make_trajectory
 __all__ = ["CascadeFormationConfig"]
 
 
+#: Bounds of the physical quantities (documented in the config's docstring). They are
+#: generous for any ground robot; past them the geometry's squares, the plan's times in
+#: steps or the scenario's tables leave floating point or memory, so they are refused
+#: here rather than met as NaN, inf or an overflow deep in the simulation.
+LENGTH_MAX_M = 1e6  # slot spacing, slot coordinates, spawn bounds, radii, scales, initial positions
+LENGTH_MIN_M = 1e-6  # radii and the scales that divide (observation and reward scales)
+SPEED_MIN_M_S, SPEED_MAX_M_S = 1e-3, 1e3
+TURN_RATE_MIN_RAD_S, TURN_RATE_MAX_RAD_S = 1e-3, 1e3
+DT_MIN_S, DT_MAX_S = 1e-4, 1.0
+WEIGHT_MAX = 1e6  # reward weights
+MAX_STEPS_MAX = 10**6
+#: Followers times episode steps: the scenario's per-slot tables (the slots' reference
+#: robots, their VR offsets, the feasibility check) hold one entry per slot and step.
+SLOT_STEPS_MAX = 10**7
+N_FOLLOWERS_MAX = 4096
+RENDER_PX_PER_M_MIN, RENDER_PX_PER_M_MAX = 1e-3, 1e4
+
+
+def _is_real(value: Any, integer: bool = False) -> bool:
+    """A real number (a Python or numpy int or float, an int only with ``integer``); bools are not."""
+    if isinstance(value, (bool, np.bool_)):
+        return False
+    return isinstance(value, (int, np.integer) if integer else (int, float, np.integer, np.floating))
+
+
+def _finite(value: Any) -> bool:
+    # Python ints of any size are finite (np.isfinite refuses those past int64).
+    return isinstance(value, (int, np.integer)) or math.isfinite(value)
+
+
 def _check(name: str, value: Any, low: float, high: float = math.inf, *, low_open: bool = True,
-           integer: bool = False) -> None:
-    ok_type = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.number))
-    if isinstance(value, bool) or not ok_type or not np.isfinite(value):
+           integer: bool = False, floor: float | None = None, low_name: str | None = None,
+           high_name: str | None = None) -> int | float:
+    """Refuse ``value`` outside ``(low, high]`` (``[low, high]`` if not ``low_open``) and below ``floor``.
+
+    The message names the field, the accepted range and what it got; ``low_name`` and
+    ``high_name`` say what a bound taken from other fields is (``leader_speed_m_s <=
+    v_max_m_s``). Returns the value as a Python int or float (the same number).
+    """
+    op = ">" if low_open else ">="
+    text = f"{op} {low}" + (f" = {low_name}" if low_name else "")
+    if high != math.inf:
+        text += f" and <= {high if integer else float(high)!r}" + (f" = {high_name}" if high_name else "")
+    if floor is not None:
+        text += f" (at least {floor:g})"
+    if not _is_real(value, integer) or not _finite(value):
         kind = "an integer" if integer else "a finite number"
-        raise ValueError(f"{name} must be {kind} {'>' if low_open else '>='} {low}, got {value!r}")
-    if (value <= low if low_open else value < low) or value > high:
-        lo = f"{'>' if low_open else '>='} {low}"
-        hi = "" if high == math.inf else f" and <= {high}"
-        raise ValueError(f"{name} must be {lo}{hi}, got {value!r}")
+        raise ValueError(f"{name} must be {kind} {text}, got {value!r}")
+    if (value <= low if low_open else value < low) or value > high or (floor is not None and value < floor):
+        raise ValueError(f"{name} must be {text}, got {value!r}")
+    return int(value) if integer else float(value)
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _spawn_range(name: str, value: Any) -> tuple[float, float]:
+    """``(low, high)`` of real numbers within ``+-LENGTH_MAX_M``, ``low < high``, as Python floats."""
+    ok = (isinstance(value, (tuple, list)) or (isinstance(value, np.ndarray) and value.ndim == 1)) and len(value) == 2
+    ok = ok and all(_is_real(v) and _finite(v) and abs(v) <= LENGTH_MAX_M for v in value)
+    if not ok or not value[0] < value[1]:
+        raise ValueError(f"{name} must be a pair (low, high) of finite numbers in [-{LENGTH_MAX_M:g}, "
+                         f"{LENGTH_MAX_M:g}] m with low < high, got {_short(value)}")
+    return float(value[0]), float(value[1])
+
+
+def _custom_slots(formation: Any, n_followers: int) -> np.ndarray:
+    """Custom slots as a float array, refusing anything but rows of two real numbers, naming ``formation``."""
+    what = (f"formation must be one of {list(FORMATIONS)} or a sequence of n_followers = {n_followers} "
+            f"slots (x_m, y_m) of finite numbers in [-{LENGTH_MAX_M:g}, {LENGTH_MAX_M:g}] m")
+    if isinstance(formation, np.ndarray):
+        ok = formation.dtype.kind in "iuf"
+    elif isinstance(formation, (list, tuple)):
+        # Each row by itself: numpy would read bools as 0 and 1, refuse ragged rows with
+        # its own message, and take complex or string rows to float with others.
+        ok = all((isinstance(row, (list, tuple)) and all(_is_real(v) for v in row))
+                 or (isinstance(row, np.ndarray) and row.ndim == 1 and row.dtype.kind in "iuf")
+                 for row in formation)
+        ok = ok and len({len(row) for row in formation}) <= 1
+    else:
+        ok = False
+    if not ok:
+        raise ValueError(f"{what}, got {_short(formation)}")
+    slots = np.array(formation, dtype=float)
+    if slots.ndim != 2 or slots.shape != (n_followers, 2):
+        raise ValueError(
+            f"formation: custom slots must have shape (n_followers, 2) = ({n_followers}, 2), got {slots.shape}"
+        )
+    if not np.all(np.isfinite(slots)) or np.abs(slots).max() > LENGTH_MAX_M:
+        raise ValueError(f"{what}, got {_short(formation)}")
+    return slots
 
 
 @dataclass(frozen=True)
 class CascadeFormationConfig:
     """Scenario, robot and episode parameters shared by the core, the envs and the experts.
 
+    Numbers are Python or numpy ints and floats (not bools, strings or complex
+    numbers) and are kept as Python ints and floats. Every one has a bound, given
+    below as ``[low, high]`` (``(0, high]`` where only > 0 is asked): the bounds
+    are generous for any ground robot, and inside them no accepted config gives a
+    NaN or an inf anywhere (the geometry's squares, the plan's times in steps, the
+    reward), nor tables too large to build.
+
     Attributes:
-        n_followers: number of followers N (>= 1); the leader is extra.
+        n_followers: number of followers N, in ``[1, 4096]``; the leader is extra.
+            ``n_followers * max_steps`` is at most ``10**7``: the scenario keeps tables of
+            every slot at every step (the slots' reference robots and VR offsets).
         formation: a name from :data:`~cascade_env.core.formations.FORMATIONS` or a
-            sequence of N slot offsets ``(x_m, y_m)`` in the leader frame (x < 0 behind).
-        slot_spacing_m: row and neighbour spacing of named formations.
+            sequence of N slot offsets ``(x_m, y_m)`` in the leader frame (x < 0 behind),
+            each coordinate a finite number in ``[-1e6, 1e6]`` m.
+        slot_spacing_m: row and neighbour spacing of named formations, in ``(0, 1e6]``;
+            their slots are one spacing apart, so it must be more than
+            ``2 * clearance_radius_m`` for them. Also the P.O.P plan's back-off.
         trajectory: leader trajectory name (``straight``, ``circle``, ``lane_change``, ``figure_eight``).
-        leader_speed_m_s: leader cruise speed (> 0, below ``v_max_m_s``).
-        dt_s: control period; commands are held over it (zero-order hold).
-        body_radius_m: physical radius; bodies overlapping is a collision (a failure).
-        clearance_radius_m: the paper's clearance circle; two circles touching is a
-            detection, which triggers avoidance but is not a failure.
-        v_max_m_s, omega_max_rad_s: robot limits, ``|v| <= v_max``, ``|omega| <= omega_max``.
+        leader_speed_m_s: leader cruise speed, in ``[1e-3, v_max_m_s]``.
+        dt_s: control period, in ``[1e-4, 1]`` s; commands are held over it (zero-order hold).
+        body_radius_m: physical radius, in ``[1e-6, 1e6]``; bodies overlapping is a collision (a failure).
+        clearance_radius_m: the paper's clearance circle, in ``[1e-6, 1e6]`` and more than
+            ``body_radius_m``; two circles touching is a detection, which triggers avoidance
+            but is not a failure.
+        v_max_m_s, omega_max_rad_s: robot limits, ``|v| <= v_max``, ``|omega| <= omega_max``,
+            each in ``[1e-3, 1e3]`` (m/s, rad/s).
         spawn_x_range_m, spawn_y_range_m: rectangle in the leader's initial frame from
-            which followers' initial positions are drawn (headings uniform).
+            which followers' initial positions are drawn (headings uniform): each a pair
+            ``(low, high)``, ``low < high``, within ``[-1e6, 1e6]`` m.
         spawn_separation_m: least distance between initial positions (robots and
-            leader); ``None`` means ``2 * clearance_radius_m`` (no detection at start).
-        max_steps: episode length in steps (truncation). ``None`` (the default) applies
-            the episode-budget rule :meth:`default_max_steps`: 60 s for up to 4 followers
-            and 5 s more per follower past 4, so larger teams, which organize more
-            platoons over a larger area, keep the same margin.
+            leader), in ``(2 * body_radius_m, 1e6]``; ``None`` means ``2 * clearance_radius_m``
+            (no detection at start).
+        max_steps: episode length in steps (truncation), in ``[1, 10**6]``. ``None`` (the
+            default) applies the episode-budget rule :meth:`default_max_steps`: 60 s for up
+            to 4 followers and 5 s more per follower past 4, so larger teams, which organize
+            more platoons over a larger area, keep the same margin.
         slot_assignment: which follower holds which slot, fixed at reset: ``"optimal"``
             (least total squared distance from the initial positions, then, within each
             platoon, the higher priority (lower index) in front, as the cascade expert
             plans) or ``"index"`` (follower j holds slot j, as the earlier hybrid work).
         formation_tolerance_m, formation_tolerance_rad: a follower is in formation when
-            within both of its slot (position, and heading relative to the leader's).
-        n_neighbours: K, the nearest robots (leader included) each agent observes.
-        obs_distance_scale_m: observed distances are divided by it (then clipped to +-10).
+            within both of its slot (position, and heading relative to the leader's);
+            in ``(0, 1e6]`` m and ``(0, pi]`` rad.
+        n_neighbours: K, the nearest robots (leader included) each agent observes, in ``[0, 64]``.
+        obs_distance_scale_m: observed distances are divided by it (then clipped to +-10);
+            in ``[1e-6, 1e6]``.
         obs_fine_scale_m: the slot error is observed a second time as
             ``tanh(error / obs_fine_scale_m)``: resolution at the centimetres that
             decide success, which the coarse copy (``error / obs_distance_scale_m``)
-            leaves to the last digits of a network's input.
+            leaves to the last digits of a network's input. In ``[1e-6, 1e6]``.
         observe_plan: add the cascade plan (P.O.P, platoon role, predecessor's pose and
             velocity) to observations; imitating the cascade expert needs it.
         observe_last_action: observe one's own last action. A policy that sees it can
@@ -75,20 +176,24 @@ class CascadeFormationConfig:
             without; the smoothness reward term depends on it.
         terminate_on_collision: end the episode when two bodies overlap.
         team_reward: every agent gets the mean of the agents' rewards.
-        reward_*: weights of the reward terms (see the env's docstring), all >= 0.
+        reward_*: weights of the reward terms (see the env's docstring), each in ``[0, 1e6]``.
             The default reward is bounded and rewards closing on the slot (``reward_progress``)
             and being near it (``reward_proximity``), not distance as such: a reward of
             ``-distance`` is unbounded, and under ``terminate_on_collision`` it pays to end
             the episode by a collision (PPO learnt nothing from it in 3 M steps).
-        reward_proximity_scale_m, reward_proximity_scale_rad: length and angle scales
-            (> 0) of the proximity term ``exp(-|e| / scale_m - |theta_e| / scale_rad)``.
-        render_size_px, render_px_per_m: frame size and zoom of ``render()``.
+        reward_proximity_scale_m, reward_proximity_scale_rad: length and angle scales,
+            in ``[1e-6, 1e6]``, of the proximity term ``exp(-|e| / scale_m - |theta_e| / scale_rad)``.
+        render_size_px, render_px_per_m: frame size and zoom of ``render()``, in
+            ``[16, 4096]`` px and ``[1e-3, 1e4]`` px/m.
         dtype: floating-point type of the simulation's state and per-step arrays,
             ``"float64"`` (the default, in which every figure of the README was
             measured) or ``"float32"``: about 1.4 times the steps per second at
             4096 envs (half the memory traffic, twice the SIMD lanes; no gain for one
             env), positions within ~2e-5 m of float64's over the paper's scenario.
             Observations are float32 either way.
+
+    Invalid values raise ``ValueError`` naming the field, its accepted range and the
+    value given; unknown fields (in :meth:`replace` and :meth:`from_kwargs`) ``TypeError``.
     """
 
     n_followers: int = 4
@@ -132,56 +237,73 @@ class CascadeFormationConfig:
     _slots: np.ndarray = field(init=False, repr=False, compare=False)
     _max_steps_by_rule: bool = field(init=False, repr=False, compare=False, default=False)
 
+    def _field(self, name: str, low: float, high: float = math.inf, **kwargs: Any) -> None:
+        # Checked (see _check), then kept as a Python int or float: a numpy scalar would carry
+        # its own precision into the arithmetic that reads it (a float32 dt_s, a float32 weight).
+        object.__setattr__(self, name, _check(name, getattr(self, name), low, high, **kwargs))
+
     def __post_init__(self) -> None:
-        _check("n_followers", self.n_followers, 1, 4096, low_open=False, integer=True)
-        _check("slot_spacing_m", self.slot_spacing_m, 0.0)
-        _check("dt_s", self.dt_s, 0.0, 1.0)
-        _check("body_radius_m", self.body_radius_m, 0.0)
-        _check("clearance_radius_m", self.clearance_radius_m, 0.0)
+        self._field("n_followers", 1, N_FOLLOWERS_MAX, low_open=False, integer=True)
+        self._field("slot_spacing_m", 0.0, LENGTH_MAX_M)
+        self._field("dt_s", 0.0, DT_MAX_S, floor=DT_MIN_S)
+        self._field("body_radius_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)
+        self._field("clearance_radius_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)
         if self.clearance_radius_m <= self.body_radius_m:
             raise ValueError(
                 f"clearance_radius_m must be > body_radius_m = {self.body_radius_m}, "
                 f"got {self.clearance_radius_m}"
             )
-        _check("v_max_m_s", self.v_max_m_s, 0.0)
-        _check("omega_max_rad_s", self.omega_max_rad_s, 0.0)
-        _check("leader_speed_m_s", self.leader_speed_m_s, 0.0, self.v_max_m_s)
-        if self.trajectory not in TRAJECTORIES:
-            raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)}, got {self.trajectory!r}")
+        self._field("v_max_m_s", 0.0, SPEED_MAX_M_S, floor=SPEED_MIN_M_S)
+        self._field("omega_max_rad_s", 0.0, TURN_RATE_MAX_RAD_S, floor=TURN_RATE_MIN_RAD_S)
+        self._field("leader_speed_m_s", 0.0, self.v_max_m_s, floor=SPEED_MIN_M_S, high_name="v_max_m_s")
+        if not isinstance(self.trajectory, str) or self.trajectory not in TRAJECTORIES:
+            raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)}, got {_short(self.trajectory)}")
         if self.max_steps is None:
             object.__setattr__(self, "_max_steps_by_rule", True)
             object.__setattr__(self, "max_steps", self.default_max_steps(self.n_followers, self.dt_s))
-        _check("max_steps", self.max_steps, 1, low_open=False, integer=True)
-        if self.slot_assignment not in ("optimal", "index"):
-            raise ValueError(f"slot_assignment must be 'optimal' or 'index', got {self.slot_assignment!r}")
-        _check("n_neighbours", self.n_neighbours, 0, 64, low_open=False, integer=True)
-        _check("obs_distance_scale_m", self.obs_distance_scale_m, 0.0)
-        _check("obs_fine_scale_m", self.obs_fine_scale_m, 0.0)
+            if self.max_steps > MAX_STEPS_MAX:
+                raise ValueError(
+                    f"max_steps by the episode-budget rule (60 s + 5 s per follower past 4, n_followers="
+                    f"{self.n_followers}, dt_s={self.dt_s:g}) is {self.max_steps}, past the most accepted, "
+                    f"{MAX_STEPS_MAX}; raise dt_s or give max_steps"
+                )
+        self._field("max_steps", 1, MAX_STEPS_MAX, low_open=False, integer=True)
+        if self.n_followers * self.max_steps > SLOT_STEPS_MAX:
+            rule = " (by the episode-budget rule)" if self._max_steps_by_rule else ""
+            raise ValueError(
+                f"n_followers * max_steps must be <= {SLOT_STEPS_MAX} (the scenario keeps tables of every "
+                f"slot at every step), got n_followers={self.n_followers} * max_steps={self.max_steps}{rule}; "
+                f"lower n_followers or max_steps, or raise dt_s"
+            )
+        if not isinstance(self.slot_assignment, str) or self.slot_assignment not in ("optimal", "index"):
+            raise ValueError(f"slot_assignment must be 'optimal' or 'index', got {_short(self.slot_assignment)}")
+        self._field("n_neighbours", 0, 64, low_open=False, integer=True)
+        self._field("obs_distance_scale_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)
+        self._field("obs_fine_scale_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)
         for name in ("observe_plan", "observe_last_action", "terminate_on_collision", "team_reward"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))
         for f in fields(self):
-            if f.name.startswith("reward_"):
-                _check(f.name, getattr(self, f.name), 0.0, low_open=f.name.startswith("reward_proximity_scale"))
-        _check("render_size_px", self.render_size_px, 16, 4096, low_open=False, integer=True)
-        _check("render_px_per_m", self.render_px_per_m, 0.0)
+            if f.name.startswith("reward_proximity_scale"):
+                self._field(f.name, 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)
+            elif f.name.startswith("reward_"):
+                self._field(f.name, 0.0, WEIGHT_MAX, low_open=False)
+        self._field("render_size_px", 16, 4096, low_open=False, integer=True)
+        self._field("render_px_per_m", 0.0, RENDER_PX_PER_M_MAX, floor=RENDER_PX_PER_M_MIN)
         try:  # np.dtype(None) would be float64: None is refused with the rest
             dtype_name = None if self.dtype is None else np.dtype(self.dtype).name
-        except TypeError:
+        except (TypeError, ValueError):
             dtype_name = None
         if dtype_name not in ("float32", "float64"):
             raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
         object.__setattr__(self, "dtype", dtype_name)
-        _check("formation_tolerance_m", self.formation_tolerance_m, 0.0)
-        _check("formation_tolerance_rad", self.formation_tolerance_rad, 0.0, math.pi)
+        self._field("formation_tolerance_m", 0.0, LENGTH_MAX_M)
+        self._field("formation_tolerance_rad", 0.0, math.pi)
         for name in ("spawn_x_range_m", "spawn_y_range_m"):
-            rng = getattr(self, name)
-            if (len(rng) != 2 or not all(isinstance(v, (int, float)) and np.isfinite(v) for v in rng)
-                    or rng[0] >= rng[1]):
-                raise ValueError(f"{name} must be (low, high) with finite low < high, got {rng!r}")
-            object.__setattr__(self, name, (float(rng[0]), float(rng[1])))
+            object.__setattr__(self, name, _spawn_range(name, getattr(self, name)))
         if self.spawn_separation_m is not None:
-            _check("spawn_separation_m", self.spawn_separation_m, 2.0 * self.body_radius_m)
+            self._field("spawn_separation_m", 2.0 * self.body_radius_m, LENGTH_MAX_M, low_name="2 * body_radius_m")
         if isinstance(self.formation, str):
             if self.formation not in FORMATIONS:
                 raise ValueError(
@@ -189,15 +311,16 @@ class CascadeFormationConfig:
                     f"got {self.formation!r}"
                 )
             slots = formation_slots(self.formation, self.n_followers, self.slot_spacing_m)
-        else:
-            slots = np.asarray(self.formation, dtype=float)
-            if slots.ndim != 2 or slots.shape != (self.n_followers, 2):
+            try:
+                slots = validate_slots(slots, self.clearance_radius_m)
+            except ValueError as exc:  # the named formations' slots are one spacing apart
                 raise ValueError(
-                    f"formation: custom slots must have shape (n_followers, 2) = ({self.n_followers}, 2), "
-                    f"got {slots.shape}"
-                )
+                    f"formation {self.formation!r} at slot_spacing_m={self.slot_spacing_m:g}: {exc}; "
+                    f"slot_spacing_m must be > 2 * clearance_radius_m = {2 * self.clearance_radius_m:g}"
+                ) from None
+        else:
+            slots = validate_slots(_custom_slots(self.formation, self.n_followers), self.clearance_radius_m)
             object.__setattr__(self, "formation", tuple(map(tuple, slots.tolist())))
-        slots = validate_slots(slots, self.clearance_radius_m)
         slots.setflags(write=False)
         object.__setattr__(self, "_slots", slots)
         self._check_spawn_area()
@@ -225,9 +348,12 @@ class CascadeFormationConfig:
         area = (self.spawn_x_range_m[1] - self.spawn_x_range_m[0]) * (self.spawn_y_range_m[1] - self.spawn_y_range_m[0])
         need = (self.n_followers + 1) * math.pi * (0.5 * sep) ** 2 / 0.3
         if area < need:
+            apart = ("spawn_separation_m" if self.spawn_separation_m is not None
+                     else "spawn_separation_m = None: 2 * clearance_radius_m")
             raise ValueError(
-                f"spawn region of {area:.3g} m^2 is too small for {self.n_followers} followers "
-                f"{sep:.3g} m apart; it needs at least {need:.3g} m^2 (widen spawn_x_range_m / spawn_y_range_m)"
+                f"spawn region of {area:.3g} m^2 is too small for n_followers={self.n_followers} followers "
+                f"{sep:.3g} m apart ({apart}); it needs at least {need:.3g} m^2 "
+                f"(widen spawn_x_range_m / spawn_y_range_m)"
             )
 
     @staticmethod

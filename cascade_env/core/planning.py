@@ -8,10 +8,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from .config import LENGTH_MAX_M, SLOT_STEPS_MAX
 from .fleet import Scenario
 from .kinematics import compose
 
 __all__ = ["PopPlan", "plan_pops"]
+
+
+def _real(name: str, value) -> float:
+    """``value`` as a float if it is a real number (not a bool, a string, a complex number); else ``ValueError``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return float(value)
 
 
 class PopPlan:
@@ -27,14 +35,15 @@ class PopPlan:
                  lateral_margin_m: float | None = None) -> None:
         cfg = scenario.config
         self.scenario = scenario
-        self.speed_m_s = 0.7 * cfg.v_max_m_s if speed_m_s is None else float(speed_m_s)
+        self.speed_m_s = 0.7 * cfg.v_max_m_s if speed_m_s is None else _real("pop_speed_m_s", speed_m_s)
         if not 0 < self.speed_m_s <= cfg.v_max_m_s:
             raise ValueError(f"pop_speed_m_s must be in (0, v_max_m_s = {cfg.v_max_m_s}], got {self.speed_m_s}")
-        self.back_off_m = cfg.slot_spacing_m if back_off_m is None else float(back_off_m)
-        self.lateral_margin_m = cfg.slot_spacing_m if lateral_margin_m is None else float(lateral_margin_m)
+        self.back_off_m = cfg.slot_spacing_m if back_off_m is None else _real("pop_back_off_m", back_off_m)
+        self.lateral_margin_m = (cfg.slot_spacing_m if lateral_margin_m is None
+                                 else _real("pop_lateral_margin_m", lateral_margin_m))
         for name, value in (("pop_back_off_m", self.back_off_m), ("pop_lateral_margin_m", self.lateral_margin_m)):
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+            if not (np.isfinite(value) and 0 <= value <= LENGTH_MAX_M):
+                raise ValueError(f"{name} must be a finite number >= 0 and <= {LENGTH_MAX_M:g} m, got {value!r}")
 
     def __call__(self, follower_pose: np.ndarray, slot_of: np.ndarray) -> np.ndarray:
         return plan_pops(self.scenario, follower_pose, slot_of, self.speed_m_s, self.back_off_m,
@@ -62,8 +71,19 @@ def plan_pops(scenario: Scenario, follower_pose: np.ndarray, slot_of: np.ndarray
     for head in platoons.heads:  # once per platoon, at reset
         members = platoons.head == head
         t_platoon[:, members] = run_by_slot[:, members].max(axis=1, keepdims=True)
-    step = np.minimum(np.rint(t_platoon / cfg.dt_s).astype(np.int64), 10 * cfg.max_steps)
-    leader_at, _ = scenario.leader.at(step)  # (B, N, 3), one per slot
+    # Capped in floating point, before the cast: a time past int64's steps (or an inf)
+    # would cast to INT_MIN. The config's and the initial poses' bounds keep the times
+    # finite; a NaN could only come from a NaN pose, which is refused before this.
+    step_f = np.minimum(t_platoon / cfg.dt_s, 10 * cfg.max_steps)
+    if not np.all(np.isfinite(step_f)):
+        raise ValueError("P.O.P plan: the platoons' organizing times are not finite (NaN initial poses?)")
+    step = np.rint(step_f).astype(np.int64)
+    # The leader's tables grow to the look-ups, as far as the tables built from them (one
+    # entry per slot and step) stay within the config's bound; past it the look-ups are
+    # served without growing them (the same poses).
+    leader = scenario.leader
+    grown = max(int(step.max(initial=0)) + 1, 2 * len(leader.command))
+    leader_at, _ = leader.at(step, grow=n * grown <= SLOT_STEPS_MAX)  # (B, N, 3), one per slot
     side = np.sign(scenario.slots[platoons.head, 1])
     shift = np.stack((np.full(n, -back_off_m), side * lateral_margin_m), axis=-1)
     spot_by_slot = compose(leader_at, scenario.slots + shift)
