@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ._numpy import clip
-from .config import CascadeFormationConfig
+from .config import LENGTH_MAX_M, CascadeFormationConfig
 from .formations import Platoons, decompose_platoons
 from .geometry import pairwise_distances
 from .kinematics import compose, unicycle_arc, wrap_angle
@@ -130,13 +130,24 @@ class Scenario:
         lo, hi, earlier = self._spawn_lo, self._spawn_hi, self._earlier
         sep = cfg.min_spawn_separation_m
         each = not isinstance(rng, np.random.Generator)
+        if batch_size is not None and (not isinstance(batch_size, (int, np.integer))
+                                       or isinstance(batch_size, (bool, np.bool_)) or batch_size < 0):
+            raise ValueError(f"batch_size must be None or an integer >= 0, got {batch_size!r}")
         if each:
-            rngs = list(rng)
+            # A seed is not a generator: np.random.default_rng(seed) makes one.
+            try:
+                rngs = list(rng)
+            except TypeError:
+                rngs = None
+            if rngs is None or not all(isinstance(g, np.random.Generator) for g in rngs):
+                raise TypeError(f"rng must be a numpy Generator or a sequence of them (np.random.default_rng), "
+                                f"got {type(rng).__name__}")
             if batch_size is not None and batch_size != len(rngs):
                 raise ValueError(f"batch_size: {batch_size} given with {len(rngs)} generators")
             batch_size = len(rngs)
         elif batch_size is None:
             raise ValueError("batch_size is required with one generator")
+        batch_size = int(batch_size)
         pts = np.zeros((batch_size, n + 1, 2))  # index 0: the leader at the origin
         if each:
             for i, g in enumerate(rngs):  # one call per fleet: each env's stream is its own
@@ -171,15 +182,34 @@ class Scenario:
         return out
 
     def check_initial_poses(self, follower_pose: np.ndarray) -> np.ndarray:
-        """Validate follower poses ``(batch, N, 3)``: shape, finite, bodies apart (leader included)."""
-        follower_pose = np.asarray(follower_pose, dtype=float)
+        """Validate follower poses ``(batch, N, 3)`` or ``(N, 3)``: real numbers, finite, within bounds, bodies apart.
+
+        Positions must lie within ``LENGTH_MAX_M`` (1e6 m) of the origin in each
+        coordinate, as the config's spawn area and slots do: farther, the P.O.P plan's
+        times and the geometry's squares leave floating point. Headings may be any
+        finite angle (they are wrapped). Returns the poses as a float64 ``(batch, N, 3)``
+        array; refusals are ``ValueError`` naming ``initial_poses``.
+        """
         n = self.n_followers
+        try:
+            poses = np.asarray(follower_pose)
+        except (ValueError, TypeError):  # ragged nesting
+            poses = None
+        if poses is None or poses.dtype.kind not in "iuf":
+            raise ValueError(f"initial_poses: initial poses must be an array of real numbers of shape (batch, {n}, 3) "
+                             f"or ({n}, 3), got {type(follower_pose).__name__}"
+                             + ("" if poses is None else f" of {poses.dtype}"))
+        follower_pose = poses.astype(float, copy=False)
         if follower_pose.ndim == 2:
             follower_pose = follower_pose[None]
-        if follower_pose.shape[1:] != (n, 3):
-            raise ValueError(f"initial poses must have shape (batch, {n}, 3) or ({n}, 3), got {follower_pose.shape}")
+        if follower_pose.shape[1:] != (n, 3) or follower_pose.ndim != 3:
+            raise ValueError(f"initial_poses: initial poses must have shape (batch, {n}, 3) or ({n}, 3), "
+                             f"got {poses.shape}")
         if not np.all(np.isfinite(follower_pose)):
-            raise ValueError("initial poses must be finite")
+            raise ValueError("initial_poses: initial poses must be finite")
+        if follower_pose.size and np.abs(follower_pose[..., :2]).max() > LENGTH_MAX_M:
+            raise ValueError(f"initial_poses: initial positions must be within [-{LENGTH_MAX_M:g}, {LENGTH_MAX_M:g}] m "
+                             f"in x and y, got {np.abs(follower_pose[..., :2]).max():.3g} m")
         pos = np.concatenate((np.broadcast_to(self.leader.pose[0, :2], (len(follower_pose), 1, 2)),
                               follower_pose[..., :2]), axis=1)
         dist = pairwise_distances(pos)
@@ -188,10 +218,15 @@ class Scenario:
             b, i, j = np.unravel_index(np.argmin(dist), dist.shape)
             who = lambda m: "the leader" if m == 0 else f"follower {m - 1}"  # noqa: E731
             raise ValueError(
-                f"initial poses overlap: {who(min(i, j))} and {who(max(i, j))} are {dist[b, i, j]:.3g} m apart; "
-                f"bodies need more than 2 * body_radius_m = {limit:.3g} m"
+                f"initial_poses: initial poses overlap: {who(min(i, j))} and {who(max(i, j))} are "
+                f"{dist[b, i, j]:.3g} m apart; bodies need more than 2 * body_radius_m = {limit:.3g} m"
             )
         return follower_pose
+
+
+#: In float32, each env's followers' heading cosines and sines are taken again from the
+#: headings every this many of its steps (a power of two); see Fleet.step.
+RESYNC_HEADING_STEPS = 64
 
 
 class Fleet:
@@ -329,6 +364,16 @@ class Fleet:
         pose[0, 1:], pose[1, 1:], pose[2, 1:] = x, y, theta
         self.cos_rb[1:], self.sin_rb[1:] = cos, sin
         self.step_count += 1
+        if self.dtype == np.float32:
+            # In float32 the rotations' rounding walks the carried cosine and sine off the
+            # unit circle (and off the heading) over long episodes, so every
+            # RESYNC_HEADING_STEPS steps of an env's own count they are taken again from its
+            # headings. In float64 the walk stays far below what anything reads: the carried
+            # values are left alone, and float64 results are those of the carrying alone.
+            due = np.flatnonzero((self.step_count & (RESYNC_HEADING_STEPS - 1)) == 0)
+            if len(due):
+                theta = pose[2, 1:][:, due]
+                self.cos_rb[1:, due], self.sin_rb[1:, due] = np.cos(theta), np.sin(theta)
         # The leader comes from its table, integrated once with the same arc step.
         for table, row in ((pose_rows[0], pose[0, 0]), (pose_rows[1], pose[1, 0]), (pose_rows[2], pose[2, 0]),
                            (cos_rows, self.cos_rb[0]), (sin_rows, self.sin_rb[0])):
