@@ -6,7 +6,6 @@ every policy is scored on the same initial distributions.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, Callable
 
