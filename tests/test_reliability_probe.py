@@ -7,10 +7,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV_SURFACES = ("options", "actions", "seeds", "render")
-# Cases that fail in the simulation core (cascade_env/core), not at the env level: poses
-# 1e300 m away pass Scenario.check_initial_poses and break the P.O.P plan's step index.
-CORE_CASES = {"gym: initial_poses 1e300 away", "parallel: initial_poses 1e300 away",
-              "vector: initial_poses 1e300 away"}
 
 
 def _probe():
@@ -33,12 +29,22 @@ def test_env_level_inputs_are_accepted_correctly_or_refused_clearly(tmp_path):
     probe = _probe()
     cases = probe.all_cases(tmp_path, ENV_SURFACES)
     sample = random.Random(0).sample(range(len(cases)), 60)
-    # Every reset_mask and before-reset case: the defects these surfaces were fixed for.
-    sample += [i for i, c in enumerate(cases) if "reset_mask" in c.label or "before reset" in c.label]
+    # Every reset_mask, before-reset and far-pose case: the defects these surfaces were fixed for.
+    sample += [i for i, c in enumerate(cases) if "reset_mask" in c.label or "before reset" in c.label
+               or "1e300 away" in c.label]
     results = probe.run_cases(cases, ENV_SURFACES, tmp_path, timeout_s=20.0, progress=False, only=sample)
-    bad = [r for r in results if r["category"] not in ("ok", "clear") and r["case"] not in CORE_CASES]
+    bad = [r for r in results if r["category"] not in ("ok", "clear")]
     assert not bad, "\n".join(f"[{r['category']}] {r['case']}: {r['detail']}" for r in bad)
     assert {r["category"] for r in results} >= {"ok", "clear"}
+
+
+def test_every_config_input_is_accepted_correctly_or_refused_clearly(tmp_path):
+    """The whole config surface (the core's bounds): no crash, hang, silent or unclear case."""
+    probe = _probe()
+    cases = probe.all_cases(tmp_path, ("config",))
+    results = probe.run_cases(cases, ("config",), tmp_path, timeout_s=20.0, progress=False)
+    bad = [r for r in results if r["category"] not in ("ok", "clear")]
+    assert not bad, "\n".join(f"[{r['category']}] {r['case']}: {r['detail']}" for r in bad)
 
 
 def test_the_probe_classifies_what_it_sees(tmp_path):
