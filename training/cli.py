@@ -55,6 +55,92 @@ def _add_config_options(parser: argparse.ArgumentParser) -> None:
                              "batches)")
 
 
+class _Refuse(argparse.Action):
+    """An option another subcommand takes: refused with where it belongs (not silently accepted and ignored)."""
+
+    def __init__(self, option_strings, dest, message: str = "", **kwargs):
+        kwargs.setdefault("nargs", "?")
+        super().__init__(option_strings, dest, help=argparse.SUPPRESS, **kwargs)
+        self.message = message
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        # Refused by _check_args, as bad input found before any work (status 2, one line).
+        if getattr(namespace, "refused", None) is None:
+            namespace.refused = f"argument {option_string}: {self.message}"
+
+
+# Each train subcommand's own options beyond the shared ones; what another one offered is refused by name.
+_TRAIN_BUDGET = {"ppo": "--timesteps", "bc": "--episodes (or --dataset)", "dagger": "--iterations",
+                 "rllib": "--timesteps"}
+_TRAIN_OWN = {"ppo": ("--timesteps", "--init", "--view", "--set", "--no-progress"),
+              "bc": ("--episodes", "--dataset", "--root", "--init", "--view", "--set"),
+              "dagger": ("--iterations", "--init", "--view", "--set"),
+              "rllib": ("--timesteps", "--env-runners", "--learners", "--address")}
+
+
+def _settings_item(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` of ``--set``, VALUE read as JSON where it is JSON (numbers, true/false, lists), else a string."""
+    import json
+
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"must be KEY=VALUE (e.g. learning_rate=1e-4 or net_arch=[64,64]), "
+                                         f"got {text!r}")
+    try:
+        value = json.loads(raw)
+    except ValueError:
+        value = raw
+    return key.strip(), value
+
+
+def _add_train_parser(algos, algo: str, help_text: str) -> argparse.ArgumentParser:
+    p = algos.add_parser(algo, help=help_text)
+    own = _TRAIN_OWN[algo]
+    if algo in ("ppo", "rllib"):
+        p.add_argument("--timesteps", type=_positive_int, default=None,
+                       help="SB3 timesteps (default 1e6)" if algo == "ppo" else "env steps sampled (default 1e6)")
+    if algo == "bc":
+        data = p.add_mutually_exclusive_group()
+        data.add_argument("--episodes", type=_positive_int, default=None,
+                          help="live expert episodes (default: the settings' episodes, 200)")
+        data.add_argument("--dataset", default=None, metavar="NAME",
+                          help="train on the Minari dataset NAME ('cascade-formation dataset' writes one); its "
+                               "config is the model's")
+        p.add_argument("--root", default=None, metavar="DIR",
+                       help="folder of Minari datasets (default: $MINARI_DATASETS_PATH, else ~/.minari/datasets)")
+    if algo == "dagger":
+        p.add_argument("--iterations", type=_positive_int, default=None, help="iterations (default 10)")
+    if "--init" in own:
+        p.add_argument("--init", default=None, help="saved model to start from (fine-tuning); its config is used")
+        p.add_argument("--view", choices=["shared", "central"], default=None,
+                       help="one policy shared by all followers, or one centralized policy (default: shared)")
+        p.add_argument("--set", dest="settings", action="append", type=_settings_item, default=[],
+                       metavar="KEY=VALUE",
+                       help=f"a setting of training/hyperparameters.json's [{algo}] section, VALUE as JSON "
+                            "(--set learning_rate=1e-4 --set net_arch=[64,64]); an unknown KEY is refused")
+    p.add_argument("--out", default=None, help=f"output folder (default: runs/{algo})")
+    p.add_argument("--seed", type=_non_negative_int, default=0)
+    _add_config_options(p)
+    if algo == "ppo":
+        p.add_argument("--no-progress", action="store_true", help="hide SB3's progress bar")
+    if algo == "rllib":
+        p.add_argument("--env-runners", type=_positive_int, default=2, help="env runner processes (default 2)")
+        p.add_argument("--learners", type=_non_negative_int, default=0,
+                       help="remote learners (0: one local learner)")
+        p.add_argument("--address", default=None, help="Ray cluster to join ('auto', 'ray://host:10001'); "
+                                                       "none starts a local instance")
+    for other, options in _TRAIN_OWN.items():
+        for option in options:
+            if option in own or option in p._option_string_actions:
+                continue
+            if option in ("--timesteps", "--episodes", "--iterations", "--dataset"):
+                message = f"train {algo} takes {_TRAIN_BUDGET[algo]}, not {option}"
+            else:
+                message = f"train {algo} takes no {option} (an option of train {other})"
+            p.add_argument(option, action=_Refuse, message=message)
+    return p
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="cascade-formation", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -67,45 +153,52 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--seed", type=_non_negative_int, default=0,
                      help="seed of the random distributions (default: %(default)s)")
     rep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    model_config = ("; a saved model brings the config it was trained with (its training.json), which these "
+                    "options change only where they say so: --observe-plan and --no-last-action must agree with it")
     roll = sub.add_parser("rollout", help="run a policy on the gym env, print a table per episode and a summary")
     roll.add_argument("--policy", default="expert", help="expert | hybrid | vr | random | PATH of a saved model "
-                                                         "(default: %(default)s)")
+                                                         "(default: %(default)s)" + model_config)
     roll.add_argument("--episodes", type=_positive_int, default=5, help="episodes (default: %(default)s)")
     roll.add_argument("--seed", type=_non_negative_int, default=0, help="episode i starts from reset(seed=SEED + i)")
     _add_config_options(roll)
     roll.add_argument("--record", default=None, help="write the episodes to FILE.mp4 or FILE.gif, or to a FOLDER "
                                                      "(no suffix) as episode_0.mp4")
     roll.add_argument("--json", default=None, help="write {'episodes': [...], 'summary': {...}} to FILE")
-    train = sub.add_parser("train", help="train a policy: PPO, behaviour cloning or DAgger against the expert")
-    train.add_argument("algo", choices=["ppo", "bc", "dagger", "rllib"])
-    budget = train.add_mutually_exclusive_group()
-    budget.add_argument("--timesteps", type=_positive_int, default=None,
-                        help="PPO: SB3 timesteps (default 1e6); rllib: env steps sampled (default 1e6)")
-    budget.add_argument("--episodes", type=_positive_int, default=None, help="BC: expert episodes (default 200)")
-    budget.add_argument("--iterations", type=_positive_int, default=None, help="DAgger: iterations (default 10)")
-    train.add_argument("--init", default=None, help="saved model to start from (fine-tuning)")
-    train.add_argument("--out", default=None, help="output folder (default: runs/<algo>)")
-    train.add_argument("--seed", type=_non_negative_int, default=0)
-    train.add_argument("--view", choices=["shared", "central"], default=None,
-                       help="one policy shared by all followers, or one centralized policy (default: shared)")
-    _add_config_options(train)
-    train.add_argument("--no-progress", action="store_true", help="hide SB3's progress bar")
-    train.add_argument("--env-runners", type=_positive_int, default=2, help="rllib: env runner processes (default 2)")
-    train.add_argument("--learners", type=_non_negative_int, default=0,
-                       help="rllib: remote learners (0: one local learner)")
-    train.add_argument("--address", default=None, help="rllib: Ray cluster to join ('auto', 'ray://host:10001'); "
-                                                       "none starts a local instance")
+
+    train = sub.add_parser("train", help="train a policy: PPO, behaviour cloning or DAgger against the expert, or "
+                                         "RLlib's PPO; each writes the config and its settings with the model")
+    algos = train.add_subparsers(dest="algo", required=True, metavar="algo",
+                                 help="ppo | bc | dagger | rllib (each with its own options: train ALGO --help)")
+    _add_train_parser(algos, "ppo", "PPO (stable-baselines3), from scratch or fine-tuning --init")
+    _add_train_parser(algos, "bc", "behaviour cloning of the expert, on live episodes or a Minari --dataset")
+    _add_train_parser(algos, "dagger", "DAgger against the expert")
+    _add_train_parser(algos, "rllib", "multi-agent PPO on Ray RLlib (the distributed extra)")
 
     ev = sub.add_parser("evaluate", help="score a policy on seeded episodes, against the expert on the same ones")
     ev.add_argument("--policy", default="expert",
                     help="expert | hybrid | vr | random | PATH of a saved SB3 model | "
-                         "rllib:PATH of an RLlib checkpoint")
+                         "rllib:PATH of an RLlib checkpoint" + model_config)
     ev.add_argument("--episodes", type=_positive_int, default=20)
     ev.add_argument("--seed", type=_non_negative_int, default=0)
     ev.add_argument("--record", default=None, help="folder for episode_<i>.mp4 of the first episode and "
                                                    "trajectories.png")
     ev.add_argument("--json", default=None, help="write {'episodes', 'summary', 'normalized'} to FILE")
     _add_config_options(ev)
+
+    data = sub.add_parser("dataset", help="write a Minari dataset of expert (or hybrid, VR-only) episodes, for "
+                                          "'train bc --dataset' and any Minari user")
+    data.add_argument("--policy", choices=["expert", "hybrid", "vr"], default="expert",
+                      help="the controller recorded (default: %(default)s)")
+    data.add_argument("--episodes", type=_positive_int, default=200, help="episodes (default: %(default)s)")
+    data.add_argument("--seed", type=_non_negative_int, default=0, help="episode i starts from reset(seed=SEED + i)")
+    data.add_argument("--out", required=True, metavar="NAME",
+                      help="the dataset's Minari ID, [namespace/]name-v<version> (cascade-formation/expert-v0)")
+    data.add_argument("--root", default=None, metavar="DIR",
+                      help="folder of Minari datasets the dataset goes into, as DIR/NAME (default: "
+                           "$MINARI_DATASETS_PATH, else ~/.minari/datasets, as Minari has it)")
+    data.add_argument("--format", choices=["hdf5", "arrow"], default="hdf5", help="Minari's storage format "
+                                                                                   "(default: %(default)s)")
+    _add_config_options(data)
 
     bench = sub.add_parser("bench", help="agent-steps/s of the envs and experts, frames/s of rendering")
     bench.add_argument("--json", default=None, help="write the figures to FILE")
@@ -216,19 +309,129 @@ def _check_folder(flag: str, path: str | None) -> None:
             raise ValueError(f"argument {flag}: cannot write into {path!r}: {why}")
 
 
+_OBSERVATION_FLAGS = (("--observe-plan", "observe_plan", "observe_plan", True),
+                      ("--no-last-action", "no_last_action", "observe_last_action", False))
+_SCENARIO_FLAGS = (("--n-followers", "n_followers"), ("--formation", "formation"), ("--trajectory", "trajectory"),
+                   ("--max-steps", "max_steps"), ("--dtype", "dtype"))
+
+
+def merge_config(base, args: argparse.Namespace, where: str, what: str = "the model", strict: bool = False):
+    """``base`` (a model's or a dataset's config, read from ``where``) with the command line's options applied.
+
+    The observation options must agree with ``base``: a model acts correctly only
+    on the observations it was trained on, so ``--observe-plan`` for a model
+    trained without the plan (or ``--no-last-action`` for one trained with it) is
+    refused, naming both sides; left out, they are ``base``'s. The scenario
+    options (``--n-followers``, ``--formation``, ``--trajectory``,
+    ``--max-steps``, ``--dtype``) change ``base`` where given (evaluating a
+    model on another scenario), unless ``strict`` (a dataset: its episodes are
+    what they are), where a value other than ``base``'s is refused too.
+    """
+    for flag, attr, field_name, flag_means in _OBSERVATION_FLAGS:
+        given = bool(getattr(args, attr, False))
+        if given and getattr(base, field_name) != flag_means:
+            raise ValueError(f"argument {flag}: {what} was trained with {field_name}={getattr(base, field_name)} "
+                             f"({where}), and {flag} asks for {field_name}={flag_means}; leave {flag} out: "
+                             f"{what}'s config is used")
+    changes = {}
+    for flag, attr in _SCENARIO_FLAGS:
+        value = getattr(args, attr, None)
+        if value is None or value == getattr(base, attr):
+            continue
+        if strict:
+            raise ValueError(f"argument {flag}: {value!r} here, but {what} holds {attr}={getattr(base, attr)!r} "
+                             f"({where}); leave {flag} out: {what}'s config is used")
+        changes[attr] = value
+    if not changes:
+        return base
+    try:
+        return base.replace(**changes)
+    except ValueError as exc:
+        text = str(exc)
+        named = [flag for flag, attr in _SCENARIO_FLAGS if attr in changes and attr in text]
+        prefix = f"argument {named[0]}: " if named else ""
+        raise ValueError(f"{prefix}{text}") from None
+
+
+def _model_config(args: argparse.Namespace, spec: str, flag: str):
+    """The config to run the model ``spec`` on: its training record's with the options applied, else the options'.
+
+    Returns ``(config, where)``, ``where`` naming the record read (``None`` for a
+    built-in policy or a model without one, which the options alone configure).
+    """
+    from .models import config_from_dict, read_training_record
+
+    if spec in BUILTIN_POLICIES:
+        return config_from_args(args), None
+    found = read_training_record(spec[len("rllib:"):] if spec.startswith("rllib:") else spec)
+    if found is None:
+        return config_from_args(args), None
+    record, where = found
+    base = config_from_dict(record.get("config", {}), f"argument {flag}: {where}: ")
+    return merge_config(base, args, where), where
+
+
+def _settings_changes(args: argparse.Namespace) -> dict:
+    """``--set`` and ``--view`` as settings changes, validated against the algorithm's settings (before any work)."""
+    from .models import settings_for
+
+    changes = dict(getattr(args, "settings", None) or [])
+    if getattr(args, "view", None) is not None:
+        if "view" in changes and changes["view"] != args.view:
+            raise ValueError(f"argument --view: {args.view!r} and --set view={changes['view']!r} disagree")
+        changes["view"] = args.view
+    try:
+        settings_for(args.algo, **changes)
+    except ValueError as exc:
+        raise ValueError(f"argument --set: {exc}") from None
+    return changes
+
+
 def _check_args(args: argparse.Namespace) -> None:
-    """Every input and output path checked before any work starts: one ValueError naming the flag."""
+    """Every input and output path, setting and config checked before any work starts: one ValueError naming the flag.
+
+    Sets ``args.config`` (the config the command runs on) and ``args.config_source``.
+    """
     from cascade_env.video import VIDEO_SUFFIXES
 
+    if getattr(args, "refused", None) is not None:
+        raise ValueError(args.refused)
     command = args.command
+    args.config_source = None
     if command in ("rollout", "evaluate"):
         _check_model_path(args.policy, "--policy")
+        args.config, args.config_source = _model_config(args, args.policy, "--policy")
     if command == "train":
         if args.algo == "rllib" and not _have_module("ray"):
             raise ValueError(f"argument algo: train rllib {_NEEDS_RAY}")
-        if args.init is not None:
-            _check_model_path(args.init, "--init", rllib=False)
         _check_folder("--out", args.out or f"runs/{args.algo}")
+        if args.algo != "rllib":
+            args.settings_changes = _settings_changes(args)
+        if getattr(args, "dataset", None) is not None:
+            from .imitation import dataset_config
+
+            _check_minari("--dataset")
+            data_config, where = dataset_config(args.dataset, args.root)
+            args.config, args.config_source = merge_config(data_config, args, where, "the dataset", strict=True), where
+        elif getattr(args, "init", None) is not None:
+            _check_model_path(args.init, "--init", rllib=False)
+            args.config, args.config_source = _model_config(args, args.init, "--init")
+        else:
+            args.config = config_from_args(args)
+    if command == "dataset":
+        from .imitation import check_dataset_id, dataset_root
+
+        _check_minari("--out")
+        try:
+            check_dataset_id(args.out)
+        except ValueError as exc:
+            raise ValueError(f"argument --out: {exc}") from None
+        root = dataset_root(args.root)
+        _check_folder("--root", str(root))
+        if (root / args.out).exists():
+            raise ValueError(f"argument --out: a dataset {args.out!r} exists already in {str(root)!r}; give another "
+                             "name or version")
+        args.config = config_from_args(args)
     if command == "reproduce":
         _check_folder("--out", args.out)
     if getattr(args, "json", None) is not None:
@@ -252,10 +455,25 @@ def _check_args(args: argparse.Namespace) -> None:
             _check_folder("--record", record)
 
 
+def _check_minari(flag: str) -> None:
+    if not (_have_module("minari") and _have_module("jax")):
+        raise ValueError(f"argument {flag}: Minari datasets need Minari with its collector "
+                         "(pip install 'minari[create,hdf5]', or the test extra), which is not installed")
+
+
+def _say_config(args: argparse.Namespace) -> None:
+    if args.config_source is not None:
+        c = args.config
+        print(f"config from {args.config_source}: observe_plan={c.observe_plan}, observe_last_action="
+              f"{c.observe_last_action}, n_followers={c.n_followers}, formation={c.formation!r}, "
+              f"trajectory={c.trajectory!r}, max_steps={c.max_steps}")
+
+
 def _rollout(args: argparse.Namespace) -> int:
     from .evaluation import evaluate, format_episodes, write_json
 
-    result = evaluate(config_from_args(args), args.policy, episodes=args.episodes, seed=args.seed,
+    _say_config(args)
+    result = evaluate(args.config, args.policy, episodes=args.episodes, seed=args.seed,
                       record=args.record, progress=False)
     print(format_episodes(result))
     if args.json:
@@ -268,37 +486,47 @@ def _rollout(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     import json
 
-    config = config_from_args(args)
+    from . import imitation
+
+    config = args.config
+    _say_config(args)
     out = args.out or f"runs/{args.algo}"
-    view = {} if args.view is None else {"view": args.view}
     if args.algo == "rllib":
-        if args.episodes or args.iterations:
-            raise ValueError("train rllib takes --timesteps, not --episodes or --iterations")
         from .rllib_ppo import train_rllib
 
         result = train_rllib(config, out, args.timesteps or 1_000_000, env_runners=args.env_runners,
                              learners=args.learners, address=args.address, seed=args.seed)
         result.pop("history", None)
     elif args.algo == "ppo":
-        if args.episodes or args.iterations:
-            raise ValueError("train ppo takes --timesteps, not --episodes or --iterations")
         from .ppo import train_ppo
 
         result = train_ppo(config, out, args.timesteps or 1_000_000, seed=args.seed, init=args.init,
-                           progress_bar=not args.no_progress, **view)
+                           progress_bar=not args.no_progress, **args.settings_changes)
     elif args.algo == "bc":
-        if args.timesteps or args.iterations:
-            raise ValueError("train bc takes --episodes, not --timesteps or --iterations")
-        from .imitation import train_bc
-
-        result = train_bc(config, out, episodes=args.episodes, seed=args.seed, init=args.init, **view)
+        if args.dataset is not None:
+            result = imitation.train_bc(config, out, seed=args.seed, init=args.init, dataset=args.dataset,
+                                        root=args.root, **args.settings_changes)
+        else:
+            result = imitation.train_bc(config, out, episodes=args.episodes, seed=args.seed, init=args.init,
+                                        **args.settings_changes)
+        result.pop("curve", None)
     else:
-        if args.timesteps or args.episodes:
-            raise ValueError("train dagger takes --iterations, not --timesteps or --episodes")
-        from .imitation import train_dagger
-
-        result = train_dagger(config, out, iterations=args.iterations, seed=args.seed, init=args.init, **view)
+        result = imitation.train_dagger(config, out, iterations=args.iterations, seed=args.seed, init=args.init,
+                                        **args.settings_changes)
     print(json.dumps(result, indent=2, default=str))
+    return 0
+
+
+def _dataset(args: argparse.Namespace) -> int:
+    import json
+
+    from .imitation import write_expert_dataset
+
+    result = write_expert_dataset(args.config, args.out, args.episodes, seed=args.seed, policy=args.policy,
+                                  root=args.root, data_format=args.format)
+    print(json.dumps(result, indent=2))
+    root = "" if args.root is None else f" --root {args.root}"
+    print(f"wrote {result['path']}; train on it: cascade-formation train bc --dataset {args.out}{root}")
     return 0
 
 
@@ -307,7 +535,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     from .evaluation import evaluate, evaluate_batched, format_episodes, normalize_by_expert, write_json
 
-    config = config_from_args(args)
+    config = args.config
+    _say_config(args)
     record = None if args.record is None else Path(args.record)
     result = evaluate(config, args.policy, episodes=args.episodes, seed=args.seed, record=record)
     expert = evaluate_batched(config, "expert", args.episodes, args.seed)["summary"]
@@ -359,8 +588,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args = build_parser().parse_args(argv)
     handlers = {"reproduce": _reproduce, "rollout": _rollout, "bench": _bench, "train": _train,
-                "evaluate": _evaluate}
-    prog = f"cascade-formation {args.command}"
+                "evaluate": _evaluate, "dataset": _dataset}
+    prog = " ".join(["cascade-formation", args.command] + ([args.algo] if getattr(args, "algo", None) else []))
     try:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     except ValueError:  # not the main thread: signals stay as they are

@@ -26,8 +26,9 @@ from __future__ import annotations
 import csv
 import time
 import warnings
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -37,9 +38,13 @@ from cascade_env.core.task import observation_layout
 
 from cascade_env.io import atomic_path
 
-from .models import hyperparameters, load_model, make_model, make_vec_env, save_model
+from .models import (BCSettings, DAggerSettings, attach_training_record, check_model_config, config_from_dict,
+                     config_to_dict, load_model, make_model, make_vec_env, read_training_record, save_model,
+                     training_record, write_training_record)
 
-__all__ = ["collect_expert", "near_contact", "bc_fit", "action_error", "train_bc", "train_dagger"]
+__all__ = ["collect_expert", "near_contact", "bc_fit", "action_error", "train_bc", "train_dagger",
+           "DATASET_METADATA_KEY", "DATASET_POLICIES", "check_dataset_id", "dataset_root", "datasets_root",
+           "write_expert_dataset", "dataset_config", "load_dataset_samples"]
 
 
 def _env_actions(venv, expert_actions: np.ndarray) -> np.ndarray:
@@ -172,8 +177,11 @@ def _check_imitable(config: CascadeFormationConfig) -> None:
 def _new_model(config, view, seed, net_arch, init: str | None):
     venv = make_vec_env(config, view, 1)
     if init is not None:
+        found = read_training_record(init)
+        if found is not None:
+            check_model_config(found[0], config, f"the model to start from ({found[1]})")
         return load_model(init, venv)
-    return make_model(venv, seed, net_arch)
+    return make_model(venv, seed, list(net_arch))
 
 
 def _write_curve(path: Path, rows: list[dict]) -> None:
@@ -183,37 +191,234 @@ def _write_curve(path: Path, rows: list[dict]) -> None:
         writer.writerows(rows)
 
 
-def train_bc(config: CascadeFormationConfig, out: str | Path, episodes: int | None = None, seed: int = 0,
-             init: str | None = None, eval_episodes: int = 50, **overrides: Any) -> dict:
-    """Behaviour cloning on ``episodes`` expert episodes; saves ``out/model.zip`` and ``out/curve.csv``."""
+def train_bc(config: CascadeFormationConfig | None, out: str | Path, episodes: int | None = None, seed: int = 0,
+             init: str | None = None, eval_episodes: int = 50, settings: BCSettings | None = None,
+             dataset: str | None = None, root: str | Path | None = None, **overrides: Any) -> dict:
+    """Behaviour cloning on expert episodes; saves ``out/model.zip``, ``out/curve.csv`` and ``out/training.json``.
+
+    The episodes are collected live (:func:`collect_expert`: ``episodes`` fleets
+    seeded ``seed + i``, DART noise ``action_noise_std``), or read from the Minari
+    dataset ``dataset`` (under ``root``, see :func:`dataset_root`) that
+    :func:`write_expert_dataset` wrote: then ``config`` is the dataset's
+    (``None`` takes it; another is refused, naming the fields that differ) and the
+    settings' ``episodes`` and ``action_noise_std`` say what the dataset holds. The
+    same episodes give the same samples in the same order either way, so the same
+    model. ``settings`` (default: ``hyperparameters.json``'s) with ``overrides``,
+    any field of :class:`~training.models.BCSettings`; an unknown name or a value
+    out of range raises ``ValueError`` naming it.
+    """
     from .evaluation import evaluate_batched
 
+    hp = (settings or BCSettings.defaults()).replace(**overrides)
+    if dataset is not None:
+        if episodes is not None:
+            raise ValueError(f"episodes={episodes!r} and dataset={dataset!r}: the dataset holds its own episodes; "
+                             "give one of them")
+        obs, act, data_config, meta = load_dataset_samples(dataset, hp.view, root)
+        if config is not None and config != data_config:
+            raise ValueError(f"dataset {dataset!r} was recorded with another config: "
+                             f"{_config_difference(data_config, config)}; train on the dataset's (config=None)")
+        config = data_config
+        hp = hp.replace(episodes=int(meta["episodes"]), action_noise_std=float(meta.get("action_noise_std", 0.0)))
+        data = {"dataset": dataset, "root": str(dataset_root(root)), "policy": meta.get("policy"),
+                "seed": meta.get("seed")}
+    else:
+        if config is None:
+            raise ValueError("config is needed to collect live expert episodes (or give a dataset)")
+        hp = hp if episodes is None else hp.replace(episodes=episodes)
+        data = {"seed": seed}
     _check_imitable(config)
-    hp = {**hyperparameters("bc"), **overrides}
-    episodes = hp["episodes"] if episodes is None else episodes
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    obs, act = collect_expert(config, hp["view"], episodes, seed, action_noise_std=hp.get("action_noise_std", 0.0))
-    model = _new_model(config, hp["view"], seed, hp["net_arch"], init)
+    if dataset is None:
+        obs, act = collect_expert(config, hp.view, hp.episodes, seed, action_noise_std=hp.action_noise_std)
+    model = _new_model(config, hp.view, seed, hp.net_arch, init)
     curve = []
-    bc_fit(model, obs, act, hp["epochs"], hp["batch_size"], hp["learning_rate"], seed,
-           weights=_sample_weights(config, obs, hp.get("near_contact_weight", 1.0)),
-           final_lr_fraction=hp.get("final_lr_fraction", 1.0),
+    bc_fit(model, obs, act, hp.epochs, hp.batch_size, hp.learning_rate, seed,
+           weights=_sample_weights(config, obs, hp.near_contact_weight),
+           final_lr_fraction=hp.final_lr_fraction,
            on_epoch=lambda e, loss: curve.append({"epoch": e + 1, "nll": loss,
                                                   "wall_s": time.perf_counter() - t0}))
+    record = training_record("bc", config, hp, seed=seed, init=None if init is None else str(init), data=data)
+    attach_training_record(model, record)
     save_model(model, out / "model.zip")
+    write_training_record(out, record)
     _write_curve(out / "curve.csv", curve)
-    result = {"samples": len(obs), "episodes": episodes, "train_wall_s": time.perf_counter() - t0,
-              "model": str(out / "model.zip")}
+    result = {"samples": len(obs), "episodes": hp.episodes, "train_wall_s": time.perf_counter() - t0,
+              "model": str(out / "model.zip"), "curve": curve}
+    if dataset is not None:
+        result["dataset"] = dataset
     if eval_episodes:
         result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
     return result
 
 
+def _config_difference(a: CascadeFormationConfig, b: CascadeFormationConfig) -> str:
+    left, right = config_to_dict(a), config_to_dict(b)
+    return ", ".join(f"{k}={left[k]!r} there, {right[k]!r} here" for k in left if left[k] != right[k])
+
+
+# -- expert datasets in Minari's format ------------------------------------------------------------
+DATASET_METADATA_KEY = "cascade_formation"
+DATASET_POLICIES = {"expert": "cascade", "hybrid": "hybrid", "vr": "vr"}
+
+
+def datasets_root() -> Path:
+    """Where Minari keeps datasets: ``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets`` (Minari's own rule)."""
+    import os
+
+    env = os.environ.get("MINARI_DATASETS_PATH")
+    return Path(env) if env else Path.home() / ".minari" / "datasets"
+
+
+def dataset_root(root: str | Path | None) -> Path:
+    """``root`` where given, else :func:`datasets_root`."""
+    return datasets_root() if root is None else Path(root)
+
+
+@contextmanager
+def _minari_root(root: str | Path | None) -> Iterator[Path]:
+    """``MINARI_DATASETS_PATH`` set to ``root`` for the block (Minari reads it at each call), then restored."""
+    import os
+
+    where = dataset_root(root)
+    before = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(where)
+    try:
+        yield where
+    finally:
+        if before is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = before
+
+
+def check_dataset_id(name: str) -> None:
+    """Refuse a name that is no Minari dataset ID, ``[namespace/]name-vN`` (``cascade-formation/expert-v0``)."""
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    try:
+        parse_dataset_id(name)
+        ok = True
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"a Minari dataset ID is [namespace/]name-v<version> (e.g. cascade-formation/expert-v0), "
+                         f"got {name!r}")
+
+
+def write_expert_dataset(config: CascadeFormationConfig, name: str, episodes: int, seed: int = 0,
+                         policy: str = "expert", root: str | Path | None = None, data_format: str = "hdf5") -> dict:
+    """Write ``episodes`` episodes of ``policy`` on ``CascadeFormation-v0`` as the Minari dataset ``name``.
+
+    Episode ``i`` starts from ``reset(seed=seed + i)`` (as the evaluation's and
+    :func:`collect_expert`'s episode ``i``), and is recorded whole by Minari's
+    ``DataCollector``: observations, the policy's actions (float32, in the action
+    space), rewards, terminations, truncations and every info. The dataset goes
+    to ``root/name`` (``root``: :func:`dataset_root`); its metadata holds, under
+    ``"cascade_formation"``, the config (as :func:`~training.models.config_to_dict`
+    writes it), the policy, the seed and the episode count, and its env spec
+    (``dataset.recover_environment()``) builds the same env. ``data_format`` is
+    Minari's (``hdf5`` or ``arrow``). A name that exists is refused.
+    """
+    import warnings
+
+    import gymnasium as gym
+    import minari
+
+    import cascade_env
+    from baselines.policies import StrategyPolicy
+
+    if policy not in DATASET_POLICIES:
+        raise ValueError(f"policy must be one of {sorted(DATASET_POLICIES)}, got {policy!r}")
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    check_dataset_id(name)
+    with _minari_root(root) as where:
+        if (where / name).exists():
+            raise ValueError(f"a dataset {name!r} exists already in {str(where)!r}; give another name or version")
+        env = minari.DataCollector(gym.make(cascade_env.ENV_ID, **config_to_dict(config)), record_infos=True,
+                                   data_format=data_format)
+        try:
+            actor = StrategyPolicy(env, DATASET_POLICIES[policy])
+            for i in range(episodes):
+                env.reset(seed=seed + i)
+                done = False
+                while not done:
+                    _, _, terminated, truncated, _ = env.step(actor.predict(None)[0])
+                    done = terminated or truncated
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=r".*is set to None", category=UserWarning)
+                data = env.create_dataset(
+                    dataset_id=name, algorithm_name=f"cascade-formation {policy} ({DATASET_POLICIES[policy]})",
+                    author="cascade-formation", description=f"{episodes} episodes of the {policy} policy on "
+                    f"{cascade_env.ENV_ID}, episode i from reset(seed={seed} + i)")
+        finally:
+            env.close()
+        meta = {"config": config_to_dict(config), "policy": policy, "seed": seed, "episodes": episodes,
+                "action_noise_std": 0.0, "cascade_formation_version": cascade_env.__version__}
+        data.storage.update_metadata({DATASET_METADATA_KEY: meta})
+        return {"dataset": name, "path": str(where / name), "episodes": data.total_episodes,
+                "steps": data.total_steps, "policy": policy, "seed": seed}
+
+
+def _open_dataset(name: str, root: str | Path | None):
+    """The Minari dataset ``name`` under ``root``, its ``"cascade_formation"`` metadata and config, and its path."""
+    import minari
+
+    with _minari_root(root) as where:
+        try:
+            data = minari.load_dataset(name)
+        except FileNotFoundError:
+            raise ValueError(f"no Minari dataset {name!r} in {str(where)!r} (set --root or MINARI_DATASETS_PATH)"
+                             ) from None
+    meta = data.storage.metadata.get(DATASET_METADATA_KEY)
+    if not isinstance(meta, dict) or "config" not in meta:
+        raise ValueError(f"dataset {name!r} in {str(where)!r} was not written by 'cascade-formation dataset' "
+                         f"(no {DATASET_METADATA_KEY!r} metadata with its config)")
+    return data, meta, config_from_dict(meta["config"], f"dataset {name!r}: "), where / name
+
+
+def dataset_config(name: str, root: str | Path | None = None) -> tuple[CascadeFormationConfig, str]:
+    """The config the dataset ``name`` was recorded with, and where the dataset is (for messages)."""
+    _, _, config, path = _open_dataset(name, root)
+    return config, f"dataset {name!r} at {str(path)!r}"
+
+
+def load_dataset_samples(name: str, view: str, root: str | Path | None = None
+                         ) -> tuple[np.ndarray, np.ndarray, CascadeFormationConfig, dict]:
+    """Observations and actions of a dataset :func:`write_expert_dataset` wrote, as BC's samples for ``view``.
+
+    Returns ``(obs, act, config, meta)``: the samples ordered as
+    :func:`collect_expert` orders its own (step by step, episodes in order within
+    a step, followers in order within an episode for the shared view), the
+    dataset's config and its ``"cascade_formation"`` metadata.
+    """
+    from .models import VIEWS
+
+    if view not in VIEWS:
+        raise ValueError(f"view must be one of {VIEWS}, got {view!r}")
+    data, meta, config, _ = _open_dataset(name, root)
+    episodes = list(data.iterate_episodes())
+    obs = np.concatenate([np.asarray(ep.observations[:-1], dtype=np.float32) for ep in episodes])
+    act = np.concatenate([np.asarray(ep.actions, dtype=np.float32) for ep in episodes])
+    step = np.concatenate([np.arange(len(ep.actions)) for ep in episodes])
+    order = np.argsort(step, kind="stable")  # step-major, episodes in order within a step
+    obs, act = obs[order], act[order]
+    if view == "shared":
+        obs, act = obs.reshape(-1, len(observation_layout(config))), act.reshape(-1, 2)
+    return obs, act, config, meta
+
+
 def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: int | None = None, seed: int = 0,
-                 init: str | None = None, eval_episodes: int = 50, **overrides: Any) -> dict:
+                 init: str | None = None, eval_episodes: int = 50, settings: DAggerSettings | None = None,
+                 **overrides: Any) -> dict:
     """DAgger: ``iterations`` rounds of (drive with expert or learner, label with the expert, refit).
+
+    ``settings`` (default: ``hyperparameters.json``'s) with ``overrides``, any
+    field of :class:`~training.models.DAggerSettings`; ``iterations`` overrides
+    its own. The models and ``out/training.json`` carry ``config`` and the settings.
 
     With ``eval_episodes`` every iterate is scored on validation episodes (seeds
     ``10000 + seed + i``, apart from any test seeds) and ``out/model.zip`` is the
@@ -224,12 +429,16 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
     from .evaluation import evaluate_batched
 
     _check_imitable(config)
-    hp = {**hyperparameters("dagger"), **overrides}
-    iterations = hp["iterations"] if iterations is None else iterations
+    hp = (settings or DAggerSettings.defaults()).replace(**overrides)
+    if iterations is not None:
+        hp = hp.replace(iterations=iterations)
+    iterations = hp.iterations
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    view, fleets = hp["view"], hp["episodes_per_iteration"]
-    model = _new_model(config, view, seed, hp["net_arch"], init)
+    view, fleets = hp.view, hp.episodes_per_iteration
+    model = _new_model(config, view, seed, hp.net_arch, init)
+    record = training_record("dagger", config, hp, seed=seed, init=None if init is None else str(init))
+    attach_training_record(model, record)
     rng = np.random.default_rng(seed)
     data_obs: list[np.ndarray] = []
     data_act: list[np.ndarray] = []
@@ -239,9 +448,9 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
     t0 = time.perf_counter()
     # Through collisions, the learner's fleets go on and the expert labels how to get out:
     # ending them there would leave a few steps of data from exactly where it fails.
-    data_config = config.replace(terminate_on_collision=False) if hp.get("collect_through_collisions") else config
+    data_config = config.replace(terminate_on_collision=False) if hp.collect_through_collisions else config
     for it in range(iterations):
-        beta = hp["beta_decay"] ** it if init is None else 0.0
+        beta = hp.beta_decay ** it if init is None else 0.0
         venv = make_vec_env(data_config, view, fleets)
         venv.seed(seed + 1000 * it)
         obs = venv.reset()
@@ -256,10 +465,10 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
             obs, _, _, _ = venv.step(np.where(expert_drives, labels, np.clip(learner, -1, 1)))
         obs_all, act_all = np.concatenate(data_obs), np.concatenate(data_act)
         # A learning rate decaying across iterations (lr_decay < 1) settles the iterates down.
-        learning_rate = hp["learning_rate"] * hp.get("lr_decay", 1.0) ** it
-        losses = bc_fit(model, obs_all, act_all, hp["epochs_per_iteration"], hp["batch_size"], learning_rate,
-                        seed + it, weights=_sample_weights(config, obs_all, hp.get("near_contact_weight", 1.0)),
-                        final_lr_fraction=hp.get("final_lr_fraction", 1.0))
+        learning_rate = hp.learning_rate * hp.lr_decay ** it
+        losses = bc_fit(model, obs_all, act_all, hp.epochs_per_iteration, hp.batch_size, learning_rate,
+                        seed + it, weights=_sample_weights(config, obs_all, hp.near_contact_weight),
+                        final_lr_fraction=hp.final_lr_fraction)
         summary = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"] if eval_episodes else {}
         curve.append({"iteration": it + 1, "beta": beta, "samples": len(obs_all), "nll": losses[-1],
                       "success_rate": summary.get("success_rate"), "collision_rate": summary.get("collision_rate"),
@@ -270,6 +479,7 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
             best, selected = score, it + 1
             save_model(model, out / "model.zip")  # the best so far: replaced whole, never half-written
         _write_curve(out / "curve.csv", curve)
+    write_training_record(out, record)
     return {"iterations": iterations, "samples": int(sum(len(o) for o in data_obs)), "curve": curve,
             "train_wall_s": time.perf_counter() - t0, "model": str(out / "model.zip"),
             "last_model": str(out / "last.zip"), "selected_iteration": selected,

@@ -10,27 +10,402 @@ object's policy, so every model here is saved by ``PPO.save`` and opened by
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import json
+import math
+import zipfile
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
 from cascade_env.core.config import CascadeFormationConfig
 
-__all__ = ["HYPERPARAMETERS", "hyperparameters", "make_vec_env", "make_model", "load_model", "save_model",
+__all__ = ["HYPERPARAMETERS", "hyperparameters", "TrainingSettings", "PPOSettings", "BCSettings", "DAggerSettings",
+           "SETTINGS", "settings_for", "config_to_dict", "config_from_dict", "training_record", "read_training_record",
+           "write_training_record", "attach_training_record", "check_model_config", "OBSERVATION_FIELDS",
+           "RECORD_NAME", "RECORD_ATTRIBUTE", "make_vec_env", "make_model", "load_model", "save_model",
            "atomic_checkpoint_callback", "ModelPolicy", "VIEWS"]
 
 HYPERPARAMETERS = Path(__file__).with_name("hyperparameters.json")
 VIEWS = ("shared", "central")
+# The training record: a file beside the model in the run's folder, and an attribute of the model
+# (so inside its zip, in SB3's data).
+RECORD_NAME = "training.json"
+RECORD_ATTRIBUTE = "cascade_formation_training"
+
+
+# -- typed training settings -------------------------------------------------------------------
+def _unknown(kind: str, names: list[str], known: list[str], where: str = "") -> ValueError:
+    hints = []
+    for name in names:
+        close = difflib.get_close_matches(str(name), known, n=1)
+        hints.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+    return ValueError(f"{where}unknown {kind} setting(s) {', '.join(hints)}; the {kind} settings are {sorted(known)}")
+
+
+def _check_value(name: str, value: Any, rule: tuple) -> Any:
+    """``value`` checked against ``rule`` and normalized (lists of layers to tuples); ValueError naming ``name``."""
+    kind = rule[0]
+    if kind == "int":
+        low = rule[1]
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        return int(value)
+    if kind == "bool":
+        if not isinstance(value, (bool, np.bool_)):
+            raise ValueError(f"{name} must be true or false, got {value!r}")
+        return bool(value)
+    if kind == "choice":
+        if value not in rule[1]:
+            raise ValueError(f"{name} must be one of {list(rule[1])}, got {value!r}")
+        return value
+    if kind == "layers":
+        ok = isinstance(value, (list, tuple)) and all(
+            isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) and v >= 1 for v in value)
+        if not ok:
+            raise ValueError(f"{name} must be a list of layer widths, integers >= 1 (e.g. [256, 256]), got {value!r}")
+        return tuple(int(v) for v in value)
+    # "float": low, high, low_open, high_open
+    _, low, high, low_open, high_open = rule
+    number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    if not number or not math.isfinite(value) or (value <= low if low_open else value < low) or (
+            value >= high if high_open else value > high):
+        if high == math.inf:
+            span = "a finite number" + ("" if low == -math.inf else f" {'>' if low_open else '>='} {low:g}")
+        else:
+            span = f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+        raise ValueError(f"{name} must be {span}, got {value!r}")
+    return float(value)
+
+
+_POSITIVE = ("float", 0.0, math.inf, True, False)
+_NON_NEGATIVE = ("float", 0.0, math.inf, False, False)
+_ANY = ("float", -math.inf, math.inf, False, False)
+_UNIT = ("float", 0.0, 1.0, False, False)
+_VIEW = ("choice", VIEWS)
+
+
+@dataclass(frozen=True)
+class TrainingSettings:
+    """What one training algorithm is told: a frozen, validated dataclass, as the env's config is.
+
+    Every field is required and checked when the settings are built: a value out of
+    its range raises ``ValueError`` naming the field and the range, and an unknown
+    or misspelled name (in ``hyperparameters.json``, a keyword, or ``--set`` on the
+    command line) raises ``ValueError`` naming it and the closest known one, where
+    a dict's ``get`` would have used the default instead. :meth:`defaults` reads
+    ``training/hyperparameters.json``, the one place the defaults are written.
+    """
+
+    ALGO: ClassVar[str] = ""
+    RULES: ClassVar[dict[str, tuple]] = {}
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            object.__setattr__(self, f.name, _check_value(f.name, getattr(self, f.name), self.RULES[f.name]))
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [f.name for f in fields(cls)]
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "") -> "TrainingSettings":
+        """Settings from a mapping holding every field; unknown and missing keys raise ValueError naming them."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"{where}{cls.ALGO} settings must be a JSON object, got {type(data).__name__}")
+        names = cls.names()
+        unknown = [k for k in data if k not in names]
+        if unknown:
+            raise _unknown(cls.ALGO, unknown, names, where)
+        missing = [k for k in names if k not in data]
+        if missing:
+            raise ValueError(f"{where}{cls.ALGO} setting(s) {missing} missing")
+        return cls(**dict(data))
+
+    @classmethod
+    def defaults(cls) -> "TrainingSettings":
+        """The defaults, from ``training/hyperparameters.json``."""
+        table = json.loads(HYPERPARAMETERS.read_text())
+        if cls.ALGO not in table:
+            raise ValueError(f"{HYPERPARAMETERS}: no {cls.ALGO!r} section; sections are {sorted(table)}")
+        return cls.from_dict(table[cls.ALGO], where=f"{HYPERPARAMETERS.name} [{cls.ALGO}]: ")
+
+    def replace(self, **changes: Any) -> "TrainingSettings":
+        """A copy with ``changes``, validated again; an unknown name raises ValueError naming it."""
+        unknown = [k for k in changes if k not in self.names()]
+        if unknown:
+            raise _unknown(self.ALGO, unknown, self.names())
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every field, JSON-ready (layer widths as a list)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+
+@dataclass(frozen=True)
+class PPOSettings(TrainingSettings):
+    """PPO's settings: SB3's ``PPO`` arguments, the network, the fine-tune's schedule (:func:`~training.ppo.train_ppo`).
+
+    Attributes:
+        view: ``shared`` (one policy for every follower) or ``central``.
+        n_fleets: fleets stepped side by side.
+        learning_rate, n_steps, batch_size, n_epochs, gamma, gae_lambda, clip_range, ent_coef, vf_coef,
+            max_grad_norm: SB3's ``PPO`` arguments.
+        net_arch: hidden layer widths of the policy and the value networks.
+        log_std_init: the Gaussian policy's initial log standard deviation.
+        checkpoint_every_steps: timesteps between checkpoints.
+        finetune_learning_rate: the rate of a fine-tune (``init``) unless ``learning_rate`` is given.
+        train_through_collisions: training episodes go on after a collision (scores still end them).
+        stagger_first_episodes: the fleets' first episodes end at staggered steps.
+        finetune_value_warmup_fraction, finetune_value_warmup_epochs, finetune_value_warmup_learning_rate:
+            the critic's warm-up before a fine-tune.
+        finetune_hard_start_fraction, finetune_hard_start_probe_episodes: the starts a fine-tune replays.
+        finetune_imitation_steps, finetune_imitation_batch_size, finetune_imitation_learning_rate: the
+            expert's near-contact actions fitted between a fine-tune's updates.
+    """
+
+    ALGO: ClassVar[str] = "ppo"
+    RULES: ClassVar[dict[str, tuple]] = {
+        "view": _VIEW, "n_fleets": ("int", 1), "learning_rate": _POSITIVE, "n_steps": ("int", 1),
+        "batch_size": ("int", 1), "n_epochs": ("int", 1), "gamma": ("float", 0.0, 1.0, True, False),
+        "gae_lambda": _UNIT, "clip_range": _POSITIVE, "ent_coef": _NON_NEGATIVE, "vf_coef": _NON_NEGATIVE,
+        "max_grad_norm": _POSITIVE, "net_arch": ("layers",), "log_std_init": _ANY,
+        "checkpoint_every_steps": ("int", 1), "finetune_learning_rate": _POSITIVE,
+        "train_through_collisions": ("bool",), "stagger_first_episodes": ("bool",),
+        "finetune_value_warmup_fraction": ("float", 0.0, 1.0, False, True),
+        "finetune_value_warmup_epochs": ("int", 1), "finetune_value_warmup_learning_rate": _POSITIVE,
+        "finetune_hard_start_fraction": _UNIT, "finetune_hard_start_probe_episodes": ("int", 0),
+        "finetune_imitation_steps": ("int", 0), "finetune_imitation_batch_size": ("int", 1),
+        "finetune_imitation_learning_rate": _POSITIVE,
+    }
+
+    view: str
+    n_fleets: int
+    learning_rate: float
+    n_steps: int
+    batch_size: int
+    n_epochs: int
+    gamma: float
+    gae_lambda: float
+    clip_range: float
+    ent_coef: float
+    vf_coef: float
+    max_grad_norm: float
+    net_arch: tuple[int, ...]
+    log_std_init: float
+    checkpoint_every_steps: int
+    finetune_learning_rate: float
+    train_through_collisions: bool
+    stagger_first_episodes: bool
+    finetune_value_warmup_fraction: float
+    finetune_value_warmup_epochs: int
+    finetune_value_warmup_learning_rate: float
+    finetune_hard_start_fraction: float
+    finetune_hard_start_probe_episodes: int
+    finetune_imitation_steps: int
+    finetune_imitation_batch_size: int
+    finetune_imitation_learning_rate: float
+
+
+@dataclass(frozen=True)
+class BCSettings(TrainingSettings):
+    """Behaviour cloning's settings; see :func:`~training.imitation.train_bc`.
+
+    Attributes:
+        view: ``shared`` or ``central``.
+        episodes: expert episodes collected (live; a dataset brings its own).
+        epochs, batch_size, learning_rate, final_lr_fraction: the fit (a cosine from the rate to
+            ``final_lr_fraction`` of it).
+        net_arch: hidden layer widths.
+        action_noise_std: DART noise on the expert's driving actions while collecting (labels stay clean).
+        near_contact_weight: sample weight of states near clearance contact.
+    """
+
+    ALGO: ClassVar[str] = "bc"
+    RULES: ClassVar[dict[str, tuple]] = {
+        "view": _VIEW, "episodes": ("int", 1), "epochs": ("int", 1), "batch_size": ("int", 1),
+        "learning_rate": _POSITIVE, "net_arch": ("layers",), "final_lr_fraction": ("float", 0.0, 1.0, True, False),
+        "action_noise_std": _NON_NEGATIVE, "near_contact_weight": _POSITIVE,
+    }
+
+    view: str
+    episodes: int
+    epochs: int
+    batch_size: int
+    learning_rate: float
+    net_arch: tuple[int, ...]
+    final_lr_fraction: float
+    action_noise_std: float
+    near_contact_weight: float
+
+
+@dataclass(frozen=True)
+class DAggerSettings(TrainingSettings):
+    """DAgger's settings; see :func:`~training.imitation.train_dagger`.
+
+    Attributes:
+        view: ``shared`` or ``central``.
+        iterations, episodes_per_iteration, epochs_per_iteration: the schedule.
+        beta_decay: the expert drives a fleet with probability ``beta_decay ** iteration``.
+        batch_size, learning_rate, final_lr_fraction, lr_decay: the fits (``lr_decay ** iteration``
+            scales each iteration's rate).
+        net_arch: hidden layer widths.
+        near_contact_weight: sample weight of states near clearance contact.
+        collect_through_collisions: the data fleets go on after a collision.
+    """
+
+    ALGO: ClassVar[str] = "dagger"
+    RULES: ClassVar[dict[str, tuple]] = {
+        "view": _VIEW, "iterations": ("int", 1), "episodes_per_iteration": ("int", 1),
+        "epochs_per_iteration": ("int", 1), "beta_decay": _UNIT, "batch_size": ("int", 1),
+        "learning_rate": _POSITIVE, "net_arch": ("layers",), "near_contact_weight": _POSITIVE,
+        "lr_decay": ("float", 0.0, 1.0, True, False), "final_lr_fraction": ("float", 0.0, 1.0, True, False),
+        "collect_through_collisions": ("bool",),
+    }
+
+    view: str
+    iterations: int
+    episodes_per_iteration: int
+    epochs_per_iteration: int
+    beta_decay: float
+    batch_size: int
+    learning_rate: float
+    net_arch: tuple[int, ...]
+    near_contact_weight: float
+    lr_decay: float
+    final_lr_fraction: float
+    collect_through_collisions: bool
+
+
+SETTINGS: dict[str, type[TrainingSettings]] = {"ppo": PPOSettings, "bc": BCSettings, "dagger": DAggerSettings}
+
+
+def settings_for(algo: str, **changes: Any) -> TrainingSettings:
+    """``algo``'s defaults (``training/hyperparameters.json``) with ``changes``, validated."""
+    if algo not in SETTINGS:
+        raise ValueError(f"no settings for {algo!r}; algorithms with settings: {sorted(SETTINGS)}")
+    settings = SETTINGS[algo].defaults()
+    return settings.replace(**changes) if changes else settings
 
 
 def hyperparameters(algo: str) -> dict[str, Any]:
-    """Defaults of ``algo`` (``ppo``, ``bc``, ``dagger``) from ``training/hyperparameters.json``."""
-    table = json.loads(HYPERPARAMETERS.read_text())
-    if algo not in table:
-        raise ValueError(f"no hyperparameters for {algo!r}; known: {sorted(table)}")
-    return dict(table[algo])
+    """Defaults of ``algo`` (``ppo``, ``bc``, ``dagger``) from ``training/hyperparameters.json``, validated."""
+    return settings_for(algo).to_dict()
+
+
+# -- the training record: config and settings with the model ---------------------------------------
+def config_to_dict(config: CascadeFormationConfig) -> dict[str, Any]:
+    """Every field of ``config``, JSON-ready; ``max_steps`` is ``None`` where it is the episode-budget rule's."""
+    out = {}
+    for f in fields(config):
+        if not f.init:
+            continue
+        value = getattr(config, f.name)
+        if isinstance(value, tuple):
+            value = json.loads(json.dumps(value))  # nested tuples (custom slots) as lists
+        out[f.name] = value
+    if config.max_steps == CascadeFormationConfig.default_max_steps(config.n_followers, config.dt_s):
+        out["max_steps"] = None  # the rule: a changed team size or time step applies it again
+    return out
+
+
+def config_from_dict(data: Mapping[str, Any], where: str = "") -> CascadeFormationConfig:
+    """The config :func:`config_to_dict` wrote; a field this version does not know raises ValueError naming it."""
+    names = [f.name for f in fields(CascadeFormationConfig) if f.init]
+    unknown = [k for k in data if k not in names]
+    if unknown:
+        raise ValueError(f"{where}unknown config field(s) {unknown}; fields are {sorted(names)}")
+    try:
+        return CascadeFormationConfig(**dict(data))
+    except ValueError as exc:
+        raise ValueError(f"{where}{exc}") from None
+
+
+# The config fields that make a model's observations and actions what they are: a model acts
+# correctly only on the values it was trained with. The rest (the scenario: team size, formation,
+# trajectory, episode length, float type, rewards) a model can be evaluated on as it is asked.
+OBSERVATION_FIELDS = ("observe_plan", "observe_last_action", "n_neighbours", "obs_distance_scale_m",
+                      "obs_fine_scale_m", "v_max_m_s", "omega_max_rad_s", "dt_s")
+
+
+def check_model_config(record: Mapping[str, Any], config: CascadeFormationConfig, where: str) -> None:
+    """Refuse ``config`` where it differs from the model's record in what the model observes or how it acts.
+
+    ``record`` is a :func:`training_record`; the ValueError names each differing
+    field with both values: the model's (``where``) and the config's.
+    """
+    trained = config_from_dict(record.get("config", {}), f"{where}: ")
+    differ = [name for name in OBSERVATION_FIELDS if getattr(trained, name) != getattr(config, name)]
+    if differ:
+        both = ", ".join(f"{n}={getattr(trained, n)!r} there, {getattr(config, n)!r} here" for n in differ)
+        raise ValueError(f"{where} was trained on other observations: {both}")
+
+
+def training_record(algo: str, config: CascadeFormationConfig, settings: TrainingSettings | Mapping[str, Any],
+                    **extra: Any) -> dict[str, Any]:
+    """What travels with a model: the algorithm, the env config and the settings it was trained with, and ``extra``.
+
+    ``config`` is the config the model acts on (what ``evaluate`` and ``rollout``
+    then use); ``extra`` holds the run's other facts (seed, budget, the model it
+    started from, the dataset it learnt from).
+    """
+    from cascade_env import __version__
+
+    settings = settings.to_dict() if isinstance(settings, TrainingSettings) else dict(settings)
+    return {"algo": algo, "config": config_to_dict(config), "settings": settings, **extra,
+            "cascade_formation_version": __version__}
+
+
+def attach_training_record(model, record: Mapping[str, Any]) -> None:
+    """Make ``record`` part of ``model``: every later ``save`` (the model, its checkpoints) writes it.
+
+    An attribute of the SB3 model (:data:`RECORD_ATTRIBUTE`), which SB3 saves as
+    JSON in the zip's ``data`` and ``PPO.load`` restores; :func:`read_training_record`
+    reads it from the zip without loading the model.
+    """
+    setattr(model, RECORD_ATTRIBUTE, json.loads(json.dumps(dict(record))))
+
+
+def write_training_record(folder: str | Path, record: Mapping[str, Any]) -> Path:
+    """``folder/training.json``, atomically (beside the model, for people and for checkpoints' folders)."""
+    from cascade_env.io import write_json_atomic
+
+    return write_json_atomic(Path(folder) / RECORD_NAME, dict(record))
+
+
+def read_training_record(path: str | Path) -> tuple[dict[str, Any], str] | None:
+    """The training record of the model at ``path``, and where it was read; ``None`` where it has none.
+
+    Looked for inside the model's zip (:func:`attach_training_record`: it goes
+    wherever the file goes), then as ``training.json`` beside the model, then in
+    the folder above (a checkpoint's run folder). For a folder (an RLlib
+    checkpoint) the folder itself, then the one above.
+    """
+    path = Path(path)
+    if not path.exists() and path.with_suffix(".zip").exists():
+        path = path.with_suffix(".zip")
+    if path.is_file():
+        try:
+            with zipfile.ZipFile(path) as archive:
+                data = json.loads(archive.read("data"))
+            if isinstance(data.get(RECORD_ATTRIBUTE), dict):
+                return data[RECORD_ATTRIBUTE], f"{path} (its training record)"
+        except (OSError, KeyError, zipfile.BadZipFile, ValueError):
+            pass
+        folders = [path.parent, path.parent.parent]
+    else:
+        folders = [path, path.parent]
+    for folder in folders:
+        beside = folder / RECORD_NAME
+        if beside.is_file():
+            try:
+                return json.loads(beside.read_text()), str(beside)
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"cannot read the training record {str(beside)!r}: {exc}") from None
+    return None
 
 
 def make_vec_env(config: CascadeFormationConfig, view: str, n_fleets: int, stagger_first_episodes: bool = False,
@@ -72,7 +447,10 @@ def load_model(path: str | Path, venv=None, **overrides: Any):
 def save_model(model, path: str | Path) -> Path:
     """``model.save(path)`` to a temporary beside ``path``, renamed onto it: a crash mid-save leaves the old model.
 
-    As SB3's ``save``, a path without a suffix gets ``.zip``. Returns the path written.
+    As SB3's ``save``, a path without a suffix gets ``.zip``. A training record
+    attached with :func:`attach_training_record` is saved with the model (in SB3's
+    own ``data``), so a model and its config are replaced together. Returns the
+    path written.
     """
     from cascade_env.io import atomic_path
 

@@ -17,7 +17,9 @@ import numpy as np
 
 from cascade_env.core.config import CascadeFormationConfig
 
-from .models import atomic_checkpoint_callback, hyperparameters, load_model, make_model, make_vec_env, save_model
+from .models import (PPOSettings, atomic_checkpoint_callback, attach_training_record, check_model_config, load_model,
+                     make_model, make_vec_env, read_training_record, save_model, training_record,
+                     write_training_record)
 
 __all__ = ["train_ppo", "fit_critic", "hard_starts"]
 
@@ -26,14 +28,22 @@ _PPO_KEYS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae
 
 
 def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, seed: int = 0, init: str | None = None,
-              progress_bar: bool = True, eval_episodes: int = 50, **overrides: Any) -> dict:
+              progress_bar: bool = True, eval_episodes: int = 50, settings: PPOSettings | None = None,
+              **overrides: Any) -> dict:
     """Train (or, with ``init``, fine-tune) PPO for ``timesteps``; saves ``out/model.zip``.
 
-    A fine-tune runs at ``finetune_learning_rate`` of the hyperparameters unless
-    ``learning_rate`` is given, after :func:`fit_critic` has spent
-    ``finetune_value_warmup_fraction`` of ``timesteps`` on the value function
-    alone. Before that it runs the starting model on
-    ``finetune_hard_start_probe_episodes`` episodes (seeds from
+    ``settings`` (default: ``hyperparameters.json``'s) with ``overrides``, any
+    field of :class:`~training.models.PPOSettings` as a keyword: an unknown name
+    or a value out of range raises ``ValueError`` naming it. The model, its
+    checkpoints and ``out/training.json`` carry ``config`` and the settings
+    (:func:`~training.models.training_record`), so ``evaluate`` and ``rollout``
+    use them; a fine-tune's ``init`` must have been trained on the same
+    observations (checked against its record where it has one).
+
+    A fine-tune runs at ``finetune_learning_rate`` unless ``learning_rate`` is
+    given, after :func:`fit_critic` has spent ``finetune_value_warmup_fraction``
+    of ``timesteps`` on the value function alone. Before that it runs the
+    starting model on ``finetune_hard_start_probe_episodes`` episodes (seeds from
     :data:`HARD_START_PROBE_SEED`) and starts ``finetune_hard_start_fraction`` of
     its training episodes from those it failed (:func:`hard_starts`; the probe's
     time counts in ``train_wall_s``). With ``finetune_imitation_steps`` > 0 it
@@ -49,33 +59,21 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
 
     from .evaluation import evaluate_batched
 
-    if not isinstance(timesteps, int) or timesteps < 1:
+    if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
         raise ValueError(f"timesteps must be an integer >= 1, got {timesteps!r}")
-    hp = {**hyperparameters("ppo"), **overrides}
-    fraction = hp["finetune_value_warmup_fraction"]
-    if not isinstance(fraction, (int, float)) or not 0.0 <= fraction < 1.0:
-        raise ValueError(f"finetune_value_warmup_fraction must be in [0, 1), got {fraction!r}")
+    hp = (settings or PPOSettings.defaults()).replace(**overrides)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    ppo_kwargs = {k: hp[k] for k in _PPO_KEYS}
+    ppo_kwargs = {k: getattr(hp, k) for k in _PPO_KEYS}
     if init is not None and "learning_rate" not in overrides:
         # A fine-tune starts from a policy precise to centimetres; at the from-scratch
         # rate (3e-4), and even at 1e-4, PPO's first updates undo that precision.
-        ppo_kwargs["learning_rate"] = hp["finetune_learning_rate"]
+        ppo_kwargs["learning_rate"] = hp.finetune_learning_rate
     # Training episodes go on through collisions (each step of overlap still costs
     # reward_collision): the near misses and the formation after them are the states
     # PPO learns least of when a collision ends the episode. Scores use ``config``.
-    train_config = config.replace(terminate_on_collision=False) if hp["train_through_collisions"] else config
-    hard_fraction, probe_episodes = hp["finetune_hard_start_fraction"], hp["finetune_hard_start_probe_episodes"]
-    if not isinstance(hard_fraction, (int, float)) or not 0.0 <= hard_fraction <= 1.0:
-        raise ValueError(f"finetune_hard_start_fraction must be in [0, 1], got {hard_fraction!r}")
-    _require_integer("finetune_hard_start_probe_episodes", probe_episodes, 0)
-    steps, batch = hp["finetune_imitation_steps"], hp["finetune_imitation_batch_size"]
-    _require_integer("finetune_imitation_steps", steps, 0)
-    _require_integer("finetune_imitation_batch_size", batch, 1)
-    lr = hp["finetune_imitation_learning_rate"]
-    if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not (np.isfinite(lr) and lr > 0.0):
-        raise ValueError(f"finetune_imitation_learning_rate must be a finite number > 0, got {lr!r}")
+    train_config = config.replace(terminate_on_collision=False) if hp.train_through_collisions else config
+    hard_fraction, probe_episodes = hp.finetune_hard_start_fraction, hp.finetune_hard_start_probe_episodes
+    steps, batch = hp.finetune_imitation_steps, hp.finetune_imitation_batch_size
     hard = None
     t0 = time.perf_counter()
     imitation = None
@@ -84,8 +82,12 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
         from .models import ModelPolicy
         from cascade_env.core.task import observation_layout
 
+        found = read_training_record(init)
+        if found is not None:
+            check_model_config(found[0], config, f"the model to fine-tune ({found[1]})")
         probe = load_model(init)
         view = ModelPolicy(probe, config, len(observation_layout(config))).view
+        hp = hp.replace(view=view)
         pool_kwargs = {}
         if hard_fraction and probe_episodes:
             # The starting model's failures are a percent of episodes or less: a fine-tune
@@ -93,32 +95,36 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
             hard = hard_starts(probe, config, probe_episodes)
             if len(hard):
                 pool_kwargs = {"start_pool": hard, "start_pool_fraction": hard_fraction}
-        venv = VecMonitor(make_vec_env(train_config, view, hp["n_fleets"], hp["stagger_first_episodes"],
-                                       **pool_kwargs))
+        venv = VecMonitor(make_vec_env(train_config, view, hp.n_fleets, hp.stagger_first_episodes, **pool_kwargs))
         # PPO.load applies these over the saved settings before building the model.
         model = load_model(init, venv, **ppo_kwargs)
         model.set_random_seed(seed)  # PPO.load leaves torch's, numpy's and the env's seeds as they were
     else:
-        view = hp["view"]
-        venv = VecMonitor(make_vec_env(train_config, view, hp["n_fleets"], hp["stagger_first_episodes"]))
-        model = make_model(venv, seed, hp["net_arch"], hp["log_std_init"], **ppo_kwargs)
+        view = hp.view
+        venv = VecMonitor(make_vec_env(train_config, view, hp.n_fleets, hp.stagger_first_episodes))
+        model = make_model(venv, seed, list(hp.net_arch), hp.log_std_init, **ppo_kwargs)
+    record = training_record("ppo", config, hp, seed=seed, timesteps=timesteps,
+                             init=None if init is None else str(init))
+    attach_training_record(model, record)  # in the model and every checkpoint
+    out.mkdir(parents=True, exist_ok=True)
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
-    callbacks = [atomic_checkpoint_callback(save_freq=max(hp["checkpoint_every_steps"] // venv.num_envs, 1),
+    callbacks = [atomic_checkpoint_callback(save_freq=max(hp.checkpoint_every_steps // venv.num_envs, 1),
                                             save_path=out / "checkpoints", name_prefix="ppo")]
     if init is not None and steps:
         from .expert_imitation import ExpertImitation
 
-        imitation = ExpertImitation(train_config, steps, batch, lr, seed)
+        imitation = ExpertImitation(train_config, steps, batch, hp.finetune_imitation_learning_rate, seed)
         callbacks.append(imitation)
     callback = CallbackList(callbacks)
-    warmup = int(fraction * timesteps) if init is not None else 0
+    warmup = int(hp.finetune_value_warmup_fraction * timesteps) if init is not None else 0
     if warmup:
-        fit_critic(model, warmup, hp["finetune_value_warmup_epochs"], hp["finetune_value_warmup_learning_rate"],
+        fit_critic(model, warmup, hp.finetune_value_warmup_epochs, hp.finetune_value_warmup_learning_rate,
                    callback=callback, progress_bar=progress_bar)
     model.learn(total_timesteps=timesteps - warmup, callback=callback, progress_bar=progress_bar,
                 reset_num_timesteps=init is None and not warmup)
     wall = time.perf_counter() - t0
     save_model(model, out / "model.zip")
+    write_training_record(out, record)
     result = {"view": view, "timesteps": int(model.num_timesteps), "value_warmup_timesteps": warmup,
               "train_wall_s": wall, "model": str(out / "model.zip"),
               "train_terminate_on_collision": train_config.terminate_on_collision,
@@ -128,11 +134,6 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     if eval_episodes:
         result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
     return result
-
-
-def _require_integer(name: str, value: Any, low: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
 # Probe episodes for hard starts are seeded from here: apart from the validation

@@ -68,7 +68,10 @@ def build_config(config: CascadeFormationConfig, env_runners: int = 2, learners:
 
 def train_rllib(config: CascadeFormationConfig, out: str | Path, timesteps: int, env_runners: int = 2,
                 learners: int = 0, address: str | None = None, seed: int = 0, **ppo: Any) -> dict:
-    """Train until ``timesteps`` env steps were sampled; saves ``out/checkpoint``.
+    """Train until ``timesteps`` env steps were sampled; saves ``out/checkpoint`` and ``out/training.json``.
+
+    ``out/training.json`` holds ``config`` and the run's settings, so that
+    ``evaluate --policy rllib:out/checkpoint`` runs on the config trained on.
 
     Returns the env steps sampled, the wall time, env steps per second of wall time
     (sampling and learning together) and the checkpoint path.
@@ -101,6 +104,12 @@ def train_rllib(config: CascadeFormationConfig, out: str | Path, timesteps: int,
         with atomic_path(out / "checkpoint") as tmp:
             algo.save_to_path(str(tmp.resolve()))
         checkpoint = (out / "checkpoint").resolve()
+        # Beside the checkpoint: evaluate --policy rllib:out/checkpoint reads the config from it.
+        from .models import training_record, write_training_record
+
+        write_training_record(out, training_record(
+            "rllib", config, {"env_runners": env_runners, "learners": learners, **ppo}, seed=seed,
+            timesteps=timesteps, env_steps=sampled, address=address))
     finally:
         algo.stop()
         if started_here:

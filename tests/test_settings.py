@@ -1,0 +1,158 @@
+"""Typed training settings that travel with the model (issue 18)."""
+
+import dataclasses
+import json
+import zipfile
+
+import pytest
+
+from training import cli
+from training.models import (HYPERPARAMETERS, RECORD_NAME, BCSettings, DAggerSettings, PPOSettings,
+                             read_training_record, settings_for)
+
+
+def _run(argv, capsys) -> tuple[int, str, list[str]]:
+    try:
+        status = cli.main(argv)
+    except SystemExit as exc:  # argparse's own errors
+        status = exc.code
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err.strip().splitlines()
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Fail the test if a command gets as far as its work."""
+    import training.evaluation
+    import training.imitation
+    import training.ppo
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the command started its work before checking its arguments")
+
+    for module, name in ((training.evaluation, "evaluate"), (training.imitation, "train_bc"),
+                         (training.imitation, "train_dagger"), (training.ppo, "train_ppo")):
+        monkeypatch.setattr(module, name, refuse)
+
+
+def test_every_algorithms_defaults_load_validated_from_hyperparameters_json():
+    table = json.loads(HYPERPARAMETERS.read_text())
+    for algo, cls in (("ppo", PPOSettings), ("bc", BCSettings), ("dagger", DAggerSettings)):
+        settings = settings_for(algo)
+        assert isinstance(settings, cls) and settings.to_dict() == table[algo]
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            settings.view = "central"
+
+
+def test_a_misspelled_key_in_hyperparameters_json_is_refused_naming_it(tmp_path, monkeypatch):
+    import training.models
+
+    table = json.loads(HYPERPARAMETERS.read_text())
+    table["bc"]["learnig_rate"] = table["bc"].pop("learning_rate")
+    bad = tmp_path / "hyperparameters.json"
+    bad.write_text(json.dumps(table))
+    monkeypatch.setattr(training.models, "HYPERPARAMETERS", bad)
+    with pytest.raises(ValueError, match=r"'learnig_rate' \(did you mean 'learning_rate'\?\)"):
+        settings_for("bc")
+    assert isinstance(settings_for("ppo"), PPOSettings)  # the other sections are fine
+
+
+def test_keywords_are_settings_checked_by_name_and_range(tmp_path):
+    from cascade_env import CascadeFormationConfig
+    from training.imitation import train_bc, train_dagger
+    from training.ppo import train_ppo
+
+    cfg = CascadeFormationConfig(max_steps=20, observe_plan=True, observe_last_action=False)
+    with pytest.raises(ValueError, match="'epocs' .*did you mean 'epochs'"):
+        train_bc(cfg, tmp_path / "bc", episodes=1, epocs=1)
+    with pytest.raises(ValueError, match="unknown dagger setting.*'beta'"):
+        train_dagger(cfg, tmp_path / "dagger", iterations=1, beta=0.5)
+    with pytest.raises(ValueError, match=r"gamma must be in \(0, 1\]"):
+        train_ppo(cfg, tmp_path / "ppo", 64, gamma=1.5)
+    with pytest.raises(ValueError, match="net_arch must be a list of layer widths"):
+        train_bc(cfg, tmp_path / "bc", episodes=1, net_arch=[64, 0])
+    assert not any(tmp_path.iterdir())  # refused before any output
+
+
+def test_the_command_line_refuses_unknown_settings_and_other_algorithms_options(capsys, no_work):
+    cases = [
+        (["train", "bc", "--set", "epocs=2"], ["--set", "'epocs'", "did you mean 'epochs'"]),
+        (["train", "ppo", "--set", "n_fleets=0"], ["--set", "n_fleets must be an integer >= 1"]),
+        (["train", "dagger", "--set", "view=diagonal"], ["--set", "view must be one of"]),
+        (["train", "ppo", "--env-runners", "4"], ["--env-runners", "train ppo takes no --env-runners"]),
+        (["train", "rllib", "--init", "model.zip"], ["--init", "train rllib takes no --init"]),
+        (["train", "dagger", "--episodes", "3"], ["--episodes", "train dagger takes --iterations"]),
+        (["train", "bc", "--view", "central", "--set", "view=shared"], ["--view", "disagree"]),
+    ]
+    for argv, words in cases:
+        status, _, err = _run(argv, capsys)
+        assert status == 2 and len(err) == 1, (argv, err)
+        assert all(w in err[0] for w in words), (argv, err)
+
+
+def _train_tiny_bc(out, capsys, *flags):
+    argv = ["train", "bc", "--episodes", "1", "--max-steps", "20", "--out", str(out), "--set", "epochs=1",
+            "--set", "net_arch=[8]", "--set", "action_noise_std=0.0", *flags]
+    status, _, err = _run(argv, capsys)
+    assert status == 0, err
+    return out / "model.zip"
+
+
+def test_a_model_carries_its_config_and_is_evaluated_on_it_without_the_flags(tmp_path, capsys):
+    model = _train_tiny_bc(tmp_path / "bc", capsys, "--observe-plan", "--no-last-action")
+    record, where = read_training_record(model)
+    assert where.endswith("(its training record)")  # inside the zip: it goes wherever the model goes
+    assert record["algo"] == "bc" and record["config"]["observe_plan"] is True
+    assert record["config"]["observe_last_action"] is False and record["settings"]["net_arch"] == [8]
+    beside = json.loads((tmp_path / "bc" / RECORD_NAME).read_text())
+    assert beside == record
+    moved = tmp_path / "elsewhere" / "copy.zip"  # a copy on its own still knows its config
+    moved.parent.mkdir()
+    moved.write_bytes(model.read_bytes())
+    assert read_training_record(moved)[0] == record
+    with zipfile.ZipFile(model) as archive:
+        assert "data" in archive.namelist()  # still SB3's file
+    plain, repeated = tmp_path / "plain.json", tmp_path / "repeated.json"
+    status, out, err = _run(["evaluate", "--policy", str(model), "--episodes", "2", "--json", str(plain)], capsys)
+    assert status == 0, err
+    assert "observe_plan=True, observe_last_action=False" in out and "max_steps=20" in out
+    status, _, err = _run(["evaluate", "--policy", str(model), "--episodes", "2", "--observe-plan", "--no-last-action",
+                           "--max-steps", "20", "--json", str(repeated)], capsys)
+    assert status == 0, err
+    assert json.loads(plain.read_text()) == json.loads(repeated.read_text())
+    status, _, err = _run(["rollout", "--policy", str(model), "--episodes", "1", "--trajectory", "circle"], capsys)
+    assert status == 0, err  # a scenario option changes the scenario it is evaluated on
+
+
+def test_a_conflicting_observation_flag_is_refused_naming_both_sides(tmp_path, capsys):
+    trained = _train_tiny_bc(tmp_path / "default", capsys)  # plan not observed, last action observed
+    status, _, err = _run(["evaluate", "--policy", str(trained), "--observe-plan"], capsys)
+    assert status == 2 and len(err) == 1
+    assert "--observe-plan" in err[0] and "observe_plan=False" in err[0] and "observe_plan=True" in err[0]
+    status, _, err = _run(["rollout", "--policy", str(trained), "--no-last-action"], capsys)
+    assert status == 2 and "observe_last_action=True" in err[0] and "observe_last_action=False" in err[0]
+    status, _, err = _run(["train", "ppo", "--init", str(trained), "--observe-plan"], capsys)
+    assert status == 2 and "--observe-plan" in err[0] and "observe_plan=False" in err[0]
+
+
+def test_ppo_and_dagger_models_and_checkpoints_carry_their_record(tmp_path):
+    from cascade_env import CascadeFormationConfig
+    from training.imitation import train_dagger
+    from training.ppo import train_ppo
+
+    cfg = CascadeFormationConfig(max_steps=20, observe_plan=True, observe_last_action=False)
+    dagger = train_dagger(cfg, tmp_path / "dagger", iterations=1, episodes_per_iteration=1, epochs_per_iteration=1,
+                          eval_episodes=0, net_arch=[8])
+    for name in ("model.zip", "last.zip"):
+        record, _ = read_training_record(tmp_path / "dagger" / name)
+        assert record["algo"] == "dagger" and record["settings"]["iterations"] == 1
+    ppo = train_ppo(cfg, tmp_path / "ppo", 64, init=dagger["model"], n_fleets=2, n_steps=16, batch_size=32,
+                    progress_bar=False, eval_episodes=0, finetune_hard_start_probe_episodes=0,
+                    checkpoint_every_steps=32)
+    record, _ = read_training_record(ppo["model"])
+    assert record["algo"] == "ppo" and record["init"] == dagger["model"] and record["settings"]["n_fleets"] == 2
+    checkpoints = sorted((tmp_path / "ppo" / "checkpoints").glob("*.zip"))
+    assert checkpoints and all(read_training_record(c)[0] == record for c in checkpoints)
+    # A fine-tune of a model trained on other observations is refused, naming the field and both values.
+    with pytest.raises(ValueError, match="observe_plan=True there, False here"):
+        train_ppo(cfg.replace(observe_plan=False), tmp_path / "bad", 64, init=dagger["model"])
