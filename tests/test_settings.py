@@ -156,3 +156,5 @@ def test_ppo_and_dagger_models_and_checkpoints_carry_their_record(tmp_path):
     # A fine-tune of a model trained on other observations is refused, naming the field and both values.
     with pytest.raises(ValueError, match="observe_plan=True there, False here"):
         train_ppo(cfg.replace(observe_plan=False), tmp_path / "bad", 64, init=dagger["model"])
+    with pytest.raises(ValueError, match="view='central', but the model to fine-tune .* is a shared policy"):
+        train_ppo(cfg, tmp_path / "bad", 64, init=dagger["model"], view="central")

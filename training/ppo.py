@@ -87,6 +87,9 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
             check_model_config(found[0], config, f"the model to fine-tune ({found[1]})")
         probe = load_model(init)
         view = ModelPolicy(probe, config, len(observation_layout(config))).view
+        if "view" in overrides and overrides["view"] != view:
+            raise ValueError(f"view={overrides['view']!r}, but the model to fine-tune ({init}) is a {view} policy: "
+                             "a fine-tune keeps its model's view; leave view out")
         hp = hp.replace(view=view)
         pool_kwargs = {}
         if hard_fraction and probe_episodes:
