@@ -1,6 +1,6 @@
 """The control laws the paper builds on, vectorized over any leading shape.
 
-Equations follow ``shared/CONTROL_NOTES.md``: ``e(a) = (cos a, sin a)``, angles
+Equations follow docs/control.md: ``e(a) = (cos a, sin a)``, angles
 wrapped to ``(-pi, pi]``, every robot a unicycle. Each law returns ``(v, omega)``
 saturated to the robot limits by :func:`saturate`, which scales both by one
 factor so the commanded turning radius ``v / omega`` is kept: the geometry of

@@ -56,6 +56,8 @@ class StrategyPolicy:
         self._vector = hasattr(env, "num_envs")
         self.name = strategy
         self.strategy = make_strategy(strategy, self.task.config, **strategy_kwargs)
+        if isinstance(self.strategy, CascadeStrategy) and self.strategy.plans_as_task:
+            self.task.enable_plan()
         b = self.task.batch_size
         self._seen_episode = np.zeros(b, dtype=np.int64)
         self._key: tuple | None = None

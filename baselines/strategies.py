@@ -59,6 +59,17 @@ class FormationStrategy:
             ``None`` turns it off.
         brake_margin_m: the brake stops closing in this far from body contact
             (the cascade's default is 0.15 m: see :class:`CascadeStrategy`).
+        yield_speed_m_s: speed of a robot yielding to a higher-priority one it blocks
+            (see :meth:`_yield`); ``None`` (the base's and the hybrid's default) turns
+            yielding off. Needs the brake.
+        yield_below: a follower counts as blocked while the brake leaves it less than
+            this fraction of its own law's speed.
+        yield_after_s: how long a block must last before the blocker yields.
+        detour: run l-phi round the nearer robot, not l-l, when the goal lies beyond
+            the pair, and hold the avoided robots' separation at the robot, not at its
+            off-axle point (see :meth:`_avoid`).
+        turn_around: a robot holding its slot that faces more than 90 degrees away from
+            the slot reference turns round in place first (see :meth:`_turn_around`).
     """
 
     name = "strategy"
@@ -66,7 +77,8 @@ class FormationStrategy:
     def __init__(self, config: CascadeFormationConfig, *, avoidance: bool = True, vr_gain_per_s: float = 1.0,
                  avoid_hysteresis_m: float = 0.05, brake_gain_per_s: float | None = 2.0,
                  brake_margin_m: float = 0.05, yield_speed_m_s: float | None = None,
-                 yield_below: float = 0.9, yield_after_s: float = 1.0, detour: bool = False) -> None:
+                 yield_below: float = 0.9, yield_after_s: float = 1.0, detour: bool = False,
+                 turn_around: bool = False) -> None:
         if not avoid_hysteresis_m >= 0:
             raise ValueError(f"avoid_hysteresis_m must be >= 0, got {avoid_hysteresis_m!r}")
         if not 0.0 <= brake_margin_m < 2.0 * (config.clearance_radius_m - config.body_radius_m):
@@ -90,6 +102,7 @@ class FormationStrategy:
             raise ValueError(f"yield_after_s must be >= 0, got {yield_after_s!r}")
         self._yield_after_steps = max(1, int(round(yield_after_s / config.dt_s)))
         self.detour = bool(detour)
+        self.turn_around = bool(turn_around)
         self.config = config
         self.avoidance = avoidance
         limits = dict(v_max_m_s=config.v_max_m_s, omega_max_rad_s=config.omega_max_rad_s)
@@ -180,7 +193,10 @@ class FormationStrategy:
         l_m, r_m = vr_offset[:, 0], vr_offset[:, 1]
         reference = fleet.scenario.slot_reference
         if not reference.curved:
-            return self.vr(pose, anchor_xy, anchor_vel, l_m, r_m)
+            v, w = self.vr(pose, anchor_xy, anchor_vel, l_m, r_m)
+            if self.turn_around:
+                self._turn_around(pose, fleet.cos_rb[0].take(env), fleet.sin_rb[0].take(env), v, w)
+            return v, w
         _, cos_a, sin_a, _, turn = reference.rows(self.dtype)
         at = reference.flat_index(slot_index, fleet.step_count.take(env))
         cos_a, sin_a, turn_s = cos_a.take(at), sin_a.take(at), turn.take(at)
@@ -194,7 +210,25 @@ class FormationStrategy:
         target = np.stack((anchor_xy[:, 0] + lead_x + vr_x, anchor_xy[:, 1] + lead_y + vr_y), axis=-1)
         target_vel = np.stack((anchor_vel[:, 0] - turn_l * lead_y - turn_s * vr_y,
                                anchor_vel[:, 1] + turn_l * lead_x + turn_s * vr_x), axis=-1)
-        return self.vr(pose, target, target_vel, l_m, r_m)
+        v, w = self.vr(pose, target, target_vel, l_m, r_m)
+        if self.turn_around:
+            self._turn_around(pose, cs, ss, v, w)
+        return v, w
+
+    def _turn_around(self, pose: np.ndarray, cos_ref: np.ndarray, sin_ref: np.ndarray, v: np.ndarray,
+                     w: np.ndarray) -> None:
+        """Where a robot faces more than 90 degrees away from its slot reference, turn it round first (in place).
+
+        VR tracking has a second, unstable equilibrium facing backwards (driving in reverse
+        ahead of its target); avoidance can hold a robot near it for good. Turning in place
+        toward the reference heading, at the turn rate limit, leaves it.
+        """
+        c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+        back = c * cos_ref + s * sin_ref < 0.0
+        if back.any():
+            v[back] = 0.0
+            left = c * sin_ref - s * cos_ref >= 0.0  # sin(theta_ref - theta)
+            w[back] = np.where(left[back], self.config.omega_max_rad_s, -self.config.omega_max_rad_s)
 
     def nominal(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray | None = None):
         """``(v, omega, goal_xy)`` flat ``(B N,)``, ``(B N, 2)``: every follower's nominal law and goal.
@@ -275,39 +309,49 @@ class FormationStrategy:
 
     def _yield(self, fleet: Fleet, pose: np.ndarray, rows: np.ndarray, scale: np.ndarray, limiter: np.ndarray,
                v: np.ndarray, w: np.ndarray, mode: np.ndarray, held: np.ndarray) -> np.ndarray:
-        """The deadlock breaker: a robot that all but stops a higher-priority one by the brake gets out of its way.
+        """The deadlock breaker: a robot in the way of a higher-priority one gets out of its way.
 
-        Where the brake has left follower i less than ``yield_below`` of its speed for
-        ``yield_after_s`` in a row (``held``: the steps before this one) and the robot
-        that limits it has a lower priority, that robot drops its own law for this step
-        and backs away from i along its own axis, forward or backward, whichever
-        opens the gap: ``v = v_yield cos b``, ``omega = omega_yield sin 2b``, with ``b``
-        the bearing of the way out (away from i) from its heading. Both laws open the
-        gap or hold it; the brake still applies to the yielding robot toward the others.
-        Without it a knot of robots, each braked by the next, stays put for ever while
-        the leader drives away. Returns the yielding rows (flat indices).
+        A follower yields when the brake has left a higher-priority follower i less than
+        ``yield_below`` of its speed for ``yield_after_s`` in a row (``held``: the steps
+        before this one) and it is the robot that limits i; or at once when it is inside
+        the leader's clearance circle and the leader drives at it (the leader never
+        waits). It drops its own law for this step and moves out along its own axis,
+        forward or backward, whichever opens the gaps: ``v = v_yield cos b``,
+        ``omega = omega_yield sin 2b``, with ``b`` the bearing of the way out from its
+        heading. The way out points away from every robot inside clearance contact,
+        weighted by the overlap, so that a robot wedged between two does not back from
+        one into the other. The brake still applies to it toward the others. Without
+        this, a knot of robots each braked by the next stays put for ever while the
+        leader drives away. Returns the yielding rows (flat indices).
         """
-        n = self.config.n_followers
-        j = rows % n
+        n, cfg = self.config.n_followers, self.config
+        j, env = rows % n, rows // n
         limited = (scale < self.yield_below) & (limiter > j + 1)  # by a lower-priority robot
         # Only a block that lasts is a deadlock: ``yield_after_s`` of it, in a row.
         held = held.reshape(-1)[rows] + 1
         self._blocked_steps.reshape(-1)[rows[limited]] = held[limited]
         blocked = limited & (held >= self._yield_after_steps)
-        if not blocked.any():
+        # The leader, at r = (x_L - x_j, y_L - y_j) from follower j, drives at it where
+        # e(theta_L) . r < 0.
+        lead_x, lead_y = fleet.rel_x_rnb[0, j, env], fleet.rel_y_rnb[0, j, env]
+        threatened = ((fleet.dist_rnb[0, j, env] < 2.0 * cfg.clearance_radius_m)
+                      & (fleet.cos_rb[0, env] * lead_x + fleet.sin_rb[0, env] * lead_y < 0.0))
+        if not (blocked.any() or threatened.any()):
             return np.zeros(0, dtype=np.int64)
-        env = rows[blocked] // n
-        yielder = env * n + limiter[blocked] - 1
-        # A robot asked by several yields to the highest-priority one (the lowest index).
-        order = np.lexsort((rows[blocked], yielder))
+        # (yielder, robot it yields to), the leader's first: a robot asked by several yields
+        # to the highest-priority one.
+        yielder = np.concatenate((rows[threatened], env[blocked] * n + limiter[blocked] - 1))
+        blocker = np.concatenate((np.zeros(int(threatened.sum()), dtype=np.int64), j[blocked] + 1))
+        order = np.lexsort((blocker, yielder))
         yielder, first = np.unique(yielder[order], return_index=True)
-        blocked_robot = pose.take(rows[blocked][order][first], axis=0)
+        blocker = blocker[order][first]
+        blocked_robot = fleet.pose[yielder // n, blocker]
         me = pose.take(yielder, axis=0)
         # The way out: away from every robot within clearance contact, the nearer the more,
         # so that a robot wedged between two does not back from one into the other.
         j_y, env_y = yielder % n, yielder // n
         dist = fleet.dist_rnb[:, j_y, env_y].T  # (yielders, R), inf for itself
-        push = np.clip(2.0 * self.config.clearance_radius_m - dist, 0.0, None) / np.where(np.isfinite(dist), dist, 1.0)
+        push = np.clip(2.0 * cfg.clearance_radius_m - dist, 0.0, None) / np.where(np.isfinite(dist), dist, 1.0)
         out_x = -(push * fleet.rel_x_rnb[:, j_y, env_y].T).sum(axis=-1)
         out_y = -(push * fleet.rel_y_rnb[:, j_y, env_y].T).sum(axis=-1)
         # Balanced pushes (of measure zero): away from the blocked robot alone.
@@ -339,7 +383,11 @@ class FormationStrategy:
         first = np.argmin(masked, axis=-1)
         env = rows // n
         me, robots = pose[rows], fleet.pose
-        l_star = 2.0 * cfg.clearance_radius_m + 2.0 * self.avoid_hysteresis_m
+        # l-phi and l-l hold their off-axle point, d ahead of the robot, at l*. With ``detour``
+        # (the cascade) l* grows by d, so that the robot itself ends outside the detection
+        # zone and avoidance ends; at the paper's l* the robot can settle d inside it and
+        # stay in avoidance for ever.
+        l_star = 2.0 * cfg.clearance_radius_m + 2.0 * self.avoid_hysteresis_m + (self.l_phi.d_m if self.detour else 0.0)
         p1, v1 = robots[env, first], vel[env, first]
         g = goal[rows]
         # Steer around the conflicting robot toward the side where the goal lies.
@@ -417,7 +465,7 @@ class CascadeStrategy(FormationStrategy):
       organize apart), placed where the leader will be when the slowest member
       can have arrived (distance / ``pop_speed_m_s`` plus a half turn).
 
-    Phases of each follower (recorded in ``mode``):
+    Phases of each follower (recorded in ``mode``; one method each, dispatched by :class:`Mode`):
 
     1. ``TURN_TO_POP``: turn in place toward its spot at the P.O.P by feed-forward,
        ``omega = clip(dtheta / dt, +-omega_max)``, ``v = 0``, until within
@@ -431,18 +479,19 @@ class CascadeStrategy(FormationStrategy):
        ``reference_lead_m`` ahead of the robot's own progress along the line;
     3. a member whose control point enters its predecessor's platoon circle
        (radius: slot distance + clearance radius), or that reaches its spot,
-       switches to ``FOLLOW_PREDECESSOR``: VR-following the robot ahead in its
-       platoon with the slot offset between them;
-    4. a sub-leader that reaches its P.O.P switches to ``FOLLOW_LEADER``.
+       switches to ``FOLLOW_PREDECESSOR``: VR tracking of its slot's reference robot
+       from the robot ahead in its platoon (:meth:`_track_slot`);
+    4. a sub-leader that reaches its P.O.P switches to ``FOLLOW_LEADER``: the same,
+       from the leader. Both hold the slot exactly on curved leader paths.
 
     The hybrid's detection and avoidance stay on underneath; a follower that
-    avoided while on its way to the P.O.P turns toward it again afterwards.
-    Its brake stops ``brake_margin_m = 0.15`` m from body contact (the hybrid's
-    0.05 m): over 200 random episodes that costs the cascade nothing measured
-    (success 1.0, no collision, time to formation 23.7 s either way) and leaves
-    a policy imitating it 15 cm, not 5, between braking and a collision. The
-    hybrid, whose followers meet more often, is blocked by it (in formation 0.98
-    -> 0.70), so it keeps 0.05 m.
+    avoided while on its way to the P.O.P turns toward it again afterwards. Its
+    brake stops ``brake_margin_m = 0.15`` m from body contact (the hybrid's 0.05 m),
+    which leaves a policy imitating it 15 cm, not 5, between braking and a
+    collision. Two deadlock breakers are on (docs/control.md): yielding
+    (``yield_speed_m_s``, default half of ``v_max_m_s``: a robot that blocks a
+    higher-priority one for ``yield_after_s`` gets out of its way) and the detour
+    round a pair when l-l would hold the follower in front of them.
     """
 
     name = "cascade"
@@ -451,11 +500,11 @@ class CascadeStrategy(FormationStrategy):
                  pop_back_off_m: float | None = None, pop_lateral_margin_m: float | None = None,
                  exempt_predecessor: bool = True, turn_tolerance_rad: float = 0.02, reference_lead_m: float = 1.0,
                  turn_drift_m: float = 0.1, brake_margin_m: float = 0.15, yield_speed_m_s: float | None = None,
-                 detour: bool = True, **kwargs) -> None:
+                 detour: bool = True, turn_around: bool = True, **kwargs) -> None:
         if yield_speed_m_s is None:
             yield_speed_m_s = 0.5 * config.v_max_m_s
         super().__init__(config, brake_margin_m=brake_margin_m, yield_speed_m_s=yield_speed_m_s, detour=detour,
-                         **kwargs)
+                         turn_around=turn_around, **kwargs)
         if not turn_drift_m > 0.0:
             raise ValueError(f"turn_drift_m must be > 0, got {turn_drift_m!r}")
         self.turn_drift_m = float(turn_drift_m)

@@ -52,7 +52,7 @@ def test_vr_tracking_holds_its_slot_behind_a_leader_on_a_curve():
         pose = unicycle_step(pose, np.array([v, w]), DT)
     p_v = VirtualRobotTracking.virtual_point(pose, l, r)
     assert np.linalg.norm(p_v - leader[-1, :2]) < 1e-3
-    # Zero dynamics: heading settles at the offset sin(e) = w l / v (CONTROL_NOTES).
+    # Zero dynamics: heading settles at the offset sin(e) = w l / v (docs/control.md).
     assert np.isclose(np.sin(wrap_angle(leader[-1, 2] - pose[2])), w_l * l / v_l, atol=1e-3)
 
 

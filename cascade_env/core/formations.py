@@ -2,7 +2,7 @@
 
 A slot is an offset ``(s_x, s_y)`` in the leader's frame: ``s_x < 0`` is behind
 the leader, ``s_y > 0`` to its left. VR tracking holds a slot only when it is
-behind the robot it is tracked from (CONTROL_NOTES: ``l = -s_x > 0``), so every
+behind the robot it is tracked from (docs/control.md: ``l = -s_x > 0``), so every
 slot here lies behind the leader, and each platoon member's slot lies behind
 its predecessor's.
 """

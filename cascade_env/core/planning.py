@@ -56,7 +56,8 @@ def plan_pops(scenario: Scenario, follower_pose: np.ndarray, slot_of: np.ndarray
 
     A platoon organizes in the shape of its formation slots, shifted back by
     ``back_off_m`` and outward (away from the leader's track) by
-    ``lateral_margin_m`` so that platoons organize apart, in the leader's frame
+    ``lateral_margin_m`` (to the right for a platoon on the track) so that platoons
+    organize apart and off the leader's track, in the leader's frame
     at the time its slowest member can be there: the straight run from its
     initial position to its slot at ``t = 0`` at ``speed_m_s``, plus a half turn.
     The sub-leader's spot is the P.O.P itself.
@@ -84,7 +85,11 @@ def plan_pops(scenario: Scenario, follower_pose: np.ndarray, slot_of: np.ndarray
     leader = scenario.leader
     grown = max(int(step.max(initial=0)) + 1, 2 * len(leader.command))
     leader_at, _ = leader.at(step, grow=n * grown <= SLOT_STEPS_MAX)  # (B, N, 3), one per slot
+    # Outward, away from the leader's track; a platoon headed on the track itself (a column,
+    # a grid's middle column) organizes to its right: on the track the leader would drive
+    # through it on its way ahead of the spots.
     side = np.sign(scenario.slots[platoons.head, 1])
+    side = np.where(side == 0.0, -1.0, side)
     shift = np.stack((np.full(n, -back_off_m), side * lateral_margin_m), axis=-1)
     spot_by_slot = compose(leader_at, scenario.slots + shift)
     return np.take_along_axis(spot_by_slot, slot_of[..., None], axis=1)

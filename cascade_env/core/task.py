@@ -54,8 +54,9 @@ class FormationTask:
         collided: ``(B,)`` whether two bodies overlapped in this episode so far.
         formed_since: ``(B,)`` step from which every follower has stayed in formation, -1 if not now.
         pop_xy: ``(B, N, 2)`` the cascade plan's P.O.P spots, planned at each reset
-            (:class:`~cascade_env.core.planning.PopPlan`): what ``observe_plan`` shows, and what
-            the cascade expert follows.
+            (:class:`~cascade_env.core.planning.PopPlan`) with ``observe_plan`` or once a
+            cascade expert drives the task (:meth:`enable_plan`): what the observation
+            shows, and what the expert follows.
         display_mode: ``(B, N)`` modes the renderer colours by, ``-1`` when unknown (the expert sets them).
         slot_error: ``(B, N, 2)`` slot minus robot in the robot's frame, m.
         slot_heading_error: ``(B, N)`` the slot reference's heading minus the robot's, wrapped, rad
@@ -82,6 +83,9 @@ class FormationTask:
         self._rngs: list[np.random.Generator | None] = [None] * b
         self._limit = np.array([config.v_max_m_s, config.omega_max_rad_s], dtype=f)
         self._pop_plan = PopPlan(self.scenario)
+        # The P.O.P plan is made at each reset for those who read it: the observation
+        # (observe_plan) or a cascade expert (enable_plan).
+        self.plans_pops = bool(config.observe_plan)
         self.obs_dim = len(observation_layout(config))
         self.state_dim = 6 * config.n_robots + 3
         self._k = min(config.n_neighbours, n)
@@ -159,8 +163,15 @@ class FormationTask:
         self.collided[ids] = False
         self.formed_since[ids] = -1
         self.display_mode[ids] = -1
-        self.pop_xy[ids] = self._pop_plan(poses, self.fleet.slot_of[ids])
+        if self.plans_pops:
+            self.pop_xy[ids] = self._pop_plan(poses, self.fleet.slot_of[ids])
         self._update_status(ids)
+
+    def enable_plan(self) -> None:
+        """Plan the P.O.P's (:attr:`pop_xy`) at every reset from now on, and now from where the fleets stand."""
+        if not self.plans_pops:
+            self.plans_pops = True
+            self.pop_xy[:] = self._pop_plan(self.fleet.follower_pose, self.fleet.slot_of)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Apply normalized actions ``(B, N, 2)`` (clipped to ``[-1, 1]``).
