@@ -96,6 +96,36 @@ def draw(rows: list[dict], policy: str, path: Path) -> None:
     plt.close(fig)
 
 
+def markdown(rows: list[dict], policy: str) -> str:
+    """``policy``'s success rate by cell as markdown tables (formations by N), one per leader path.
+
+    A cell reads ``success``, with ``/ collision rate`` where that is not zero, or why it was refused.
+    """
+    out = []
+    sizes = sorted({r["n_followers"] for r in rows})
+    for trajectory in dict.fromkeys(r["trajectory"] for r in rows):
+        out += [f"\n**{trajectory}** ({policy} success)\n", "| formation | " + " | ".join(f"N = {n}" for n in sizes)
+                + " |", "|---|" + "---|" * len(sizes)]
+        for formation in dict.fromkeys(r["formation"] for r in rows):
+            cells = []
+            for n in sizes:
+                row = next((r for r in rows if r["trajectory"] == trajectory and r["formation"] == formation
+                            and r["n_followers"] == n), None)
+                if row is None:
+                    cells.append("")
+                elif "refused" in row:
+                    cells.append("refused")
+                elif policy in row:
+                    s = row[policy]
+                    cell = f"{s['success_rate']:.2f}"
+                    cell += f" / {s['collision_rate']:.2f}" if s["collision_rate"] else ""
+                    cells.append(f"**{cell}**" if s["success_rate"] < 0.98 or s["collision_rate"] else cell)
+                else:
+                    cells.append("")
+            out.append(f"| {formation} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=50)
@@ -106,6 +136,8 @@ def main() -> None:
     parser.add_argument("--sizes", default=",".join(map(str, SIZES)))
     parser.add_argument("--json", default=None)
     parser.add_argument("--figure", default=None, help="heat map of the first policy's success (.png)")
+    parser.add_argument("--markdown", action="store_true",
+                        help="also print each policy's success as markdown tables, one per leader path")
     parser.add_argument("--merge", nargs="+", default=None, metavar="JSON",
                         help="print and draw the cells of earlier runs' --json files instead of running")
     args = parser.parse_args()
@@ -142,6 +174,9 @@ def main() -> None:
     for p in policies[1:]:
         ok = sum(r[p]["success_rate"] >= 0.98 and r[p]["collision_rate"] == 0.0 for r in held)
         print(f"{p}: {ok} of {len(held)} cells")
+    if args.markdown:
+        for p in policies:
+            print(markdown(rows, p))
     if args.json:
         with atomic_path(Path(args.json)) as tmp:
             Path(tmp).write_text(json.dumps({"episodes": args.episodes, "seed": args.seed, "cells": rows}, indent=2))

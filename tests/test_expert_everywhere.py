@@ -182,3 +182,41 @@ def test_expert_on_a_held_out_curved_cell_never_collides():
     result = evaluate_strategy_batched(config, "expert", episodes=8, seed=777)
     assert result["summary"]["collision_rate"] == 0.0
     assert result["summary"]["success_rate"] >= 0.75
+
+
+def test_platoons_on_the_leaders_track_organize_off_it():
+    """A column's P.O.P spots lie to the leader's right, not on its track, where the leader would drive through."""
+    config = CascadeFormationConfig(n_followers=8, formation="column")
+    task = FormationTask(config.replace(observe_plan=True), 16)
+    task.reset(seeds=list(range(16)))
+    start = task.scenario.leader.pose[0]
+    lateral = -np.sin(start[2]) * (task.pop_xy[..., 0] - start[0]) + np.cos(start[2]) * (task.pop_xy[..., 1] - start[1])
+    assert np.all(lateral < -0.5 * config.slot_spacing_m)
+
+
+def test_a_follower_the_leader_drives_at_gets_out_of_its_way():
+    config = CascadeFormationConfig(n_followers=1, formation="column", terminate_on_collision=False)
+    task = FormationTask(config, 1)
+    task.reset(initial_poses=np.array([[[0.45, 0.05, np.pi / 2]]]))  # just ahead of the leader, across its path
+    expert = StrategyPolicy(_Env(task), "cascade")
+    modes = []
+    for _ in range(60):
+        task.step(expert.actions())
+        modes.append(int(expert.mode[0, 0]))
+    assert Mode.YIELD in modes
+    assert not task.collided.any()
+
+
+def test_a_follower_facing_away_from_its_slot_reference_turns_round_first():
+    config = CascadeFormationConfig(n_followers=1, formation="column")
+    task = FormationTask(config, 1)
+    slot_xy = compose(task.scenario.leader.pose[0][None], task.scenario.slots)[0]
+    task.reset(initial_poses=np.array([[[slot_xy[0], slot_xy[1], np.pi - 0.3]]]))  # on its slot, facing back
+    strategy = make_strategy("cascade", config)
+    strategy.reset(task.fleet)
+    strategy.phase[:] = Mode.FOLLOW_LEADER
+    v, w = strategy.act(task.fleet)[0, 0]
+    assert v == 0.0 and w == -config.omega_max_rad_s  # the short way round to heading 0
+    hybrid = make_strategy("hybrid", config)  # the paper's hybrid keeps plain VR tracking
+    hybrid.reset(task.fleet)
+    assert hybrid.act(task.fleet)[0, 0, 0] != 0.0

@@ -18,7 +18,7 @@ _INV_TWO_PI = 1.0 / _TWO_PI
 
 
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to ``(-pi, pi]`` (the convention of CONTROL_NOTES.md).
+    """Wrap angles to ``(-pi, pi]`` (the convention of docs/control.md).
 
     Rounding to the nearest turn, then folding the two edges, costs a fraction of
     ``np.mod``'s float modulo on the hot paths; the error is a few ulp of the

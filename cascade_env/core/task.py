@@ -23,6 +23,7 @@ __all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "
 OBS_CLIP = 10.0
 NEIGHBOUR_FEATURES = ("present", "dx", "dy", "sin_dtheta", "cos_dtheta", "vx", "vy", "omega", "contact",
                       "gap_ahead")
+_NEIGHBOUR_FEATURE = {name: i for i, name in enumerate(NEIGHBOUR_FEATURES)}
 PLAN_FEATURES = ("pop_dx", "pop_dy", "is_sub_leader", "pred_dx", "pred_dy", "pred_sin_dtheta", "pred_cos_dtheta",
                  "pred_vx", "pred_vy", "pred_slot_dx", "pred_slot_dy", "vr_x_fine", "vr_y_fine")
 
@@ -117,6 +118,7 @@ class FormationTask:
         # Rows that never change, written once: each observed neighbour's "present" = 1,
         # the padding past the fleet's N others (the leader and N - 1 followers) 0.
         names = observation_layout(config)
+        self._column = {name: i for i, name in enumerate(names)}
         for k_pad in range(config.n_neighbours):
             first = names.index(f"neighbour{k_pad}_present")
             if k_pad < self._k:
@@ -318,19 +320,22 @@ class FormationTask:
         # fresh megabytes every step cost as much again in page faults.
         cols = self._obs_columns
         # Only distances can leave [-OBS_CLIP, OBS_CLIP]; they are clipped where written.
-        clip(self.slot_error_nb * scale, -OBS_CLIP, OBS_CLIP, out=cols[0:2])
-        np.tanh(self.slot_error_nb * (1.0 / cfg.obs_fine_scale_m), out=cols[2:4])
-        cols[4] = self.sin_head_nb
-        cols[5] = self.cos_head_nb
+        at = self._column  # each feature's row, by its name in observation_layout
+        x_e = at["slot_x_e"]  # x_e, y_e (and their fine copies) are adjacent rows
+        clip(self.slot_error_nb * scale, -OBS_CLIP, OBS_CLIP, out=cols[x_e:x_e + 2])
+        x_fine = at["slot_x_fine"]
+        np.tanh(self.slot_error_nb * (1.0 / cfg.obs_fine_scale_m), out=cols[x_fine:x_fine + 2])
+        cols[at["slot_sin_theta_e"]] = self.sin_head_nb
+        cols[at["slot_cos_theta_e"]] = self.cos_head_nb
         leader_v, leader_omega = self.scenario.leader.rows(fleet.dtype)[1]
-        np.multiply(leader_v.take(fleet.step_count, mode="clip"), 1.0 / cfg.v_max_m_s, out=cols[6])
-        np.multiply(leader_omega.take(fleet.step_count, mode="clip"), 1.0 / cfg.omega_max_rad_s, out=cols[7])
-        col = 8
+        np.multiply(leader_v.take(fleet.step_count, mode="clip"), 1.0 / cfg.v_max_m_s, out=cols[at["leader_v"]])
+        np.multiply(leader_omega.take(fleet.step_count, mode="clip"), 1.0 / cfg.omega_max_rad_s,
+                    out=cols[at["leader_omega"]])
         if cfg.observe_last_action:
-            cols[8] = self.last_action[..., 0].T
-            cols[9] = self.last_action[..., 1].T
-            col = 10
+            cols[at["last_action_v"]] = self.last_action[..., 0].T
+            cols[at["last_action_omega"]] = self.last_action[..., 1].T
         k, f = self._k, len(NEIGHBOUR_FEATURES)
+        feature = _NEIGHBOUR_FEATURE
         if k > 0:
             near = self._nearest()  # (K, N, B) robot indices
             pair = np.multiply(near, n * b, out=self._pair_index)
@@ -347,7 +352,8 @@ class FormationTask:
             fleet.command_rb[1].reshape(-1).take(robot, out=wk, mode="clip")
             c, s = fleet.cos_rb[1:], fleet.sin_rb[1:]
             cs, ss = c * scale, s * scale
-            nb = cols[col:col + f * k].reshape(k, f, n, b)  # per neighbour, its f features
+            first = at["neighbour0_present"]
+            nb = cols[first:first + f * k].reshape(k, f, n, b)  # per neighbour, its f features
             np.multiply(cs, gdx, out=t1)
             t1 += np.multiply(ss, gdy, out=t2)
             # gap_ahead (below) is 1 but for a neighbour ahead inside clearance contact, a
@@ -356,10 +362,10 @@ class FormationTask:
             ahead = np.less(dist, 2.0 * cfg.clearance_radius_m, out=self._ahead)
             ahead &= t1 > 0.0
             ahead_fwd, ahead_dist = t1[ahead], dist[ahead]
-            clip(t1, -OBS_CLIP, OBS_CLIP, out=nb[:, 1])
+            clip(t1, -OBS_CLIP, OBS_CLIP, out=nb[:, feature["dx"]])
             np.multiply(cs, gdy, out=t1)
             t1 -= np.multiply(ss, gdx, out=t2)
-            clip(t1, -OBS_CLIP, OBS_CLIP, out=nb[:, 2])
+            clip(t1, -OBS_CLIP, OBS_CLIP, out=nb[:, feature["dy"]])
             # Relative heading from the headings' own sines and cosines: heading_difference's
             # arithmetic, written into kept buffers.
             sin_rel, cos_rel = gdx, gdy  # reused: the offsets are written already
@@ -367,65 +373,64 @@ class FormationTask:
             sin_rel -= np.multiply(ck, s, out=t2)
             np.multiply(ck, c, out=cos_rel)
             cos_rel += np.multiply(sk, s, out=t2)
-            nb[:, 3] = sin_rel
-            nb[:, 4] = cos_rel
+            nb[:, feature["sin_dtheta"]] = sin_rel
+            nb[:, feature["cos_dtheta"]] = cos_rel
             # The other's velocity v_k (cos, sin)(theta_k - theta_j) in one's frame, and its
             # turn rate: what the l-phi and l-l laws take of the robot avoided. Not relative
             # to one's own velocity, which the observation may leave out.
             vk *= 1.0 / cfg.v_max_m_s
-            nb[:, 5] = np.multiply(vk, cos_rel, out=t1)
-            nb[:, 6] = np.multiply(vk, sin_rel, out=t1)
-            nb[:, 7] = np.multiply(wk, 1.0 / cfg.omega_max_rad_s, out=t1)
+            nb[:, feature["vx"]] = np.multiply(vk, cos_rel, out=t1)
+            nb[:, feature["vy"]] = np.multiply(vk, sin_rel, out=t1)
+            nb[:, feature["omega"]] = np.multiply(wk, 1.0 / cfg.omega_max_rad_s, out=t1)
             # The clearance overlap: the brake and the avoidance act over these 0.4 m,
             # 0.08 of the scaled offsets. Taken in float64, then assigned: take's own cast
             # to float32 now and then raised a spurious "invalid value encountered in
             # cast" on finite values (numpy 2.4, seen in long evaluations).
-            nb[:, 8] = self.pair_contact_rnb.reshape(-1).take(pair, out=t1, mode="clip")
+            nb[:, feature["contact"]] = self.pair_contact_rnb.reshape(-1).take(pair, out=t1, mode="clip")
             # The body gap along one's heading to a neighbour ahead inside clearance contact,
             # (d - 2 r_body) / cos(bearing), over the 0.4 m band; 1 otherwise. A brake that
             # caps one's closing speed by the gap (the expert's) is a function of it and one's
             # own speed; from the offsets alone (0.08 of their scale) its learnt fit was too
             # flat for the rare states where it acts.
-            nb[:, 9] = 1.0
+            nb[:, feature["gap_ahead"]] = 1.0
             if len(ahead_dist):
                 # ahead_fwd is d cos(bearing) * scale.
                 gap = (ahead_dist - 2.0 * cfg.body_radius_m) * ahead_dist
                 gap *= scale / (2.0 * (cfg.clearance_radius_m - cfg.body_radius_m))
                 gap /= ahead_fwd
-                nb[:, 9][ahead] = clip(gap, -1.0, 1.0, out=gap)
-        col += f * cfg.n_neighbours
+                nb[:, feature["gap_ahead"]][ahead] = clip(gap, -1.0, 1.0, out=gap)
         if cfg.observe_plan:
             # Robot-major (N, B) rows like the rest, in the frames of the headings' carried
             # cos and sin (the fleet's, as the neighbours'): no new trigonometry.
             x, y = fleet.pose_rb[0, 1:], fleet.pose_rb[1, 1:]
             c, s = fleet.cos_rb[1:], fleet.sin_rb[1:]
             pop_x, pop_y = into_frame(self.pop_xy[..., 0].T - x, self.pop_xy[..., 1].T - y, c, s)
-            clip(pop_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[col])
-            clip(pop_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 1])
-            cols[col + 2] = fleet.is_head.T
+            clip(pop_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[at["pop_dx"]])
+            clip(pop_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[at["pop_dy"]])
+            cols[at["is_sub_leader"]] = fleet.is_head.T
             # The predecessor (robot pred of env e) is entry pred * B + e of a robot-major row.
             pred = fleet.pred_robot.T * b
             pred += self._robot_base
             rel_x, rel_y = into_frame(fleet.pose_rb[0].reshape(-1).take(pred) - x,
                                       fleet.pose_rb[1].reshape(-1).take(pred) - y, c, s)
-            clip(rel_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 3])
-            clip(rel_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 4])
+            clip(rel_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[at["pred_dx"]])
+            clip(rel_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[at["pred_dy"]])
             # The relative heading's sine and cosine by angle subtraction, as the neighbours'.
             sin_p, cos_p = heading_difference(fleet.cos_rb.reshape(-1).take(pred), fleet.sin_rb.reshape(-1).take(pred),
                                               c, s)
-            cols[col + 5], cols[col + 6] = sin_p, cos_p
+            cols[at["pred_sin_dtheta"]], cols[at["pred_cos_dtheta"]] = sin_p, cos_p
             # The predecessor's velocity in one's frame, over v_max: the VR law's feed-forward
             # (communicated velocities, assumption V). Not relative to one's own: without
             # one's last action observed, a relative velocity would hide it.
             v_p = fleet.command_rb[0].reshape(-1).take(pred) / cfg.v_max_m_s
-            cols[col + 7] = v_p * cos_p
-            cols[col + 8] = v_p * sin_p
+            cols[at["pred_vx"]] = v_p * cos_p
+            cols[at["pred_vy"]] = v_p * sin_p
             # The slot offset to the predecessor, constant over an episode: the VR law's
             # gains are 1 / l and r / l of it, so without it its actions are not a
             # function of the observation.
             off_x, off_y = fleet.pred_offset[..., 0].T, fleet.pred_offset[..., 1].T
-            clip(off_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 9])
-            clip(off_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[col + 10])
+            clip(off_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[at["pred_slot_dx"]])
+            clip(off_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[at["pred_slot_dy"]])
             # What the VR law drives to zero: the predecessor minus one's virtual point
             # p + R(theta) (l, r), (l, r) = -offset, in one's frame: rel + offset. It equals
             # the error to the slot behind the predecessor only once the headings agree.
@@ -433,8 +438,8 @@ class FormationTask:
             rel_y += off_y
             rel_x *= 1.0 / cfg.obs_fine_scale_m
             rel_y *= 1.0 / cfg.obs_fine_scale_m
-            np.tanh(rel_x, out=cols[col + 11])
-            np.tanh(rel_y, out=cols[col + 12])
+            np.tanh(rel_x, out=cols[at["vr_x_fine"]])
+            np.tanh(rel_y, out=cols[at["vr_y_fine"]])
         return np.ascontiguousarray(cols.transpose(2, 1, 0))
 
     def state(self) -> np.ndarray:
