@@ -11,9 +11,10 @@ Its per-episode plan (the cascade's platoons and P.O.P's) is made when it sees a
 new episode (``fleet.episode_id`` changed), and its modes advance once per env
 step: calling it twice on the same step returns the same actions, so it can
 label states visited by another policy (DAgger) as long as it is asked once per
-step along that trajectory. Actions are in the env's normalized action space,
-in the core's dtype (float64 by default) so that the env reproduces the core's
-trajectory to rounding.
+step along that trajectory. Actions are in the env's normalized action space:
+:meth:`StrategyPolicy.actions` in the core's dtype (float64 by default), with which
+the env reproduces the core's trajectory to rounding; ``predict`` and ``__call__``
+in the action space's float32.
 """
 
 from __future__ import annotations

@@ -68,8 +68,9 @@ class FormationStrategy:
         detour: run l-phi round the nearer robot, not l-l, when the goal lies beyond
             the pair, and hold the avoided robots' separation at the robot, not at its
             off-axle point (see :meth:`_avoid`).
-        turn_around: a robot holding its slot that faces more than 90 degrees away from
-            the slot reference turns round in place first (see :meth:`_turn_around`).
+        turn_around: a robot holding its slot that is ahead of its VR target and faces more
+            than 90 degrees away from the slot reference turns round in place first (see
+            :meth:`_turn_around`).
     """
 
     name = "strategy"
@@ -117,6 +118,7 @@ class FormationStrategy:
         self.mode = np.zeros((0, n), dtype=np.int8)
         self.phase = np.zeros((0, n), dtype=np.int8)
         self._blocked_steps = np.zeros((0, n), dtype=np.int64)
+        self._turning = np.zeros((0, n), dtype=bool)
         # Floats in the core's dtype: a float32 fleet is then driven in float32.
         self.dtype = config.float_dtype
         self._slot_xy = np.zeros((0, n, 2), dtype=self.dtype)
@@ -129,11 +131,13 @@ class FormationStrategy:
             self.mode = np.zeros((b, n), dtype=np.int8)
             self.phase = np.zeros((b, n), dtype=np.int8)
             self._blocked_steps = np.zeros((b, n), dtype=np.int64)
+            self._turning = np.zeros((b, n), dtype=bool)
             self._slot_xy = np.zeros((b, n, 2), dtype=self.dtype)
         idx = slice(None) if env_mask is None else np.asarray(env_mask)
         self.phase[idx] = Mode.FOLLOW_LEADER
         self.mode[idx] = Mode.FOLLOW_LEADER
         self._blocked_steps[idx] = 0
+        self._turning[idx] = False
         self._slot_xy[idx] = fleet.scenario.slots[fleet.slot_of[idx]]
 
     # -- shared pieces --------------------------------------------------------------
@@ -171,12 +175,12 @@ class FormationStrategy:
         speed = vel[:, 0, 0].take(env)
         target_vel = np.stack((speed * cos, speed * sin), axis=-1)
         vr_offset = fleet.scenario.leader_vr_offset.take(slot_index, axis=0).astype(self.dtype, copy=False)
-        v, w = self._track_slot(fleet, vel, env, slot_index, pose, leader[:, :2], target_vel, slot, vr_offset)
+        v, w = self._track_slot(fleet, vel, env, slot_index, pose, leader[:, :2], target_vel, slot, vr_offset, rows)
         return v, w, compose(leader, slot, cos, sin)
 
     def _track_slot(self, fleet: Fleet, vel: np.ndarray, env: np.ndarray, slot_index: np.ndarray, pose: np.ndarray,
                     anchor_xy: np.ndarray, anchor_vel: np.ndarray, anchor_offset: np.ndarray,
-                    vr_offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                    vr_offset: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """VR tracking of each slot's reference robot from an anchor robot (docs/control.md).
 
         The anchor (the leader, or the predecessor in the platoon) is at slot offset
@@ -195,7 +199,7 @@ class FormationStrategy:
         if not reference.curved:
             v, w = self.vr(pose, anchor_xy, anchor_vel, l_m, r_m)
             if self.turn_around:
-                self._turn_around(pose, fleet.cos_rb[0].take(env), fleet.sin_rb[0].take(env), v, w)
+                self._turn_around(rows, pose, anchor_xy, fleet.cos_rb[0].take(env), fleet.sin_rb[0].take(env), v, w)
             return v, w
         _, cos_a, sin_a, _, turn = reference.rows(self.dtype)
         at = reference.flat_index(slot_index, fleet.step_count.take(env))
@@ -212,19 +216,26 @@ class FormationStrategy:
                                anchor_vel[:, 1] + turn_l * lead_x + turn_s * vr_x), axis=-1)
         v, w = self.vr(pose, target, target_vel, l_m, r_m)
         if self.turn_around:
-            self._turn_around(pose, cs, ss, v, w)
+            self._turn_around(rows, pose, target, cs, ss, v, w)
         return v, w
 
-    def _turn_around(self, pose: np.ndarray, cos_ref: np.ndarray, sin_ref: np.ndarray, v: np.ndarray,
-                     w: np.ndarray) -> None:
-        """Where a robot faces more than 90 degrees away from its slot reference, turn it round first (in place).
+    def _turn_around(self, rows: np.ndarray, pose: np.ndarray, target_xy: np.ndarray, cos_ref: np.ndarray,
+                     sin_ref: np.ndarray, v: np.ndarray, w: np.ndarray) -> None:
+        """A robot ahead of its VR target and facing away from its slot reference turns round first (in place).
 
-        VR tracking has a second, unstable equilibrium facing backwards (driving in reverse
-        ahead of its target); avoidance can hold a robot near it for good. Turning in place
-        toward the reference heading, at the turn rate limit, leaves it.
+        That is VR tracking's second equilibrium: facing backwards, driving in reverse ahead
+        of its target. It is unstable, but avoidance can hold a robot near it for good.
+        Turning in place toward the reference heading, at the turn rate limit, leaves it. A
+        robot behind its target (arriving from its P.O.P) is left to the VR law. A turn, once
+        begun, goes on until the robot faces within 45 degrees of the reference (hysteresis:
+        handing back at 90 degrees, the VR law would turn it away again).
         """
         c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
-        back = c * cos_ref + s * sin_ref < 0.0
+        facing = c * cos_ref + s * sin_ref  # cos of the heading error
+        ahead = (target_xy[:, 0] - pose[:, 0]) * cos_ref + (target_xy[:, 1] - pose[:, 1]) * sin_ref < 0.0
+        turning = self._turning.reshape(-1)
+        back = ((facing < 0.0) & ahead) | (turning[rows] & (facing < np.cos(np.pi / 4)))
+        turning[rows] = back
         if back.any():
             v[back] = 0.0
             left = c * sin_ref - s * cos_ref >= 0.0  # sin(theta_ref - theta)
@@ -655,7 +666,7 @@ class CascadeStrategy(FormationStrategy):
         slot_index = fleet.slot_of.reshape(-1).take(rows)
         vr_offset = fleet.scenario.platoon_vr_offset.take(slot_index, axis=0).astype(self.dtype, copy=False)
         v, w = self._track_slot(fleet, vel, env, slot_index, pose.take(rows, axis=0), p_pose[:, :2], p_vel, rel,
-                                vr_offset)
+                                vr_offset, rows)
         return v, w, compose(p_pose, rel, p_cos, p_sin)
 
     def _go_to_pop(self, fleet: Fleet, vel: np.ndarray, pose: np.ndarray, rows: np.ndarray):

@@ -59,8 +59,8 @@ class GifStream:
                 return
             y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
             part, offset = frame[y0:y1, x0:x1], (int(x0), int(y0))
-        image = Image.fromarray(part, "RGB").quantize(256, method=Image.Quantize.MEDIANCUT,
-                                                       dither=Image.Dither.NONE)
+        image = Image.fromarray(np.ascontiguousarray(part, dtype=np.uint8))  # (H, W, 3) uint8: RGB
+        image = image.quantize(256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
         self._write_pending()
         self._pending = [image, offset, self._duration]
         self._last = frame.copy()

@@ -78,7 +78,8 @@ def test_expert_on_the_env_reproduces_the_core_simulation():
     expert = expert_policy(env)
     poses = [env.task.fleet.pose[0].copy()]
     while env.agents:
-        obs, rewards, term, trunc, infos = env.step(expert(obs))
+        # The core's float64 actions (expert(obs) gives the action space's float32).
+        obs, rewards, term, trunc, infos = env.step(dict(zip(env.agents, expert.actions()[0])))
         poses.append(env.task.fleet.pose[0].copy())
     np.testing.assert_allclose(np.array(poses), rec.pose[:, 0], atol=1e-9, rtol=0)
     assert infos["follower_0"]["success"]

@@ -210,8 +210,9 @@ def test_a_follower_the_leader_drives_at_gets_out_of_its_way():
 def test_a_follower_facing_away_from_its_slot_reference_turns_round_first():
     config = CascadeFormationConfig(n_followers=1, formation="column")
     task = FormationTask(config, 1)
-    slot_xy = compose(task.scenario.leader.pose[0][None], task.scenario.slots)[0]
-    task.reset(initial_poses=np.array([[[slot_xy[0], slot_xy[1], np.pi - 0.3]]]))  # on its slot, facing back
+    # Ahead of its VR target (the leader, for the first slot of a column), facing back:
+    # VR tracking's reversed equilibrium.
+    task.reset(initial_poses=np.array([[[0.8, 0.8, np.pi - 0.3]]]))
     strategy = make_strategy("cascade", config)
     strategy.reset(task.fleet)
     strategy.phase[:] = Mode.FOLLOW_LEADER
@@ -220,3 +221,8 @@ def test_a_follower_facing_away_from_its_slot_reference_turns_round_first():
     hybrid = make_strategy("hybrid", config)  # the paper's hybrid keeps plain VR tracking
     hybrid.reset(task.fleet)
     assert hybrid.act(task.fleet)[0, 0, 0] != 0.0
+    # Behind its target (as from its P.O.P), facing back: left to the VR law.
+    task.reset(initial_poses=np.array([[[-1.5, 0.3, np.pi - 0.3]]]))
+    strategy.reset(task.fleet)
+    strategy.phase[:] = Mode.FOLLOW_LEADER
+    assert strategy.act(task.fleet)[0, 0, 0] != 0.0

@@ -40,7 +40,8 @@ def make_policy(spec: str, env: gym.Env, seed: int = 0) -> Callable[[np.ndarray]
     """
     if spec in _STRATEGY_OF:
         policy = StrategyPolicy(env, _STRATEGY_OF[spec])
-        fn = lambda obs: policy.predict(obs)[0]  # noqa: E731
+        # The strategy's own float64 actions: the same trajectory as the batched evaluator's.
+        fn = lambda obs: policy.actions().reshape(-1)  # noqa: E731
         fn.strategy_policy = policy
         return fn
     if spec == "random":
