@@ -16,7 +16,7 @@ import numpy as np
 from cascade_env.core.config import CascadeFormationConfig
 from cascade_env.core.fleet import Fleet, Scenario
 from cascade_env.core.kinematics import compose, wrap_angle
-from cascade_env.core.modes import AVOIDANCE_MODES, Mode, is_avoiding
+from cascade_env.core.modes import AVOIDANCE_MODES, Mode
 from cascade_env.core.planning import PopPlan
 
 from .controllers import (

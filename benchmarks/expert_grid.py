@@ -163,7 +163,8 @@ def main() -> None:
                 s = row[p]
                 ttf = s["mean_time_to_formation_s"]
                 line += (f" | {s['success_rate']:>12.3f} {s['collision_rate']:>5.3f} "
-                         f"{(ttf if ttf is not None else float('nan')):>7.1f} {s['mean_final_formation_error_m']:>7.3f}")
+                         f"{(ttf if ttf is not None else float('nan')):>7.1f} "
+                         f"{s['mean_final_formation_error_m']:>7.3f}")
         print(line, flush=True)
     held = [r for r in rows if "refused" not in r]
     lead = policies[0]

@@ -33,7 +33,6 @@ from training.imitation import train_bc, train_dagger
 from training.models import load_model
 from training.ppo import train_ppo
 
-
 _RESULT_OF = {"bc": "bc", "dagger": "dagger", "ppo": "ppo", "finetune": "ppo_finetune"}
 
 

@@ -53,7 +53,8 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
     | 0, 1             | tracking error to its slot ``x_e / s``, ``y_e / s`` (paper eq. 5)     |
     | 2, 3             | the same, fine: ``tanh(x_e / f)``, ``tanh(y_e / f)``, ``f`` =         |
     |                  | ``obs_fine_scale_m`` (0.25 m)                                         |
-    | 4, 5             | ``sin theta_e``, ``cos theta_e``, heading error to the leader's       |
+    | 4, 5             | ``sin theta_e``, ``cos theta_e``, heading error to its slot's         |
+    |                  | reference robot (the leader's heading on a straight path)             |
     | 6, 7             | leader's ``v / v_max``, ``omega / omega_max`` now                     |
     | 8, 9             | its own last action (``observe_last_action``, on by default)          |
     | 10 + 10k ... +9  | k-th nearest robot (leader included), nearest first: present (0 pads  |

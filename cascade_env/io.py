@@ -12,9 +12,10 @@ from __future__ import annotations
 import json
 import os
 import secrets
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 __all__ = ["AtomicFile", "atomic_path", "write_text_atomic", "write_json_atomic", "check_writable_file",
            "check_writable_dir"]

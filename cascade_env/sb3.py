@@ -29,7 +29,8 @@ generator seeded with the run's seed (``seed(s)``: ``(s, 1)``).
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces

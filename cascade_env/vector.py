@@ -8,7 +8,8 @@ builds :class:`CascadeFormationVectorEnv`. Each sub-env is exactly the single
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces

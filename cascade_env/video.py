@@ -175,7 +175,7 @@ class VideoWriter:
             if gif_file is not None:
                 gif_file.close()
 
-    def __enter__(self) -> "VideoWriter":
+    def __enter__(self) -> VideoWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:

@@ -25,8 +25,9 @@ from __future__ import annotations
 
 import argparse
 import copy
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from benchmarl.algorithms import IppoConfig, MappoConfig
 from benchmarl.environments.common import Task, TaskClass

@@ -28,9 +28,10 @@ def main() -> None:
     parser.add_argument("--frame-skip", type=int, default=4, help="keep every k-th frame")
     parser.add_argument("--max-steps", type=int, default=None, help="episode length (default: the config's)")
     args = parser.parse_args()
+    length = {} if args.max_steps is None else {"max_steps": args.max_steps}
     env = gym.make(cascade_env.ENV_ID, n_followers=args.n_followers, formation=args.formation,
                    trajectory=args.trajectory, render_mode="rgb_array", render_size_px=args.size,
-                   render_px_per_m=args.size / 14.0, **({} if args.max_steps is None else {"max_steps": args.max_steps}))
+                   render_px_per_m=args.size / 14.0, **length)
     expert = expert_policy(env)
     observation, info = env.reset(seed=args.seed)
     with VideoWriter(args.out, fps=env.metadata["render_fps"], frame_skip=args.frame_skip) as video:

@@ -111,7 +111,6 @@ def test_minari_data_collector_records_the_expert(tmp_path, monkeypatch, data_fo
 
 def test_tianshou_ppo_trains_a_few_steps():
     pytest.importorskip("tianshou")
-    from torch.distributions import Independent, Normal
     from tianshou.algorithm.modelfree.ppo import PPO
     from tianshou.algorithm.modelfree.reinforce import ProbabilisticActorPolicy
     from tianshou.algorithm.optim import AdamOptimizerFactory
@@ -120,6 +119,7 @@ def test_tianshou_ppo_trains_a_few_steps():
     from tianshou.trainer import OnPolicyTrainerParams
     from tianshou.utils.net.common import Net
     from tianshou.utils.net.continuous import ContinuousActorProbabilistic, ContinuousCritic
+    from torch.distributions import Independent, Normal
 
     def make():
         return gym.make("CascadeFormation-v0", max_steps=16)

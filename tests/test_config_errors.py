@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
+from baselines import make_strategy
 from baselines.controllers import VirtualRobotTracking
 from cascade_env.core import CascadeFormationConfig, Scenario, simulate
 from cascade_env.core.trajectories import Circle, FunctionTrajectory, LeaderPlan, Straight
-from baselines import make_strategy
 
 
 @pytest.mark.parametrize(

@@ -17,9 +17,19 @@ import numpy as np
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from cascade_env.core.config import (DT_MAX_S, DT_MIN_S, LENGTH_MAX_M, LENGTH_MIN_M, MAX_STEPS_MAX, SPEED_MAX_M_S,
-                                     SPEED_MIN_M_S, TURN_RATE_MAX_RAD_S, TURN_RATE_MIN_RAD_S, WEIGHT_MAX,
-                                     CascadeFormationConfig)
+from cascade_env.core.config import (
+    DT_MAX_S,
+    DT_MIN_S,
+    LENGTH_MAX_M,
+    LENGTH_MIN_M,
+    MAX_STEPS_MAX,
+    SPEED_MAX_M_S,
+    SPEED_MIN_M_S,
+    TURN_RATE_MAX_RAD_S,
+    TURN_RATE_MIN_RAD_S,
+    WEIGHT_MAX,
+    CascadeFormationConfig,
+)
 from cascade_env.core.formations import FORMATIONS
 from cascade_env.core.trajectories import TRAJECTORIES
 from cascade_env.gym_env import CascadeFormationEnv

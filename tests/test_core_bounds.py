@@ -5,9 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from cascade_env.core import CascadeFormationConfig, Fleet, Scenario
+from cascade_env.core import CascadeFormationConfig, Fleet, Scenario, planning, slot_reference
 from cascade_env.core import config as config_module
-from cascade_env.core import planning, slot_reference
 from cascade_env.core.fleet import RESYNC_HEADING_STEPS
 from cascade_env.core.formations import FORMATIONS
 from cascade_env.core.kinematics import unicycle_arc

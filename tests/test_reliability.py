@@ -183,7 +183,7 @@ def _resets():
 @pytest.mark.parametrize("seed, error", [(-1, ValueError), (True, TypeError), (1.5, TypeError), ("3", TypeError),
                                          (np.float64(2.0), TypeError), (np.bool_(True), TypeError)])
 def test_bad_seeds_are_refused_naming_seed_and_its_range(seed, error):
-    for name, reset in _resets():
+    for _name, reset in _resets():
         with pytest.raises(error, match=r"seed must be None or an integer >= 0"):
             reset(seed=seed)
 
@@ -219,7 +219,7 @@ def test_vector_and_sb3_seeds_are_checked_one_by_one():
 
 @pytest.mark.parametrize("options", [[1, 2], "initial_poses", 3, (("initial_poses", None),)])
 def test_reset_options_that_are_not_a_dict_are_refused_naming_options(options):
-    for name, reset in _resets():
+    for _name, reset in _resets():
         with pytest.raises(TypeError, match="options must be None or a dict"):
             reset(options=options)
 

@@ -7,8 +7,15 @@ import zipfile
 import pytest
 
 from training import cli
-from training.models import (HYPERPARAMETERS, RECORD_NAME, BCSettings, DAggerSettings, PPOSettings,
-                             read_training_record, settings_for)
+from training.models import (
+    HYPERPARAMETERS,
+    RECORD_NAME,
+    BCSettings,
+    DAggerSettings,
+    PPOSettings,
+    read_training_record,
+    settings_for,
+)
 
 
 def _run(argv, capsys) -> tuple[int, str, list[str]]:

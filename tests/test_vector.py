@@ -79,7 +79,7 @@ def test_float32_core_holds_float32_state_and_checks_actions_as_float64_does():
 def test_same_step_autoreset_reports_final_observation():
     venv = CascadeFormationVectorEnv(3, autoreset_mode="SameStep", max_steps=5)
     venv.reset(seed=0)
-    for t in range(5):
+    for _ in range(5):
         obs, rew, term, trunc, info = venv.step(np.zeros((3, 8)))
     assert trunc.all() and info["_final_obs"].all()
     assert info["final_obs"].shape == obs.shape and not np.array_equal(info["final_obs"], obs)

@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import statistics
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
-
 
 __all__ = ["run_benchmarks", "format_results"]
 

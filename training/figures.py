@@ -12,8 +12,8 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
 from cascade_env.core.modes import Mode  # noqa: E402
-from cascade_env.io import atomic_path  # noqa: E402
 from cascade_env.core.recording import Recording  # noqa: E402
+from cascade_env.io import atomic_path  # noqa: E402
 
 __all__ = ["MODE_COLOURS", "plot_snapshots"]
 

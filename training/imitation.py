@@ -26,21 +26,33 @@ from __future__ import annotations
 import csv
 import time
 import warnings
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
 
 from baselines.policies import expert_policy
 from cascade_env.core.config import CascadeFormationConfig
 from cascade_env.core.task import observation_layout
-
 from cascade_env.io import atomic_path
 
-from .models import (BCSettings, DAggerSettings, attach_training_record, check_model_config, config_from_dict,
-                     config_to_dict, load_model, make_model, make_vec_env, read_training_record, save_model,
-                     training_record, write_training_record)
+from .models import (
+    BCSettings,
+    DAggerSettings,
+    attach_training_record,
+    check_model_config,
+    config_from_dict,
+    config_to_dict,
+    load_model,
+    make_model,
+    make_vec_env,
+    read_training_record,
+    save_model,
+    training_record,
+    write_training_record,
+)
 
 __all__ = ["collect_expert", "near_contact", "bc_fit", "action_error", "train_bc", "train_dagger",
            "DATASET_METADATA_KEY", "DATASET_POLICIES", "check_dataset_id", "dataset_root", "datasets_root",

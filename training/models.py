@@ -15,9 +15,10 @@ import difflib
 import json
 import math
 import zipfile
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, ClassVar, Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -112,7 +113,7 @@ class TrainingSettings:
         return [f.name for f in fields(cls)]
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any], where: str = "") -> "TrainingSettings":
+    def from_dict(cls, data: Mapping[str, Any], where: str = "") -> TrainingSettings:
         """Settings from a mapping holding every field; unknown and missing keys raise ValueError naming them."""
         if not isinstance(data, Mapping):
             raise ValueError(f"{where}{cls.ALGO} settings must be a JSON object, got {type(data).__name__}")
@@ -126,14 +127,14 @@ class TrainingSettings:
         return cls(**dict(data))
 
     @classmethod
-    def defaults(cls) -> "TrainingSettings":
+    def defaults(cls) -> TrainingSettings:
         """The defaults, from ``training/hyperparameters.json``."""
         table = json.loads(HYPERPARAMETERS.read_text())
         if cls.ALGO not in table:
             raise ValueError(f"{HYPERPARAMETERS}: no {cls.ALGO!r} section; sections are {sorted(table)}")
         return cls.from_dict(table[cls.ALGO], where=f"{HYPERPARAMETERS.name} [{cls.ALGO}]: ")
 
-    def replace(self, **changes: Any) -> "TrainingSettings":
+    def replace(self, **changes: Any) -> TrainingSettings:
         """A copy with ``changes``, validated again; an unknown name raises ValueError naming it."""
         unknown = [k for k in changes if k not in self.names()]
         if unknown:

@@ -17,9 +17,19 @@ import numpy as np
 
 from cascade_env.core.config import CascadeFormationConfig
 
-from .models import (PPOSettings, atomic_checkpoint_callback, attach_training_record, check_model_config, load_model,
-                     make_model, make_vec_env, read_training_record, save_model, training_record,
-                     write_training_record)
+from .models import (
+    PPOSettings,
+    atomic_checkpoint_callback,
+    attach_training_record,
+    check_model_config,
+    load_model,
+    make_model,
+    make_vec_env,
+    read_training_record,
+    save_model,
+    training_record,
+    write_training_record,
+)
 
 __all__ = ["train_ppo", "fit_critic", "hard_starts"]
 
@@ -79,8 +89,9 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     imitation = None
     if init is not None:
         # The saved model decides the view (shared or central) by its observation shape.
-        from .models import ModelPolicy
         from cascade_env.core.task import observation_layout
+
+        from .models import ModelPolicy
 
         found = read_training_record(init)
         if found is not None:

@@ -186,11 +186,11 @@ class CascadeFormationConfig:
         render_size_px, render_px_per_m: frame size and zoom of ``render()``, in
             ``[16, 4096]`` px and ``[1e-3, 1e4]`` px/m.
         dtype: floating-point type of the simulation's state and per-step arrays,
-            ``"float64"`` (the default, in which every figure of the README was
-            measured) or ``"float32"``: about 1.4 times the steps per second at
-            4096 envs (half the memory traffic, twice the SIMD lanes; no gain for one
-            env), positions within ~2e-5 m of float64's over the paper's scenario.
-            Observations are float32 either way.
+            ``"float64"`` (the default, in which the published figures are measured)
+            or ``"float32"``: faster at large batches (half the memory traffic, twice
+            the SIMD lanes; no gain for one env), at float32's rounding (its accuracy
+            and speed against float64 are in docs/results.md). Observations are
+            float32 either way.
 
     Invalid values raise ``ValueError`` naming the field, its accepted range and the
     value given; unknown fields (in :meth:`replace` and :meth:`from_kwargs`) ``TypeError``.
@@ -384,7 +384,7 @@ class CascadeFormationConfig:
     def episode_duration_s(self) -> float:
         return self.max_steps * self.dt_s
 
-    def replace(self, **changes: Any) -> "CascadeFormationConfig":
+    def replace(self, **changes: Any) -> CascadeFormationConfig:
         """A copy with ``changes`` applied and validated again."""
         names = {f.name for f in fields(self) if f.init}
         unknown = set(changes) - names
@@ -397,7 +397,7 @@ class CascadeFormationConfig:
         return CascadeFormationConfig(**kwargs)
 
     @classmethod
-    def from_kwargs(cls, config: "CascadeFormationConfig | None" = None, **kwargs: Any) -> "CascadeFormationConfig":
+    def from_kwargs(cls, config: CascadeFormationConfig | None = None, **kwargs: Any) -> CascadeFormationConfig:
         """``config`` (or the defaults) with keyword overrides: how the envs accept either."""
         if config is None:
             names = {f.name for f in fields(cls) if f.init}

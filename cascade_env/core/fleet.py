@@ -24,7 +24,7 @@ from .trajectories import LeaderPlan, make_trajectory
 __all__ = ["Scenario", "Fleet", "assign_slots"]
 
 
-def assign_slots(scenario: "Scenario", follower_pose: np.ndarray, rule: str) -> np.ndarray:
+def assign_slots(scenario: Scenario, follower_pose: np.ndarray, rule: str) -> np.ndarray:
     """Slot held by each follower, ``(B, N)`` ints, for initial poses ``(B, N, 3)``.
 
     ``"index"``: follower j holds slot j. ``"optimal"``: the assignment of least

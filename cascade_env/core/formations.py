@@ -53,7 +53,7 @@ def formation_slots(name: str, n_followers: int, spacing_m: float = 1.0) -> np.n
         return np.stack((np.full(n, -d), (k - (n - 1) / 2.0) * d), axis=-1)
     if name == "diamond":
         side = math.ceil(math.sqrt(n + 1))
-        cells = sorted(((a + b, b - a, a, b) for a in range(side) for b in range(side) if a + b > 0))
+        cells = sorted((a + b, b - a, a, b) for a in range(side) for b in range(side) if a + b > 0)
         pts = [(-row * d, lateral * 0.5 * d) for row, lateral, _, _ in cells[:n]]
         return np.asarray(pts, dtype=float).reshape(n, 2)
     if name == "grid":

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .fleet import Scenario
 from .geometry import pairwise_distances, upper_pairs
 from .kinematics import compose, wrap_angle
-from .fleet import Scenario
 from .modes import is_avoiding
 from .recording import Recording
 

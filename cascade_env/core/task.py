@@ -8,7 +8,7 @@ of one, the vector envs views of a batch of many. Actions are normalized,
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

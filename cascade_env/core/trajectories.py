@@ -10,8 +10,8 @@ positive everywhere is refused with ``ValueError``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
