@@ -87,6 +87,7 @@ def test_cli_json_past_a_file_size_limit_is_one_line_and_keeps_the_previous_json
     assert json.loads(out.read_text()) == {"previous": True} and _leftovers(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_train_killed_mid_save_leaves_the_previous_model_loadable(tmp_path):
     from stable_baselines3 import PPO
 

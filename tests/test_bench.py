@@ -5,12 +5,15 @@ import json
 import math
 from pathlib import Path
 
+import pytest
+
 from training.bench import TARGETS
 from training.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_bench_command_reports_every_asked_figure(tmp_path, capsys):
     out_json = tmp_path / "bench.json"
     assert main(["bench", "--quick", "--repeats", "1", "--json", str(out_json)]) == 0

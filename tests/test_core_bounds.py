@@ -324,6 +324,7 @@ def test_float32_headings_are_taken_again_from_the_heading_on_each_envs_own_coun
             np.testing.assert_array_equal(fleet.sin_rb[1:, e], np.sin(theta[:, e]))
 
 
+@pytest.mark.slow
 def test_float32_carried_headings_stay_on_the_unit_circle_over_100000_steps():
     fleet = _fleet("float32", batch=1, n_followers=1)
     commands = np.random.default_rng(1).uniform(-1, 1, (997, 1, 1, 2)).astype(np.float32) * np.float32([1, 2])

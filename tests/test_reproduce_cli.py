@@ -1,8 +1,11 @@
 import json
 
+import pytest
+
 from training.cli import main
 
 
+@pytest.mark.slow
 def test_reproduce_writes_table_json_and_figure(tmp_path, capsys):
     assert main(["reproduce", "--out", str(tmp_path), "--episodes", "3", "--seed", "1", "--no-progress"]) == 0
     out = capsys.readouterr().out

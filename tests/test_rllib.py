@@ -13,6 +13,7 @@ from training.evaluation import evaluate  # noqa: E402
 from training.rllib_ppo import load_rllib_policy, train_rllib  # noqa: E402
 
 
+@pytest.mark.slow
 def test_rllib_trains_two_env_runners_checkpoints_reloads_and_evaluates(tmp_path, capsys):
     cfg = CascadeFormationConfig(max_steps=100)
     result = train_rllib(cfg, tmp_path / "rllib", 600, env_runners=2, train_batch_size=300, minibatch_size=100,

@@ -123,6 +123,7 @@ def test_model_for_another_config_is_a_clear_error(tmp_path):
         evaluate(other, result["model"], episodes=1)
 
 
+@pytest.mark.slow
 def test_evaluate_command_matches_rollout_and_scores_against_the_expert(tmp_path, capsys):
     ev_json, ro_json = tmp_path / "ev.json", tmp_path / "ro.json"
     assert main(["evaluate", "--policy", "expert", "--episodes", "2", "--seed", "4", "--json", str(ev_json),
@@ -268,6 +269,7 @@ def test_fit_critic_moves_only_the_value_function(tmp_path):
     assert model.n_epochs == 10 and model.lr_schedule(1.0) == 3e-4  # its own settings back
 
 
+@pytest.mark.slow
 def test_fine_tune_follows_its_seed(tmp_path):
     import torch
 

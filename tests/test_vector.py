@@ -95,6 +95,7 @@ def test_seeding_is_reproducible_and_distinct_per_sub_env():
     np.testing.assert_array_equal(a, c)
 
 
+@pytest.mark.slow
 def test_vectorized_experts_take_the_per_env_experts_decisions():
     for name in ("cascade", "hybrid", "vr"):
         # No termination on collision (VR-only collides): every env runs the whole 300 steps.
