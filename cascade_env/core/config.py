@@ -137,6 +137,8 @@ class CascadeFormationConfig:
             their slots are one spacing apart, so it must be more than
             ``2 * clearance_radius_m`` for them. Also the P.O.P plan's back-off.
         trajectory: leader trajectory name (``straight``, ``circle``, ``lane_change``, ``figure_eight``).
+            Every slot must be holdable by a unicycle within ``v_max_m_s`` and
+            ``omega_max_rad_s`` on it for the whole episode, or the config is refused.
         leader_speed_m_s: leader cruise speed, in ``[1e-3, v_max_m_s]``.
         dt_s: control period, in ``[1e-4, 1]`` s; commands are held over it (zero-order hold).
         body_radius_m: physical radius, in ``[1e-6, 1e6]``; bodies overlapping is a collision (a failure).
@@ -160,7 +162,8 @@ class CascadeFormationConfig:
             platoon, the higher priority (lower index) in front, as the cascade expert
             plans) or ``"index"`` (follower j holds slot j, as the earlier hybrid work).
         formation_tolerance_m, formation_tolerance_rad: a follower is in formation when
-            within both of its slot (position, and heading relative to the leader's);
+            within both of its slot (position, and heading relative to the slot's reference
+            robot, the leader's heading on a straight path: core.slot_reference);
             in ``(0, 1e6]`` m and ``(0, pi]`` rad.
         n_neighbours: K, the nearest robots (leader included) each agent observes, in ``[0, 64]``.
         obs_distance_scale_m: observed distances are divided by it (then clipped to +-10);
