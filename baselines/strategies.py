@@ -121,7 +121,6 @@ class FormationStrategy:
         self._turning = np.zeros((0, n), dtype=bool)
         # Floats in the core's dtype: a float32 fleet is then driven in float32.
         self.dtype = config.float_dtype
-        self._slot_xy = np.zeros((0, n, 2), dtype=self.dtype)
 
     # -- episode start --------------------------------------------------------------
     def reset(self, fleet: Fleet, env_mask: np.ndarray | None = None) -> None:
@@ -132,13 +131,11 @@ class FormationStrategy:
             self.phase = np.zeros((b, n), dtype=np.int8)
             self._blocked_steps = np.zeros((b, n), dtype=np.int64)
             self._turning = np.zeros((b, n), dtype=bool)
-            self._slot_xy = np.zeros((b, n, 2), dtype=self.dtype)
         idx = slice(None) if env_mask is None else np.asarray(env_mask)
         self.phase[idx] = Mode.FOLLOW_LEADER
         self.mode[idx] = Mode.FOLLOW_LEADER
         self._blocked_steps[idx] = 0
         self._turning[idx] = False
-        self._slot_xy[idx] = fleet.scenario.slots[fleet.slot_of[idx]]
 
     # -- shared pieces --------------------------------------------------------------
     @staticmethod
