@@ -12,19 +12,9 @@ observation is in ``infos[i]["terminal_observation"]`` and truncation in
 ``infos[i]["TimeLimit.truncated"]``. Sub-env ``i`` of a run seeded ``s`` starts
 as ``CascadeFormation-v0`` with ``reset(seed=s + i)``.
 
-``stagger_first_episodes=True`` truncates fleet ``b``'s first episode after
-``round(max_steps (b + 1) / B)`` steps, so that the fleets' episodes, which would
-otherwise all run in lockstep where nothing terminates them, cover every phase
-of an episode in each rollout (a critic fitted to one phase at a time explains
-little); every later episode is a full one.
-
-``start_pool`` (initial follower poses ``(k, N, 3)``, world frame, as
-``FormationTask.reset(initial_poses=...)`` takes them) with
-``start_pool_fraction`` ``p`` starts each episode that autoresets, with
-probability ``p``, from a pose set drawn uniformly from the pool instead of the
-config's random draw: rare starting situations (those a policy failed from, for
-the PPO fine-tune) seen often enough to learn from. The draws come from a
-generator seeded with the run's seed (``seed(s)``: ``(s, 1)``).
+``episode_hooks`` (:class:`EpisodeHooks`) change how the fleets' episodes end
+and restart: a training technique (``training.episode_starts``: staggered first
+episodes, starts drawn from a pool) plugs in there, and the views stay generic.
 """
 
 from __future__ import annotations
@@ -41,7 +31,52 @@ from .core.task import OBS_CLIP, FormationTask
 from .single import ResetNeeded, check_keywords, check_seed
 from .vector import check_batched_action
 
-__all__ = ["FormationVecEnv", "FollowerVecEnv"]
+__all__ = ["EpisodeHooks", "FormationVecEnv", "FollowerVecEnv"]
+
+
+class EpisodeHooks:
+    """Where a training technique may change how a view's episodes end and restart.
+
+    A view (:class:`FormationVecEnv`, :class:`FollowerVecEnv`) given hooks calls,
+    for each hook in order:
+
+    * :meth:`bind` once, from the view's ``__init__``, with the view's
+      :class:`~cascade_env.core.task.FormationTask`: the place to check the hook's
+      settings against the task (``ValueError`` naming the parameter).
+    * :meth:`on_reset` at each ``reset()``, with the seed of the run (``None``
+      unseeded): the place to (re)seed the hook's own generators.
+    * :meth:`truncate` after each step, with the fleets' ``terminated`` and
+      ``truncated`` flags ``(B,)``: returns ``truncated`` with the fleets the hook
+      ends now added (a truncation, as a time limit is; never a fleet that
+      terminated). The view reports them in ``infos`` as any truncation.
+    * :meth:`autoreset` with the indices of the fleets whose episodes ended this
+      step, before their new episodes start: the hook may start some itself (by
+      ``task.reset(ids, initial_poses=...)``) and returns the others, which go on
+      to the next hook; the view starts those left with the config's random draw.
+
+    The base class changes nothing. One instance serves one view (it holds that
+    view's per-fleet state).
+    """
+
+    _task: FormationTask | None = None
+
+    def bind(self, task: FormationTask) -> None:
+        """Attach to the view's task; a hook already serving another view is refused."""
+        if self._task is not None and self._task is not task:
+            raise ValueError(f"episode_hooks: this {type(self).__name__} already serves another view; "
+                             "give each view its own")
+        self._task = task
+
+    def on_reset(self, seed: int | None) -> None:
+        """The view's ``reset()`` with the run's seed (``None`` unseeded): every fleet starts a new episode."""
+
+    def truncate(self, terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
+        """``truncated`` ``(B,)`` bool after this step, with any fleet this hook ends now added."""
+        return truncated
+
+    def autoreset(self, fleets: np.ndarray) -> np.ndarray:
+        """Start new episodes in some of ``fleets`` (indices) if the hook wants; returns those it left."""
+        return fleets
 
 
 class _TaskVecEnv(VecEnv):
@@ -50,31 +85,19 @@ class _TaskVecEnv(VecEnv):
     per_follower = False
 
     def __init__(self, n_fleets: int, config: CascadeFormationConfig | None = None, *,
-                 stagger_first_episodes: bool = False, start_pool: np.ndarray | None = None,
-                 start_pool_fraction: float = 0.0, **kwargs: Any) -> None:
+                 episode_hooks: Sequence[EpisodeHooks] = (), **kwargs: Any) -> None:
         if not isinstance(n_fleets, (int, np.integer)) or isinstance(n_fleets, bool) or n_fleets < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {n_fleets!r}")
-        if not isinstance(stagger_first_episodes, (bool, np.bool_)):
-            raise ValueError(f"stagger_first_episodes must be True or False, got {stagger_first_episodes!r}")
-        self.stagger_first_episodes = bool(stagger_first_episodes)
-        check_keywords(f"{type(self).__name__}.__init__", kwargs,
-                       ("num_envs", "config", "stagger_first_episodes", "start_pool", "start_pool_fraction"))
+        check_keywords(f"{type(self).__name__}.__init__", kwargs, ("num_envs", "config", "episode_hooks"))
+        if isinstance(episode_hooks, EpisodeHooks):
+            episode_hooks = (episode_hooks,)
+        if not isinstance(episode_hooks, (list, tuple)) or not all(isinstance(h, EpisodeHooks) for h in episode_hooks):
+            raise ValueError(f"episode_hooks must be a sequence of EpisodeHooks, got {episode_hooks!r}")
         self.config = CascadeFormationConfig.from_kwargs(config, **kwargs)
         self.task = FormationTask(self.config, int(n_fleets))
-        if (isinstance(start_pool_fraction, bool) or not isinstance(start_pool_fraction, (int, float, np.floating))
-                or not 0.0 <= start_pool_fraction <= 1.0):
-            raise ValueError(f"start_pool_fraction must be a number in [0, 1], got {start_pool_fraction!r}")
-        if start_pool is not None:
-            try:
-                start_pool = self.task.scenario.check_initial_poses(start_pool)
-            except ValueError as exc:
-                raise ValueError(f"start_pool: {exc}") from None
-            if len(start_pool) == 0:
-                start_pool = None
-        if start_pool is None and start_pool_fraction > 0.0:
-            raise ValueError(f"start_pool_fraction={start_pool_fraction} needs a non-empty start_pool")
-        self.start_pool, self.start_pool_fraction = start_pool, float(start_pool_fraction)
-        self._pool_rng = np.random.default_rng()
+        self.episode_hooks: tuple[EpisodeHooks, ...] = tuple(episode_hooks)
+        for hook in self.episode_hooks:
+            hook.bind(self.task)
         self.n_fleets = int(n_fleets)
         n, d = self.config.n_followers, self.task.obs_dim
         if self.per_follower:
@@ -88,9 +111,6 @@ class _TaskVecEnv(VecEnv):
         self.render_mode = None
         super().__init__(num_envs, obs_space, act_space)
         self._actions: np.ndarray | None = None
-        # Fleet b's first episode is cut (truncated) after round(max_steps (b + 1) / B) steps.
-        self._first_end = np.round(self.config.max_steps * np.arange(1, self.n_fleets + 1) / self.n_fleets)
-        self._in_first = np.zeros(self.n_fleets, dtype=bool)
         self._has_reset = False
 
     # -- shape adapters ----------------------------------------------------------------
@@ -121,9 +141,8 @@ class _TaskVecEnv(VecEnv):
             first = self._seeds[0]
             seeds = [None if first is None else first + b for b in range(self.n_fleets)]
         self.task.reset(seeds=seeds)
-        if self._seeds[0] is not None:
-            self._pool_rng = np.random.default_rng((self._seeds[0], 1))
-        self._in_first[:] = self.stagger_first_episodes
+        for hook in self.episode_hooks:
+            hook.on_reset(self._seeds[0])
         self._reset_seeds()
         self.reset_infos = [{} for _ in range(self.num_envs)]
         self._has_reset = True
@@ -140,10 +159,9 @@ class _TaskVecEnv(VecEnv):
             raise RuntimeError("step_wait() without step_async()")
         reward, terminated, truncated = self.task.step(self._fleet_actions(self._actions))
         self._actions = None
-        if self._in_first.any():
-            truncated = truncated | (self._in_first & (self.task.fleet.step_count >= self._first_end) & ~terminated)
+        for hook in self.episode_hooks:
+            truncated = hook.truncate(terminated, truncated)
         done_fleet = terminated | truncated
-        self._in_first &= ~done_fleet
         obs = self._obs()
         infos: list[dict] = [{} for _ in range(self.num_envs)]
         done_fleets = np.flatnonzero(done_fleet)
@@ -160,16 +178,11 @@ class _TaskVecEnv(VecEnv):
         return obs, self._rewards(reward).astype(np.float32), self._per_slot(done_fleet), infos
 
     def _autoreset(self, fleets: np.ndarray) -> None:
-        """New episodes in ``fleets``: a ``start_pool_fraction`` of them from the start pool."""
-        if self.start_pool is None or self.start_pool_fraction == 0.0:
+        """New episodes in ``fleets``: each hook may start some; the config's random draw starts the rest."""
+        for hook in self.episode_hooks:
+            fleets = hook.autoreset(fleets)
+        if len(fleets):
             self.task.reset(fleets)
-            return
-        from_pool = self._pool_rng.random(len(fleets)) < self.start_pool_fraction
-        if from_pool.any():
-            picks = self._pool_rng.integers(len(self.start_pool), size=int(from_pool.sum()))
-            self.task.reset(fleets[from_pool], initial_poses=self.start_pool[picks])
-        if not from_pool.all():
-            self.task.reset(fleets[~from_pool])
 
     def close(self) -> None:
         return None

@@ -204,28 +204,6 @@ def test_nearest_neighbours_are_argsorts_order(n_followers, n_neighbours, batch)
     np.testing.assert_array_equal(near, expected)
 
 
-def test_sb3_view_staggers_the_first_episodes_then_runs_full_ones():
-    from cascade_env.sb3 import FollowerVecEnv
-
-    venv = FollowerVecEnv(4, max_steps=40, terminate_on_collision=False, stagger_first_episodes=True)
-    venv.seed(0)
-    venv.reset()
-    ends: dict[int, list[tuple[int, bool]]] = {b: [] for b in range(4)}
-    for t in range(1, 121):
-        venv.step_async(np.zeros((16, 2), dtype=np.float32))
-        _, _, dones, infos = venv.step_wait()
-        for b in range(4):
-            assert dones[4 * b:4 * b + 4].all() or not dones[4 * b:4 * b + 4].any()  # a fleet ends as one
-            if dones[4 * b]:
-                ends[b].append((t, infos[4 * b]["TimeLimit.truncated"]))
-    # First episodes end after 10, 20, 30, 40 steps, each a truncation; then every 40 steps.
-    assert [e[0][0] for e in ends.values()] == [10, 20, 30, 40]
-    assert all(trunc for e in ends.values() for _, trunc in e)
-    assert ends[0][1:] == [(50, True), (90, True)] and ends[3][1:] == [(80, True), (120, True)]
-    with pytest.raises(ValueError, match="stagger_first_episodes"):
-        FollowerVecEnv(2, stagger_first_episodes="yes")
-
-
 @pytest.mark.parametrize("n_followers", [2, 4, 5, 6])
 def test_batched_resets_draw_what_each_envs_generator_draws_alone(n_followers):
     from cascade_env import CascadeFormationConfig
@@ -244,33 +222,3 @@ def test_batched_resets_draw_what_each_envs_generator_draws_alone(n_followers):
     assert all(sorted(row) == list(range(n_followers)) for row in slot_of.tolist())
     with pytest.raises(ValueError, match="batch_size"):
         scenario.sample_initial_poses(np.random.default_rng(0))
-
-
-def test_sb3_view_starts_a_fraction_of_episodes_from_the_start_pool():
-    from cascade_env import CascadeFormationConfig
-    from cascade_env.core import Scenario
-    from cascade_env.sb3 import FollowerVecEnv
-
-    cfg = CascadeFormationConfig(max_steps=5)
-    pool = Scenario(cfg).sample_initial_poses(np.random.default_rng(3), 2)
-
-    def starts_after_one_episode(fraction, seed=0):
-        venv = FollowerVecEnv(16, cfg, start_pool=pool, start_pool_fraction=fraction)
-        venv.seed(seed)
-        venv.reset()
-        for _ in range(cfg.max_steps):  # every fleet's episode ends, and restarts
-            venv.step_async(np.zeros((venv.num_envs, 2)))
-            venv.step_wait()
-        start = venv.task.fleet.follower_pose
-        return (start[:, None] == pool[None]).all(axis=(2, 3)).any(axis=1)  # fleet b started from the pool
-
-    assert starts_after_one_episode(1.0).all() and not starts_after_one_episode(0.0).any()
-    half = starts_after_one_episode(0.5)
-    assert 0 < half.sum() < 16
-    np.testing.assert_array_equal(half, starts_after_one_episode(0.5))  # seeded: the same draws
-    for kwargs, match in (({"start_pool": pool, "start_pool_fraction": 1.5}, "start_pool_fraction"),
-                          ({"start_pool": pool, "start_pool_fraction": True}, "start_pool_fraction"),
-                          ({"start_pool": pool[:, :2], "start_pool_fraction": 0.5}, "start_pool"),
-                          ({"start_pool_fraction": 0.5}, "needs a non-empty start_pool")):
-        with pytest.raises(ValueError, match=match):
-            FollowerVecEnv(2, cfg, **kwargs)

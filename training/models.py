@@ -410,17 +410,20 @@ def read_training_record(path: str | Path) -> tuple[dict[str, Any], str] | None:
 
 
 def make_vec_env(config: CascadeFormationConfig, view: str, n_fleets: int, stagger_first_episodes: bool = False,
-                 **view_kwargs: Any):
+                 start_pool: np.ndarray | None = None, start_pool_fraction: float = 0.0):
     """The batched SB3 view: ``FollowerVecEnv`` (shared) or ``FormationVecEnv`` (central).
 
-    ``view_kwargs`` go to the view (``start_pool``, ``start_pool_fraction``).
+    ``stagger_first_episodes``, ``start_pool`` and ``start_pool_fraction`` add
+    PPO's episode hooks (:func:`~training.episode_starts.training_episode_hooks`).
     """
     from cascade_env.sb3 import FollowerVecEnv, FormationVecEnv
 
+    from .episode_starts import training_episode_hooks
+
     if view not in VIEWS:
         raise ValueError(f"view must be one of {VIEWS}, got {view!r}")
-    return (FollowerVecEnv if view == "shared" else FormationVecEnv)(
-        n_fleets, config, stagger_first_episodes=stagger_first_episodes, **view_kwargs)
+    hooks = training_episode_hooks(stagger_first_episodes, start_pool, start_pool_fraction)
+    return (FollowerVecEnv if view == "shared" else FormationVecEnv)(n_fleets, config, episode_hooks=hooks)
 
 
 def make_model(venv, seed: int, net_arch: list[int], log_std_init: float = -1.0, tensorboard_log: str | None = None,

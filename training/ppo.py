@@ -102,14 +102,16 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
             raise ValueError(f"view={overrides['view']!r}, but the model to fine-tune ({init}) is a {view} policy: "
                              "a fine-tune keeps its model's view; leave view out")
         hp = hp.replace(view=view)
-        pool_kwargs = {}
+        pool, pool_fraction = None, 0.0
         if hard_fraction and probe_episodes:
             # The starting model's failures are a percent of episodes or less: a fine-tune
-            # of 2 M steps sees a handful, too few to learn from, unless it replays them.
+            # of 2 M steps sees a handful, too few to learn from, unless it replays them
+            # (training.episode_starts.StartPool).
             hard = hard_starts(probe, config, probe_episodes)
             if len(hard):
-                pool_kwargs = {"start_pool": hard, "start_pool_fraction": hard_fraction}
-        venv = VecMonitor(make_vec_env(train_config, view, hp.n_fleets, hp.stagger_first_episodes, **pool_kwargs))
+                pool, pool_fraction = hard, hard_fraction
+        venv = VecMonitor(make_vec_env(train_config, view, hp.n_fleets, hp.stagger_first_episodes,
+                                       start_pool=pool, start_pool_fraction=pool_fraction))
         # PPO.load applies these over the saved settings before building the model.
         model = load_model(init, venv, **ppo_kwargs)
         model.set_random_seed(seed)  # PPO.load leaves torch's, numpy's and the env's seeds as they were
