@@ -31,12 +31,12 @@ def main() -> None:
         result = evaluate_strategy_batched(config, policy, episodes=args.episodes, seed=args.seed)
         wall = time.perf_counter() - t0
         s = result["summary"]
-        switches = sum(r["avoidance_switches"] for r in result["episodes"]) / len(result["episodes"])
+        switches = s["mean_avoidance_switches"]
         ttf = s["mean_time_to_formation_s"]
         print(f"{policy:<8} {s['success_rate']:>8.3f} {s['collision_rate']:>10.3f} "
               f"{(ttf if ttf is not None else float('nan')):>11.1f} {switches:>9.2f} {s['mean_return']:>9.1f} "
               f"{wall:>9.1f}")
-        out[policy] = {**s, "mean_avoidance_switches": switches}
+        out[policy] = s
     target_ok = out["expert"]["success_rate"] >= 0.98 and out["expert"]["collision_rate"] == 0.0
     print(f"\nexpert target (success >= 0.98, no collision): {'met' if target_ok else 'NOT met'}")
     if args.json:

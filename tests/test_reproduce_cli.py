@@ -14,7 +14,7 @@ def test_reproduce_writes_table_json_and_figure(tmp_path, capsys):
     for part in ("paper_scenario", "monte_carlo"):
         assert {"vr", "hybrid", "cascade"} <= set(data[part])
         assert {"collision_rate", "mean_avoidance_switches", "mean_clearance_detections", "min_pair_distance_m",
-                "mean_time_to_formation_s", "final_formation_error_m", "control_total_variation"} <= set(
+                "mean_time_to_formation_s", "mean_final_formation_error_m", "mean_control_total_variation"} <= set(
             data[part]["cascade"])
     assert data["monte_carlo"]["cascade"]["episodes"] == 3
     png = (tmp_path / "fig5.png").read_bytes()

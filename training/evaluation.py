@@ -1,7 +1,12 @@
 """Scoring any policy on the same seeded episodes, with optional headless recordings.
 
 Episode ``i`` of a run with seed ``s`` starts from ``reset(seed=s + i)``, so
-every policy is scored on the same initial distributions.
+every policy is scored on the same initial distributions. Both evaluators
+measure with :class:`~cascade_env.core.metrics.EpisodeTally` and summarize with
+:func:`~cascade_env.core.metrics.summarize`: each row holds ``episode``, ``seed``
+and the metrics of :data:`~cascade_env.core.metrics.METRIC_NAMES`, the summary
+the figures of :data:`~cascade_env.core.metrics.SUMMARY_NAMES`, as the paper's
+reproduction has them.
 """
 
 from __future__ import annotations
@@ -16,12 +21,11 @@ import numpy as np
 import cascade_env
 from baselines.policies import StrategyPolicy
 from cascade_env.core.config import CascadeFormationConfig
-from cascade_env.core.modes import is_avoiding
+from cascade_env.core.metrics import EpisodeTally, episode_rows, summarize
 from cascade_env.video import VideoWriter
 
 __all__ = ["BUILTIN_POLICIES", "make_env", "make_policy", "evaluate", "evaluate_strategy_batched", "evaluate_batched",
-           "normalize_by_expert",
-           "summarize_episodes", "format_episodes", "write_json"]
+           "normalize_by_expert", "format_episodes", "write_json"]
 
 BUILTIN_POLICIES = ("expert", "hybrid", "vr", "random")
 _STRATEGY_OF = {"expert": "cascade", "hybrid": "hybrid", "vr": "vr"}
@@ -90,45 +94,33 @@ def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, se
 
         iterator = tqdm(iterator, desc=f"evaluate {policy}", unit="episode", leave=False)
     for i in iterator:
-        obs, info = env.reset(seed=seed + i)
+        obs, _ = env.reset(seed=seed + i)
         writer = None
         if record is not None and i in record_episodes:
             writer = shared_writer or VideoWriter(Path(record) / f"episode_{i}.mp4", fps=env.metadata["render_fps"])
             writer.add(env.render())
-        ret, steps, tv, switches = 0.0, 0, 0.0, 0
-        min_dist = info["min_pair_distance_m"]
-        prev_cmd = np.zeros((config.n_followers, 2))
-        prev_mode = np.full(config.n_followers, -1)
+        tally = EpisodeTally(task, modes=strategy is not None)
         done = False
         if i == 0:
             trajectory.append(task.fleet.pose[0].copy())
         while not done:
             action = act(obs)
-            if strategy is not None:  # its mode for this step, decided with the action
-                mode = strategy.mode[0].copy()
-                switches += int(np.sum(is_avoiding(mode) & (mode != prev_mode)))
-                prev_mode = mode
-            obs, reward, terminated, truncated, info = env.step(action)
-            ret += reward
-            steps += 1
-            cmd = task.fleet.command[0, 1:]
-            tv += float(np.abs(cmd - prev_cmd).sum())
-            prev_cmd = cmd.copy()
-            min_dist = min(min_dist, info["min_pair_distance_m"])
+            mode = None if strategy is None else strategy.mode.copy()  # this step's, decided with the action
+            obs, reward, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+            tally.step(np.array([reward], dtype=float), np.array([done]), mode)
             if writer is not None:
                 writer.add(env.render())
             if i == 0:
                 trajectory.append(task.fleet.pose[0].copy())
-            done = terminated or truncated
         if writer is not None and writer is not shared_writer:
             writer.close()
-        rows.append(_episode_row(i, seed + i, ret, steps, info, min_dist, tv,
-                                 switches if strategy is not None else None))
+        rows.append({"episode": i, "seed": seed + i, **episode_rows(tally.metrics())[0]})
     if shared_writer is not None:
         shared_writer.close()
     env.close()
     slots = task.scenario.slot_positions(trajectory[-1][0])
-    return {"policy": policy, "episodes": rows, "summary": summarize_episodes(rows),
+    return {"policy": policy, "episodes": rows, "summary": summarize(rows),
             "trajectory_episode0": np.array(trajectory), "slots_end_episode0": slots}
 
 
@@ -184,38 +176,12 @@ def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int 
         act_fn = lambda: model_policy(task.observe().reshape(episodes, -1)).reshape(  # noqa: E731
             episodes, config.n_followers, 2)
         label = label or "model"
-    b, n = episodes, config.n_followers
-    ret = np.zeros(b)
-    length = np.zeros(b, dtype=int)
-    tv = np.zeros(b)
-    switches = np.zeros(b, dtype=int)
-    min_dist = task.min_dist_m.min(axis=1)
-    prev_cmd = np.zeros((b, n, 2))
-    prev_mode = np.full((b, n), -1)
-    live = np.ones(b, dtype=bool)
-    final = {}
-    while live.any():
-        action = act_fn()
-        reward, terminated, truncated = task.step(action)
-        cmd = task.fleet.command[:, 1:]
-        ret += np.where(live, reward.mean(axis=1), 0.0)
-        length += live
-        tv += np.where(live, np.abs(cmd - prev_cmd).sum(axis=(1, 2)), 0.0)
-        if strategy is not None:
-            mode = strategy.mode.copy()
-            switches += np.where(live, (is_avoiding(mode) & (mode != prev_mode)).sum(axis=1), 0)
-            prev_mode = mode
-        min_dist = np.where(live, np.minimum(min_dist, task.min_dist_m.min(axis=1)), min_dist)
-        prev_cmd = cmd.copy()
-        for e in np.flatnonzero(live & (terminated | truncated)):  # once per episode end
-            final[e] = task.episode_info(e)
-        live &= ~(terminated | truncated)
-    rows = []
-    for i in range(b):
-        info = final[i]
-        rows.append(_episode_row(i, seed + i, ret[i], length[i], info, min_dist[i], tv[i],
-                                 switches[i] if strategy is not None else None))
-    return {"policy": label, "episodes": rows, "summary": summarize_episodes(rows)}
+    tally = EpisodeTally(task, modes=strategy is not None)
+    while tally.live.any():
+        reward, terminated, truncated = task.step(act_fn())
+        tally.step(reward.mean(axis=1), terminated | truncated, None if strategy is None else strategy.mode)
+    rows = [{"episode": i, "seed": seed + i, **row} for i, row in enumerate(episode_rows(tally.metrics()))]
+    return {"policy": label, "episodes": rows, "summary": summarize(rows)}
 
 
 def normalize_by_expert(summary: dict, expert_summary: dict, random_summary: dict) -> dict[str, float | None]:
@@ -230,39 +196,6 @@ def normalize_by_expert(summary: dict, expert_summary: dict, random_summary: dic
     span = expert_summary["mean_return"] - random_summary["mean_return"]
     ret = (summary["mean_return"] - random_summary["mean_return"]) / span if span > 0 else None
     return {"success_vs_expert": success, "return_vs_expert": ret}
-
-
-def _episode_row(episode: int, seed: int, ret: float, length: int, info: dict, min_dist: float, tv: float,
-                 switches: int | None) -> dict[str, Any]:
-    """One episode's figures, as both evaluation paths report them.
-
-    ``time_to_formation_s`` is ``None`` where the formation was not reached by the
-    episode's end (the env's info holds a finite sentinel and ``formation_reached``;
-    the rows, read as JSON, say "not formed" with ``null``).
-    """
-    formed = bool(info["formation_reached"])
-    return {
-        "episode": episode, "seed": seed, "return": float(ret), "length": int(length),
-        "success": bool(info["success"]), "collision": bool(info["collided"]),
-        "time_to_formation_s": float(info["time_to_formation_s"]) if formed else None,
-        "final_formation_error_m": float(info["mean_formation_error_m"]), "min_pair_distance_m": float(min_dist),
-        "control_total_variation": float(tv), "avoidance_switches": None if switches is None else int(switches),
-    }
-
-
-def summarize_episodes(rows: list[dict]) -> dict[str, Any]:
-    """Success rate, collision rate, mean return, mean time to formation (over episodes that formed), ..."""
-    ttf = [r["time_to_formation_s"] for r in rows if r["time_to_formation_s"] is not None]
-    return {
-        "episodes": len(rows),
-        "success_rate": float(np.mean([r["success"] for r in rows])),
-        "collision_rate": float(np.mean([r["collision"] for r in rows])),
-        "mean_return": float(np.mean([r["return"] for r in rows])),
-        "mean_time_to_formation_s": float(np.mean(ttf)) if ttf else None,
-        "mean_final_formation_error_m": float(np.mean([r["final_formation_error_m"] for r in rows])),
-        "mean_control_total_variation": float(np.mean([r["control_total_variation"] for r in rows])),
-        "min_pair_distance_m": float(np.min([r["min_pair_distance_m"] for r in rows])),
-    }
 
 
 def format_episodes(result: dict) -> str:

@@ -42,8 +42,8 @@ TABLE_COLUMNS = (
     ("min_pair_distance_m", "min dist [m]", "{:.3f}"),
     ("formation_rate", "in formation", "{:.3f}"),
     ("mean_time_to_formation_s", "t formation [s]", "{:.1f}"),
-    ("final_formation_error_m", "final err [m]", "{:.4f}"),
-    ("control_total_variation", "control TV", "{:.1f}"),
+    ("mean_final_formation_error_m", "final err [m]", "{:.4f}"),
+    ("mean_control_total_variation", "control TV", "{:.1f}"),
 )
 
 
