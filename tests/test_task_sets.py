@@ -1,0 +1,153 @@
+"""Task sets load and validate, the split holds nothing out twice, and every cell is scored against the expert."""
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from cascade_env import CascadeFormationConfig
+from cascade_env.core.formations import FORMATIONS
+from training.tasks import (
+    PRESETS,
+    TaskCell,
+    TaskSet,
+    config_for,
+    configs_for,
+    load_task_set,
+    overlap,
+    shared_factors,
+)
+
+
+def test_the_presets_are_the_issues_split_and_no_held_out_cell_is_trained_on():
+    train, held = load_task_set("train-grid"), load_task_set("held-out")
+    assert len(train) == 32 and len(held) == 12
+    assert {c.n_followers for c in train} == {2, 4, 6, 8} and {c.n_followers for c in held} == {3, 5, 12}
+    assert {c.formation for c in train} == {"grid", "wedge", "column", "line"}
+    assert {c.formation for c in held} == {"echelon", "diamond"}
+    assert {c.trajectory for c in train} == {"straight", "circle"}
+    assert {c.trajectory for c in held} == {"lane_change", "figure_eight"}
+    assert overlap(train, held) == []
+    assert shared_factors(train, held) == {"n_followers": [], "formation": [], "trajectory": []}
+    assert TaskCell(5, "echelon", "figure_eight") in held.cells  # the issue's example of a held-out cell
+    default = CascadeFormationConfig()
+    assert load_task_set("default").cells == (TaskCell(default.n_followers, default.formation, default.trajectory),)
+    assert len(load_task_set("smoke")) >= 2 and len({c.n_followers for c in load_task_set("smoke")}) >= 2
+    # Every preset cell is a valid task of the default config.
+    for task_set in PRESETS.values():
+        assert len(configs_for(task_set)) == len(task_set)
+
+
+def test_overlap_finds_shared_cells():
+    train = TaskSet("a", (TaskCell(2, "grid", "straight"), TaskCell(3, "line", "circle")))
+    held = TaskSet("b", (TaskCell(3, "line", "circle"), TaskCell(4, "line", "circle")))
+    assert overlap(train, held) == [TaskCell(3, "line", "circle")]
+    assert shared_factors(train, held) == {"n_followers": [3], "formation": ["line"], "trajectory": ["circle"]}
+
+
+def test_config_for_keeps_the_base_and_applies_the_episode_budget_rule_again():
+    base = CascadeFormationConfig(observe_plan=True, observe_last_action=False, dt_s=0.1)
+    config = config_for(TaskCell(8, "wedge", "circle"), base)
+    assert (config.n_followers, config.formation, config.trajectory) == (8, "wedge", "circle")
+    assert config.observe_plan and not config.observe_last_action and config.dt_s == 0.1
+    assert config.max_steps == CascadeFormationConfig.default_max_steps(8, 0.1) == 800  # 80 s by the rule
+    fixed = config_for(TaskCell(8, "wedge", "circle"), base.replace(max_steps=50))
+    assert fixed.max_steps == 50  # a given max_steps is kept
+    small = base.replace(n_followers=2, spawn_x_range_m=(-2.0, 0.0), spawn_y_range_m=(-1.0, 1.0))
+    with pytest.raises(ValueError, match=r"cell N12-grid-straight: spawn region .* too small for n_followers=12"):
+        config_for(TaskCell(12, "grid", "straight"), small)
+
+
+def test_cells_and_sets_refuse_bad_values():
+    for args, why in (((0, "grid", "straight"), r"n_followers must be an integer in \[1, 4096\], got 0"),
+                      ((True, "grid", "straight"), "n_followers must be an integer"),
+                      ((4, "square", "straight"), re.escape(f"formation must be one of {list(FORMATIONS)!r}")),
+                      ((4, "grid", "spiral"), r"trajectory must be one of \['circle'")):
+        with pytest.raises(ValueError, match=why):
+            TaskCell(*args)
+    with pytest.raises(ValueError, match="has no cells"):
+        TaskSet("empty", ())
+    with pytest.raises(ValueError, match=r"cell\(s\) \['N2-grid-straight'\] more than once"):
+        TaskSet("twice", (TaskCell(2, "grid", "straight"),) * 2)
+    with pytest.raises(ValueError, match="non-empty string"):
+        TaskSet("", (TaskCell(2, "grid", "straight"),))
+
+
+def test_task_set_files_load_and_bad_ones_say_what_is_wrong(tmp_path):
+    path = tmp_path / "mine.json"
+    path.write_text(json.dumps({"cells": [{"n_followers": 4, "formation": "grid", "trajectory": "straight"}],
+                                "product": {"n_followers": [2, 3], "formation": ["wedge"],
+                                            "trajectory": ["straight", "circle"]}}))
+    mine = load_task_set(str(path))
+    assert mine.name == "mine"  # the file's stem
+    assert mine.cell_names == ["N4-grid-straight", "N2-wedge-straight", "N2-wedge-circle", "N3-wedge-straight",
+                               "N3-wedge-circle"]
+    # to_dict is the file format: it loads back as the same set.
+    again = tmp_path / "again.json"
+    again.write_text(json.dumps(mine.to_dict()))
+    assert load_task_set(again) == mine
+    with pytest.raises(ValueError, match=r"unknown task set 'trian-grid': the presets are \['default', 'held-out'"):
+        load_task_set("trian-grid")
+    cases = [
+        ("not json", "cannot be read as JSON"),
+        ({"cells": []}, "has no cells"),
+        ({"name": "x"}, "needs 'cells'"),
+        ({"cells": [{"n_followers": 4, "formation": "hexagon", "trajectory": "straight"}]},
+         r"cells\[0\]: formation must be one of"),
+        ({"cells": [{"n_followers": 4, "formation": "grid"}]}, r"cells\[0\]: .*missing \['trajectory'\]"),
+        ({"cells": [{"n_followers": 4, "formation": "grid", "trajectory": "straight", "speed": 1}]},
+         r"unknown \['speed'\]"),
+        ({"product": {"n_followers": [2], "formation": ["grid"]}}, "'product' must be an object of three lists"),
+        ({"cells": [], "tasks": []}, r"unknown key\(s\) \['tasks'\]"),
+        ([1, 2], "a task set is a JSON object"),
+    ]
+    for content, why in cases:
+        bad = tmp_path / "bad.json"
+        bad.write_text(content if isinstance(content, str) else json.dumps(content))
+        with pytest.raises(ValueError, match=f"task set file '{bad}'.*{why}"):
+            load_task_set(bad)
+
+
+def test_evaluate_tasks_reports_every_cell_and_writes_the_table_and_heat_map(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from training.models import make_model, make_vec_env
+    from training.task_evaluation import (
+        METRICS,
+        draw_task_heatmap,
+        evaluate_tasks,
+        format_task_table,
+        write_task_table,
+    )
+
+    base = CascadeFormationConfig(max_steps=40, observe_plan=True, observe_last_action=False)
+    smoke = load_task_set("smoke")
+    # The expert against itself: every defined ratio is 1.
+    expert = evaluate_tasks("expert", "smoke", base, episodes=2, seed=3)
+    assert [c["cell"] for c in expert["cells"]] == smoke.cell_names
+    for cell in expert["cells"]:
+        assert cell["policy"] == cell["expert"]
+        assert set(cell["vs_expert"]) == set(METRICS)
+        assert all(r is None or r == 1.0 for r in cell["vs_expert"].values())
+        assert cell["policy_summary"]["episodes"] == 2
+    # An untrained shared model drives every team size of the set.
+    model = make_model(make_vec_env(config_for(smoke.cells[0], base), "shared", 1), seed=0, net_arch=[8])
+    result = evaluate_tasks(model, smoke, base, episodes=2, seed=3, label="untrained")
+    assert result["policy"] == "untrained" and result["overall"]["cells"] == len(smoke)
+    for cell, expert_cell in zip(result["cells"], expert["cells"]):
+        assert cell["expert"] == expert_cell["expert"]  # the same seeded episodes
+        tv, expert_tv = cell["policy"]["control_tv"], cell["expert"]["control_tv"]
+        assert cell["vs_expert"]["control_tv"] == pytest.approx(tv / expert_tv)
+    table = write_task_table(result, tmp_path / "out" / "table.json")
+    data = json.loads(table.read_text())
+    assert [c["cell"] for c in data["cells"]] == smoke.cell_names and data["task_set"] == smoke.to_dict()
+    png = draw_task_heatmap(result, tmp_path / "out" / "table.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["table.json", "table.png"]  # no temporaries
+    text = format_task_table(result)
+    assert all(name in text for name in smoke.cell_names)
+    with pytest.raises(ValueError, match="episodes must be an integer >= 1"):
+        evaluate_tasks("expert", "smoke", base, episodes=0)
+    with pytest.raises(ValueError, match="unknown task set"):
+        evaluate_tasks("expert", "nope", base, episodes=1)
+    assert np.isfinite(result["overall"]["mean_control_tv"])

@@ -1,0 +1,229 @@
+"""A policy against the expert on every cell of a task set: the per-cell table, as JSON and as a heat map.
+
+:func:`evaluate_tasks` runs, for every cell, the policy and the expert on the
+same seeded episodes (episode ``i`` of every cell from ``reset(seed=seed + i)``)
+with :func:`~training.evaluation.evaluate_batched`, and reports per cell four
+figures, each also as the ratio of the policy's to the expert's:
+
+====================  ======================================================================
+``success``           success rate (in formation at the end, no collision)
+``collision``         collision rate
+``time_to_formation`` mean time to formation, s, over the episodes that formed
+``control_tv``        mean control total variation (summed ``|u_t - u_{t-1}|`` of the commands)
+====================  ======================================================================
+
+A ratio is ``None`` where the expert's figure is 0 or missing (no collisions;
+never formed). The evaluator's summary keys are found by what they name, not
+by a fixed list (:data:`METRICS`), and the table records which keys it read.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from cascade_env.core.config import CascadeFormationConfig
+
+from .tasks import TaskSet, config_for, load_task_set
+
+__all__ = ["METRICS", "evaluate_tasks", "write_task_table", "draw_task_heatmap", "format_task_table"]
+
+#: The table's figures: name -> (words the evaluator's summary key holds, whether higher is better).
+METRICS: dict[str, tuple[tuple[str, ...], bool]] = {
+    "success": (("success",), True),
+    "collision": (("collision",), False),
+    "time_to_formation": (("time_to_formation",), False),
+    "control_tv": (("total_variation", "control_tv"), False),
+}
+
+
+def _summary_key(summary: Mapping[str, Any], words: tuple[str, ...], metric: str) -> str:
+    """The one key of ``summary`` naming ``metric`` (holding one of ``words``); ValueError listing the keys."""
+    found = [k for k in summary if any(w in k for w in words) and not k.startswith("min_")]
+    if len(found) > 1:  # e.g. a rate and a count: the mean or rate first
+        preferred = [k for k in found if k.startswith("mean_") or k.endswith("_rate")]
+        found = preferred if len(preferred) == 1 else found
+    if len(found) != 1:
+        raise ValueError(f"the evaluator's summary has {'no' if not found else 'more than one'} key for {metric} "
+                         f"(a key holding {' or '.join(words)}): {sorted(summary)}")
+    return found[0]
+
+
+def _ratio(value: float | None, expert: float | None) -> float | None:
+    if value is None or expert is None or expert == 0 or not math.isfinite(expert):
+        return None
+    return float(value) / float(expert)
+
+
+def _number(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+def evaluate_tasks(policy: Any, task_set: TaskSet | str, base_config: CascadeFormationConfig | None = None,
+                   episodes: int = 50, seed: int = 0, label: str | None = None,
+                   progress: bool = False) -> dict[str, Any]:
+    """Score ``policy`` and the expert on ``episodes`` seeded episodes of every cell of ``task_set``.
+
+    Args:
+        policy: a strategy name (``expert``, ``hybrid``, ``vr``), ``random``, an
+            SB3 model or a saved one's path (a shared model acts on any team
+            size; a central one on its own only).
+        task_set: a :class:`~training.tasks.TaskSet`, a preset's name or a task-set file.
+        base_config: every field but the cell's (default: the env's default config);
+            its observation options must be those the model was trained with.
+        episodes: episodes per cell, an integer >= 1.
+        seed: episode ``i`` of every cell starts from ``reset(seed=seed + i)``, an integer >= 0.
+        label: the policy's name in the table (default: the strategy's name, or ``model``).
+        progress: print one line per cell as it is scored.
+
+    Returns ``{"task_set", "policy", "episodes", "seed", "metrics", "summary_keys",
+    "cells": [...], "overall"}``: each cell ``{"cell", "n_followers",
+    "formation", "trajectory", "policy": {metric: value}, "expert": {...},
+    "vs_expert": {metric: ratio}, "policy_summary", "expert_summary"}`` (the
+    last two the evaluator's summaries whole); ``overall`` the cells' mean of
+    each figure and ratio, the least success ratio, the largest collision rate
+    and the fraction of cells the policy is faster to formation in.
+    """
+    from .evaluation import BUILTIN_POLICIES, evaluate_batched
+    from .models import config_to_dict
+
+    task_set = load_task_set(task_set)
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    base = CascadeFormationConfig() if base_config is None else base_config
+    configs = [config_for(cell, base) for cell in task_set.cells]  # every cell checked before any episode runs
+    if label is None:
+        label = policy if isinstance(policy, str) else "model"
+    if isinstance(policy, str) and policy not in BUILTIN_POLICIES:
+        from .models import load_model
+
+        policy = load_model(policy)  # a saved model's path
+    keys: dict[str, str] | None = None
+    cells = []
+    for cell, config in zip(task_set.cells, configs):
+        mine = evaluate_batched(config, policy, episodes, seed, label=label)["summary"]
+        expert = evaluate_batched(config, "expert", episodes, seed)["summary"]
+        if keys is None:
+            keys = {m: _summary_key(mine, words, m) for m, (words, _) in METRICS.items()}
+        row_policy = {m: _number(mine[k]) for m, k in keys.items()}
+        row_expert = {m: _number(expert[k]) for m, k in keys.items()}
+        cells.append({**{"cell": cell.name}, **cell.to_dict(), "policy": row_policy, "expert": row_expert,
+                      "vs_expert": {m: _ratio(row_policy[m], row_expert[m]) for m in METRICS},
+                      "policy_summary": mine, "expert_summary": expert})
+        if progress:
+            r = cells[-1]["vs_expert"]
+            fmt = lambda x: "-" if x is None else f"{x:.3f}"  # noqa: E731
+            print(f"{cell.name}: success {fmt(row_policy['success'])} (expert {fmt(row_expert['success'])}), "
+                  f"ratios " + ", ".join(f"{m} {fmt(r[m])}" for m in METRICS), flush=True)
+    return {"task_set": task_set.to_dict(), "policy": label, "episodes": episodes, "seed": seed,
+            "base_config": config_to_dict(base), "metrics": list(METRICS), "summary_keys": keys,
+            "cells": cells, "overall": _overall(cells)}
+
+
+def _mean(values: list[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return float(sum(known) / len(known)) if known else None
+
+
+def _overall(cells: list[dict]) -> dict[str, Any]:
+    out: dict[str, Any] = {"cells": len(cells)}
+    for m in METRICS:
+        out[f"mean_{m}"] = _mean([c["policy"][m] for c in cells])
+        out[f"mean_{m}_expert"] = _mean([c["expert"][m] for c in cells])
+        out[f"mean_{m}_vs_expert"] = _mean([c["vs_expert"][m] for c in cells])
+    success = [c["vs_expert"]["success"] for c in cells if c["vs_expert"]["success"] is not None]
+    out["min_success_vs_expert"] = min(success) if success else None
+    out["max_collision"] = max(c["policy"]["collision"] for c in cells)
+    faster = [c["vs_expert"]["time_to_formation"] < 1.0 for c in cells if c["vs_expert"]["time_to_formation"]
+              is not None]
+    out["fraction_faster_to_formation"] = float(sum(faster) / len(faster)) if faster else None
+    return out
+
+
+def write_task_table(result: Mapping[str, Any], path: str | Path) -> Path:
+    """The table of :func:`evaluate_tasks` as JSON at ``path``, atomically (a crash leaves the old file)."""
+    from cascade_env.io import write_json_atomic
+
+    return write_json_atomic(path, dict(result))
+
+
+def format_task_table(result: Mapping[str, Any]) -> str:
+    """The table as text: one line per cell, the policy's figures and their ratios to the expert's."""
+    fmt = lambda x, spec: "-" if x is None else format(x, spec)  # noqa: E731
+    width = max([len("cell")] + [len(c["cell"]) for c in result["cells"]])
+    head = (f"{'cell':<{width}} {'success':>8} {'(expert)':>8} {'collision':>9} {'(expert)':>8} "
+            f"{'t_form [s]':>10} {'x expert':>8} {'control TV':>10} {'x expert':>8}")
+    lines = [head]
+    for c in result["cells"]:
+        p, e, r = c["policy"], c["expert"], c["vs_expert"]
+        lines.append(f"{c['cell']:<{width}} {fmt(p['success'], '.3f'):>8} {fmt(e['success'], '.3f'):>8} "
+                     f"{fmt(p['collision'], '.3f'):>9} {fmt(e['collision'], '.3f'):>8} "
+                     f"{fmt(p['time_to_formation'], '.1f'):>10} {fmt(r['time_to_formation'], '.2f'):>8} "
+                     f"{fmt(p['control_tv'], '.1f'):>10} {fmt(r['control_tv'], '.2f'):>8}")
+    o = result["overall"]
+    faster = o["fraction_faster_to_formation"]
+    lines.append(f"{result['policy']} on {o['cells']} cells of {result['task_set']['name']!r} "
+                 f"({result['episodes']} episodes each, seed {result['seed']}): success vs expert mean "
+                 f"{fmt(o['mean_success_vs_expert'], '.3f')}, least {fmt(o['min_success_vs_expert'], '.3f')}; "
+                 f"collisions at most {fmt(o['max_collision'], '.3f')}; faster to formation in "
+                 f"{fmt(None if faster is None else 100 * faster, '.0f')} % of cells")
+    return "\n".join(lines)
+
+
+def draw_task_heatmap(result: Mapping[str, Any], path: str | Path) -> Path:
+    """A heat map of the table at ``path`` (any format matplotlib writes by suffix), atomically.
+
+    Rows are cells, columns the figures; each square shows the policy's ratio to
+    the expert's, coloured by how much better (green) or worse (red) it is, on a
+    log scale from half to twice as good (for success higher is better, for the
+    others lower). Where the expert's figure is 0 (no collisions) the square
+    says ``= 0`` (the policy's is 0 too, neutral) or the policy's figure (worse);
+    grey with ``-``: no figure (neither formed).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from cascade_env.io import atomic_path
+
+    cells = result["cells"]
+    metrics = list(result.get("metrics", METRICS))
+    higher_better = [METRICS.get(m, ((), True))[1] for m in metrics]
+    # log2 of "how many times better" (+1 twice as good, -1 half as good), and the text of each square.
+    goodness = np.full((len(cells), len(metrics)), np.nan)
+    texts = [["-"] * len(metrics) for _ in cells]
+    for i, c in enumerate(cells):
+        for j, m in enumerate(metrics):
+            r, mine, expert = c["vs_expert"].get(m), c["policy"].get(m), c["expert"].get(m)
+            if r is not None:
+                with np.errstate(divide="ignore"):
+                    goodness[i, j] = np.log2(r) if higher_better[j] else -np.log2(r)
+                texts[i][j] = f"{r:.2f}"
+            elif mine is not None and expert == 0:  # no ratio to 0: equal, or worse (better) by any amount
+                better = 0.0 if mine == 0 else (1.0 if higher_better[j] else -1.0)
+                goodness[i, j] = better
+                texts[i][j] = "= 0" if mine == 0 else f"{mine:.3g} vs 0"
+    colours = plt.get_cmap("RdYlGn").with_extremes(bad="0.85")
+    fig, ax = plt.subplots(figsize=(1.6 * len(metrics) + 2.6, 0.32 * len(cells) + 1.4))
+    image = ax.imshow(np.ma.masked_invalid(np.clip(goodness, -1, 1)), cmap=colours, vmin=-1, vmax=1, aspect="auto")
+    for i in range(len(cells)):
+        for j in range(len(metrics)):
+            ax.text(j, i, texts[i][j], ha="center", va="center", fontsize=7)
+    ax.set_xticks(range(len(metrics)), [m.replace("_", " ") for m in metrics], fontsize=8)
+    ax.set_yticks(range(len(cells)), [c["cell"] for c in cells], fontsize=7)
+    ax.set_title(f"{result.get('policy', 'policy')} / expert on {result['task_set']['name']!r} "
+                 f"({result.get('episodes', '?')} episodes per cell)", fontsize=9)
+    bar = fig.colorbar(image, ax=ax, ticks=[-1, 0, 1])
+    bar.ax.set_yticklabels(["half as good", "as the expert", "twice as good"], fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,0 +1,261 @@
+"""Task sets: the (team size, formation, leader path) cells a policy is trained and scored on.
+
+A :class:`TaskCell` is one task, a :class:`TaskSet` a named, ordered set of
+them. A cell becomes a config by :func:`config_for` (``base.replace(...)``:
+the base config's every other field, and the episode-budget rule's
+``max_steps`` again for the cell's team size where the base has it by the
+rule). :func:`mixture_for` makes the SB3 task mixture of a set
+(:class:`~cascade_env.mixture.TaskMixtureVecEnv`).
+
+Presets (:data:`PRESETS`, :func:`load_task_set` by name):
+
+==============  =======================================================================================
+``train-grid``  N = 2, 4, 6, 8 x formations grid, wedge, column, line x paths straight, circle (32 cells)
+``held-out``    N = 3, 5, 12 x formations echelon, diamond x paths lane_change, figure_eight (12 cells):
+                every factor is one ``train-grid`` never has, so no cell is in both
+``default``     the env's default task, N = 4, grid, straight (1 cell)
+``smoke``       N = 2, 3, two formations, both training paths (2 cells): for tests and quick checks
+==============  =======================================================================================
+
+A task-set file is JSON::
+
+    {"name": "my-set",
+     "cells": [{"n_followers": 4, "formation": "grid", "trajectory": "straight"}, ...],
+     "product": {"n_followers": [2, 4], "formation": ["wedge"], "trajectory": ["straight", "circle"]}}
+
+``cells`` lists cells one by one, ``product`` gives every combination of its
+three lists (team size first, then formation, then path); either or both (the
+listed cells first), at least one cell in all, none twice. ``name`` is
+optional (default: the file's stem). A cell's formation is one of
+``cascade_env.core.formations.FORMATIONS``, its path one of
+``cascade_env.core.trajectories.TRAJECTORIES``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cascade_env.core.config import N_FOLLOWERS_MAX, CascadeFormationConfig
+from cascade_env.core.formations import FORMATIONS
+from cascade_env.core.trajectories import TRAJECTORIES
+
+__all__ = ["TaskCell", "TaskSet", "PRESETS", "config_for", "configs_for", "mixture_for", "load_task_set",
+           "task_set_from_dict", "overlap", "shared_factors"]
+
+_CELL_KEYS = ("n_followers", "formation", "trajectory")
+
+
+@dataclass(frozen=True, order=True)
+class TaskCell:
+    """One task: ``n_followers`` followers in the named ``formation`` behind a leader on ``trajectory``.
+
+    Checked when built: ``n_followers`` an integer in ``[1, 4096]``, ``formation``
+    one of ``FORMATIONS``, ``trajectory`` one of ``TRAJECTORIES``; anything else
+    raises ``ValueError`` naming the field, what it accepts and what it got.
+    Whether the formation can be held on the path at the base config's speeds
+    is the config's check (:func:`config_for`).
+    """
+
+    n_followers: int
+    formation: str
+    trajectory: str
+
+    def __post_init__(self) -> None:
+        n = self.n_followers
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= N_FOLLOWERS_MAX:
+            raise ValueError(f"n_followers must be an integer in [1, {N_FOLLOWERS_MAX}], got {n!r}")
+        if not isinstance(self.formation, str) or self.formation not in FORMATIONS:
+            raise ValueError(f"formation must be one of {list(FORMATIONS)}, got {self.formation!r}")
+        if not isinstance(self.trajectory, str) or self.trajectory not in TRAJECTORIES:
+            raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)}, got {self.trajectory!r}")
+
+    @property
+    def name(self) -> str:
+        """``N<followers>-<formation>-<trajectory>``, as :func:`cascade_env.mixture.task_name` names a config."""
+        return f"N{self.n_followers}-{self.formation}-{self.trajectory}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"n_followers": self.n_followers, "formation": self.formation, "trajectory": self.trajectory}
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str = "") -> TaskCell:
+        """A cell from ``{"n_followers": ..., "formation": ..., "trajectory": ...}``; ValueError naming ``where``."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"{where}a cell must be an object with keys {list(_CELL_KEYS)}, got {data!r}")
+        unknown = sorted(set(data) - set(_CELL_KEYS))
+        missing = [k for k in _CELL_KEYS if k not in data]
+        if unknown or missing:
+            raise ValueError(f"{where}a cell has the keys {list(_CELL_KEYS)}; "
+                             + ", ".join(p for p in (f"unknown {unknown}" if unknown else "",
+                                                     f"missing {missing}" if missing else "") if p)
+                             + f" in {dict(data)!r}")
+        try:
+            return cls(**{k: data[k] for k in _CELL_KEYS})
+        except ValueError as exc:
+            raise ValueError(f"{where}{exc}") from None
+
+
+@dataclass(frozen=True)
+class TaskSet:
+    """A named, ordered, non-empty set of distinct :class:`TaskCell`; frozen and checked when built."""
+
+    name: str
+    cells: tuple[TaskCell, ...]
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise ValueError(f"a task set's name must be a non-empty string, got {self.name!r}")
+        if isinstance(self.cells, (str, bytes, Mapping)) or not isinstance(self.cells, Iterable):
+            raise ValueError(f"task set {self.name!r}: cells must be a sequence of TaskCell, got {self.cells!r}")
+        cells = tuple(self.cells)
+        bad = [i for i, c in enumerate(cells) if not isinstance(c, TaskCell)]
+        if bad:
+            raise ValueError(f"task set {self.name!r}: cells must be TaskCell; item(s) {bad} are not")
+        if not cells:
+            raise ValueError(f"task set {self.name!r} has no cells; a task set needs at least one")
+        repeated = sorted({c.name for c in cells if cells.count(c) > 1})
+        if repeated:
+            raise ValueError(f"task set {self.name!r} holds cell(s) {repeated} more than once")
+        object.__setattr__(self, "cells", cells)
+
+    def __len__(self) -> int:
+        return len(self.cells)
+
+    def __iter__(self):
+        return iter(self.cells)
+
+    @property
+    def cell_names(self) -> list[str]:
+        return [c.name for c in self.cells]
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"name": ..., "cells": [cell, ...]}``, JSON-ready (the file format's ``cells`` form)."""
+        return {"name": self.name, "cells": [c.to_dict() for c in self.cells]}
+
+
+def _product(name: str, n_followers: Sequence[int], formations: Sequence[str],
+             trajectories: Sequence[str]) -> TaskSet:
+    return TaskSet(name, tuple(TaskCell(n, f, t) for n, f, t in itertools.product(n_followers, formations,
+                                                                                    trajectories)))
+
+
+_DEFAULT = CascadeFormationConfig()
+#: The preset task sets by name (see the module's docstring).
+PRESETS: dict[str, TaskSet] = {
+    "train-grid": _product("train-grid", (2, 4, 6, 8), ("grid", "wedge", "column", "line"), ("straight", "circle")),
+    "held-out": _product("held-out", (3, 5, 12), ("echelon", "diamond"), ("lane_change", "figure_eight")),
+    "default": TaskSet("default", (TaskCell(_DEFAULT.n_followers, _DEFAULT.formation, _DEFAULT.trajectory),)),
+    "smoke": TaskSet("smoke", (TaskCell(2, "column", "straight"), TaskCell(3, "wedge", "circle"))),
+}
+
+
+def task_set_from_dict(data: Any, default_name: str = "tasks", where: str = "") -> TaskSet:
+    """A task set from the file format's object (``name``, ``cells`` and/or ``product``).
+
+    A bad object raises ``ValueError`` prefixed with ``where``, naming the key or cell.
+    """
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{where}a task set is a JSON object with 'cells' and/or 'product', got "
+                         f"{type(data).__name__}")
+    unknown = sorted(set(data) - {"name", "cells", "product"})
+    if unknown:
+        raise ValueError(f"{where}unknown key(s) {unknown}; a task set has 'name', 'cells' and 'product'")
+    if "cells" not in data and "product" not in data:
+        raise ValueError(f"{where}a task set needs 'cells' (a list of cells) or 'product' (lists of n_followers, "
+                         "formation and trajectory)")
+    cells: list[TaskCell] = []
+    listed = data.get("cells", [])
+    if not isinstance(listed, list):
+        raise ValueError(f"{where}'cells' must be a list of cells, got {listed!r}")
+    cells += [TaskCell.from_dict(c, f"{where}cells[{i}]: ") for i, c in enumerate(listed)]
+    if "product" in data:
+        product = data["product"]
+        if not isinstance(product, Mapping) or sorted(product) != sorted(_CELL_KEYS) or not all(
+                isinstance(v, list) for v in product.values()):
+            raise ValueError(f"{where}'product' must be an object of three lists, {list(_CELL_KEYS)}, got "
+                             f"{product!r}")
+        for combo in itertools.product(*(product[k] for k in _CELL_KEYS)):
+            cells.append(TaskCell.from_dict(dict(zip(_CELL_KEYS, combo)), f"{where}product: "))
+    name = data.get("name", default_name)
+    try:
+        return TaskSet(name, tuple(cells))
+    except ValueError as exc:
+        raise ValueError(f"{where}{exc}") from None
+
+
+def load_task_set(spec: str | Path | TaskSet) -> TaskSet:
+    """A task set by preset name (:data:`PRESETS`) or from a JSON file (the module's docstring has its format).
+
+    A :class:`TaskSet` is returned as it is. An unknown name (one that is no
+    preset and no file) raises ``ValueError`` listing the presets; a file that
+    is no JSON, or holds a bad cell or no cell, raises one naming the file and
+    what is wrong.
+    """
+    if isinstance(spec, TaskSet):
+        return spec
+    if not isinstance(spec, (str, Path)):
+        raise ValueError(f"a task set is a preset name or a JSON file's path, got {spec!r}")
+    if isinstance(spec, str) and spec in PRESETS:
+        return PRESETS[spec]
+    path = Path(spec)
+    if not path.is_file():
+        raise ValueError(f"unknown task set {str(spec)!r}: the presets are {sorted(PRESETS)}, or give the path of a "
+                         "JSON file of cells")
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ValueError(f"task set file {str(path)!r} cannot be read as JSON: {exc}") from None
+    return task_set_from_dict(data, default_name=path.stem, where=f"task set file {str(path)!r}: ")
+
+
+def config_for(cell: TaskCell, base: CascadeFormationConfig | None = None) -> CascadeFormationConfig:
+    """``base`` (default: the env's default config) with the cell's team size, formation and leader path.
+
+    Through ``base.replace``: every other field is the base's, validated again,
+    and a ``max_steps`` the base has by the episode-budget rule is the rule's for
+    the cell's team size. A cell the base cannot hold (a formation its speeds
+    cannot keep on the path, a spawn region too small for the team) raises the
+    config's ``ValueError``, prefixed with the cell's name.
+    """
+    base = CascadeFormationConfig() if base is None else base
+    try:
+        return base.replace(n_followers=cell.n_followers, formation=cell.formation, trajectory=cell.trajectory)
+    except ValueError as exc:
+        raise ValueError(f"cell {cell.name}: {exc}") from None
+
+
+def configs_for(task_set: TaskSet, base: CascadeFormationConfig | None = None) -> list[CascadeFormationConfig]:
+    """:func:`config_for` of every cell of ``task_set``, in order."""
+    return [config_for(cell, base) for cell in task_set.cells]
+
+
+def mixture_for(task_set: TaskSet, base: CascadeFormationConfig | None, fleets_per_task: int | Sequence[int],
+                view: str = "shared"):
+    """The SB3 task mixture of ``task_set`` on ``base``: one sub-batch of ``fleets_per_task`` fleets per cell.
+
+    Its tasks are named after the cells (:attr:`TaskCell.name`).
+    """
+    from cascade_env.mixture import TaskMixtureVecEnv
+
+    return TaskMixtureVecEnv(configs_for(task_set, base), fleets_per_task, view=view, names=task_set.cell_names)
+
+
+def overlap(train: TaskSet, held_out: TaskSet) -> list[TaskCell]:
+    """The cells of ``held_out`` that ``train`` holds too (none, for a clean split), in ``held_out``'s order."""
+    inside = set(train.cells)
+    return [cell for cell in held_out.cells if cell in inside]
+
+
+def shared_factors(train: TaskSet, held_out: TaskSet) -> dict[str, list]:
+    """The team sizes, formations and paths both sets use: ``{"n_followers": [...], "formation": [...], ...}``.
+
+    Empty lists where every factor of ``held_out`` is held out (``train-grid``
+    and ``held-out``); a cell can be new while its factors are not.
+    """
+    return {key: sorted({getattr(c, key) for c in train.cells} & {getattr(c, key) for c in held_out.cells})
+            for key in _CELL_KEYS}
