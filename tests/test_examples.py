@@ -34,3 +34,25 @@ def test_record_video_writes_a_gif(tmp_path):
     assert str(gif) in out
     with Image.open(gif) as image:
         assert image.n_frames == 9  # 41 frames (reset + 40 steps), every 5th kept
+
+
+def test_train_ppo_trains_saves_reloads_and_scores(tmp_path):
+    out = _run(str(EXAMPLES / "train_ppo.py"), "--timesteps", "256", "--n-fleets", "2", "--n-steps", "32",
+               "--max-steps", "40", "--episodes", "2", "--out", str(tmp_path))
+    assert (tmp_path / "model.zip").is_file()
+    assert "256 agent-steps; over 2 episodes success rate" in out
+
+
+def test_dagger_with_expert_trains_and_scores_against_the_expert(tmp_path):
+    out = _run(str(EXAMPLES / "dagger_with_expert.py"), "--iterations", "2", "--episodes-per-iteration", "1",
+               "--epochs-per-iteration", "1", "--net-arch", "16", "--max-steps", "40", "--episodes", "2",
+               "--out", str(tmp_path))
+    assert (tmp_path / "model.zip").is_file() and "2 iterations" in out
+    assert "dagger  success rate" in out and "expert  success rate" in out
+
+
+def test_torchrl_env_rolls_out_both_wrappers():
+    out = _run(str(EXAMPLES / "torchrl_env.py"), "--steps", "20", "--max-steps", "10")
+    # 20 steps of 10-step episodes: the centralized rollout ends two and goes on.
+    assert "GymWrapper: (20,) steps, observation (160,), episodes ended 2" in out
+    assert "PettingZooWrapper: (20,) steps, group 'follower' of 4 agents, observation (40,)" in out
