@@ -120,7 +120,22 @@ def check_action(name: str, action: Any) -> np.ndarray:
     return arr
 
 
-class SingleFleetView:
+class CopiesWithoutRenderer:
+    """Copies (pickle, cloudpickle, deepcopy) of an env keep its episodes but not its ``_renderer``.
+
+    The renderer's pygame surfaces cannot be copied; a copy draws with a fresh one.
+    """
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+
+
+class SingleFleetView(CopiesWithoutRenderer):
     """Holds the batch-1 task, the trails and the renderer of a single env."""
 
     metadata_render_fps = 20
@@ -189,13 +204,3 @@ class SingleFleetView:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-
-    def __getstate__(self) -> dict:
-        # The episode travels with a copy (pickle, cloudpickle, deepcopy); the renderer's
-        # pygame surfaces cannot, and a copy draws with a fresh one.
-        state = self.__dict__.copy()
-        state["_renderer"] = None
-        return state
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)

@@ -19,7 +19,16 @@ from gymnasium.vector.utils import batch_space
 from .core._numpy import as_float
 from .core.config import CascadeFormationConfig
 from .core.task import OBS_CLIP, FormationTask
-from .single import RESET_OPTIONS, ResetNeeded, check_keywords, check_options, check_seed, real_array, reset_task
+from .single import (
+    RESET_OPTIONS,
+    CopiesWithoutRenderer,
+    ResetNeeded,
+    check_keywords,
+    check_options,
+    check_seed,
+    real_array,
+    reset_task,
+)
 
 __all__ = ["CascadeFormationVectorEnv", "check_batched_action", "check_seeds", "check_reset_mask"]
 
@@ -79,7 +88,7 @@ def check_reset_mask(mask: Any, num_envs: int) -> np.ndarray:
     return np.flatnonzero(arr)
 
 
-class CascadeFormationVectorEnv(VectorEnv):
+class CascadeFormationVectorEnv(CopiesWithoutRenderer, VectorEnv):
     """``num_envs`` copies of ``CascadeFormation-v0`` on one batched :class:`FormationTask`.
 
     Observations ``(B, N D)`` float32, actions ``(B, 2 N)``, rewards ``(B,)`` (the
@@ -234,12 +243,3 @@ class CascadeFormationVectorEnv(VectorEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-
-    def __getstate__(self) -> dict:
-        # A copy keeps its episodes; the renderer's pygame surfaces cannot be copied.
-        state = self.__dict__.copy()
-        state["_renderer"] = None
-        return state
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)

@@ -14,15 +14,6 @@ SCENARIO = ["--max-steps", "60", "--observe-plan", "--no-last-action"]
 TINY = ["--set", "epochs=2", "--set", "net_arch=[16]", "--set", "batch_size=128", "--set", "action_noise_std=0.0"]
 
 
-def _run(argv, capsys) -> tuple[int, str, list[str]]:
-    try:
-        status = cli.main(argv)
-    except SystemExit as exc:  # argparse's own errors
-        status = exc.code
-    captured = capsys.readouterr()
-    return status, captured.out, captured.err.strip().splitlines()
-
-
 @pytest.fixture(scope="module")
 def dataset_root(tmp_path_factory):
     """A dataset of three expert episodes (seeds 5, 6, 7), written by the command."""
@@ -52,15 +43,15 @@ def test_the_dataset_is_minaris_with_the_config_in_its_metadata(dataset_root, mo
     assert episode.actions.dtype == np.float32 and episode.infos["time_to_formation_s"].dtype == np.float64
 
 
-def test_bc_from_the_dataset_is_bc_from_live_rollouts_of_the_same_episodes(dataset_root, tmp_path, capsys):
+def test_bc_from_the_dataset_is_bc_from_live_rollouts_of_the_same_episodes(dataset_root, tmp_path, run_cli):
     import torch
     from stable_baselines3 import PPO
 
     from cascade_env import CascadeFormationConfig
     from training.imitation import train_bc
 
-    status, _, err = _run(["train", "bc", "--dataset", NAME, "--root", str(dataset_root), "--seed", "5",
-                           "--out", str(tmp_path / "from_data"), *TINY], capsys)
+    status, _, err = run_cli(["train", "bc", "--dataset", NAME, "--root", str(dataset_root), "--seed", "5",
+                              "--out", str(tmp_path / "from_data"), *TINY])
     assert status == 0, err
     cfg = CascadeFormationConfig(max_steps=60, observe_plan=True, observe_last_action=False)
     live = train_bc(cfg, tmp_path / "live", episodes=3, seed=5, eval_episodes=0, epochs=2, net_arch=[16],
@@ -74,12 +65,11 @@ def test_bc_from_the_dataset_is_bc_from_live_rollouts_of_the_same_episodes(datas
     assert record["data"]["dataset"] == NAME and record["settings"]["episodes"] == 3
     assert record["config"]["observe_plan"] is True
     # The model evaluates on the dataset's config, no flags repeated.
-    status, out, err = _run(["evaluate", "--policy", str(tmp_path / "from_data" / "model.zip"), "--episodes", "1"],
-                            capsys)
+    status, out, err = run_cli(["evaluate", "--policy", str(tmp_path / "from_data" / "model.zip"), "--episodes", "1"])
     assert status == 0, err
 
 
-def test_dataset_and_train_bc_refuse_bad_input_before_any_work(dataset_root, tmp_path, capsys):
+def test_dataset_and_train_bc_refuse_bad_input_before_any_work(dataset_root, tmp_path, run_cli):
     cases = [
         (["dataset", "--out", "expert", "--root", str(tmp_path)], ["--out", "name-v<version>"]),
         (["dataset", "--out", NAME, "--root", str(dataset_root)], ["--out", "exists already"]),
@@ -89,8 +79,8 @@ def test_dataset_and_train_bc_refuse_bad_input_before_any_work(dataset_root, tmp
          ["--trajectory", "'circle' here", "trajectory='straight'"]),
     ]
     for argv, words in cases:
-        status, _, err = _run(argv, capsys)
+        status, _, err = run_cli(argv)
         assert status == 2 and len(err) == 1, (argv, err)
         assert all(w in err[0] for w in words), (argv, err)
-    status, _, err = _run(["train", "bc", "--dataset", NAME, "--episodes", "3"], capsys)
+    status, _, err = run_cli(["train", "bc", "--dataset", NAME, "--episodes", "3"])
     assert status == 2 and "--episodes" in err[0] and "--dataset" in err[0]  # one or the other

@@ -6,7 +6,6 @@ import zipfile
 
 import pytest
 
-from training import cli
 from training.models import (
     HYPERPARAMETERS,
     RECORD_NAME,
@@ -16,15 +15,6 @@ from training.models import (
     read_training_record,
     settings_for,
 )
-
-
-def _run(argv, capsys) -> tuple[int, str, list[str]]:
-    try:
-        status = cli.main(argv)
-    except SystemExit as exc:  # argparse's own errors
-        status = exc.code
-    captured = capsys.readouterr()
-    return status, captured.out, captured.err.strip().splitlines()
 
 
 @pytest.fixture
@@ -81,7 +71,7 @@ def test_keywords_are_settings_checked_by_name_and_range(tmp_path):
     assert not any(tmp_path.iterdir())  # refused before any output
 
 
-def test_the_command_line_refuses_unknown_settings_and_other_algorithms_options(capsys, no_work):
+def test_the_command_line_refuses_unknown_settings_and_other_algorithms_options(run_cli, no_work):
     cases = [
         (["train", "bc", "--set", "epocs=2"], ["--set", "'epocs'", "did you mean 'epochs'"]),
         (["train", "ppo", "--set", "n_fleets=0"], ["--set", "n_fleets must be an integer >= 1"]),
@@ -92,21 +82,21 @@ def test_the_command_line_refuses_unknown_settings_and_other_algorithms_options(
         (["train", "bc", "--view", "central", "--set", "view=shared"], ["--view", "disagree"]),
     ]
     for argv, words in cases:
-        status, _, err = _run(argv, capsys)
+        status, _, err = run_cli(argv)
         assert status == 2 and len(err) == 1, (argv, err)
         assert all(w in err[0] for w in words), (argv, err)
 
 
-def _train_tiny_bc(out, capsys, *flags):
+def _train_tiny_bc(out, run_cli, *flags):
     argv = ["train", "bc", "--episodes", "1", "--max-steps", "20", "--out", str(out), "--set", "epochs=1",
             "--set", "net_arch=[8]", "--set", "action_noise_std=0.0", *flags]
-    status, _, err = _run(argv, capsys)
+    status, _, err = run_cli(argv)
     assert status == 0, err
     return out / "model.zip"
 
 
-def test_a_model_carries_its_config_and_is_evaluated_on_it_without_the_flags(tmp_path, capsys):
-    model = _train_tiny_bc(tmp_path / "bc", capsys, "--observe-plan", "--no-last-action")
+def test_a_model_carries_its_config_and_is_evaluated_on_it_without_the_flags(tmp_path, run_cli):
+    model = _train_tiny_bc(tmp_path / "bc", run_cli, "--observe-plan", "--no-last-action")
     record, where = read_training_record(model)
     assert where.endswith("(its training record)")  # inside the zip: it goes wherever the model goes
     assert record["algo"] == "bc" and record["config"]["observe_plan"] is True
@@ -120,25 +110,25 @@ def test_a_model_carries_its_config_and_is_evaluated_on_it_without_the_flags(tmp
     with zipfile.ZipFile(model) as archive:
         assert "data" in archive.namelist()  # still SB3's file
     plain, repeated = tmp_path / "plain.json", tmp_path / "repeated.json"
-    status, out, err = _run(["evaluate", "--policy", str(model), "--episodes", "2", "--json", str(plain)], capsys)
+    status, out, err = run_cli(["evaluate", "--policy", str(model), "--episodes", "2", "--json", str(plain)])
     assert status == 0, err
     assert "observe_plan=True, observe_last_action=False" in out and "max_steps=20" in out
-    status, _, err = _run(["evaluate", "--policy", str(model), "--episodes", "2", "--observe-plan", "--no-last-action",
-                           "--max-steps", "20", "--json", str(repeated)], capsys)
+    status, _, err = run_cli(["evaluate", "--policy", str(model), "--episodes", "2", "--observe-plan",
+                              "--no-last-action", "--max-steps", "20", "--json", str(repeated)])
     assert status == 0, err
     assert json.loads(plain.read_text()) == json.loads(repeated.read_text())
-    status, _, err = _run(["rollout", "--policy", str(model), "--episodes", "1", "--trajectory", "circle"], capsys)
+    status, _, err = run_cli(["rollout", "--policy", str(model), "--episodes", "1", "--trajectory", "circle"])
     assert status == 0, err  # a scenario option changes the scenario it is evaluated on
 
 
-def test_a_conflicting_observation_flag_is_refused_naming_both_sides(tmp_path, capsys):
-    trained = _train_tiny_bc(tmp_path / "default", capsys)  # plan not observed, last action observed
-    status, _, err = _run(["evaluate", "--policy", str(trained), "--observe-plan"], capsys)
+def test_a_conflicting_observation_flag_is_refused_naming_both_sides(tmp_path, run_cli):
+    trained = _train_tiny_bc(tmp_path / "default", run_cli)  # plan not observed, last action observed
+    status, _, err = run_cli(["evaluate", "--policy", str(trained), "--observe-plan"])
     assert status == 2 and len(err) == 1
     assert "--observe-plan" in err[0] and "observe_plan=False" in err[0] and "observe_plan=True" in err[0]
-    status, _, err = _run(["rollout", "--policy", str(trained), "--no-last-action"], capsys)
+    status, _, err = run_cli(["rollout", "--policy", str(trained), "--no-last-action"])
     assert status == 2 and "observe_last_action=True" in err[0] and "observe_last_action=False" in err[0]
-    status, _, err = _run(["train", "ppo", "--init", str(trained), "--observe-plan"], capsys)
+    status, _, err = run_cli(["train", "ppo", "--init", str(trained), "--observe-plan"])
     assert status == 2 and "--observe-plan" in err[0] and "observe_plan=False" in err[0]
 
 
