@@ -71,6 +71,14 @@ class FormationStrategy:
         turn_around: a robot holding its slot that is ahead of its VR target and faces more
             than 90 degrees away from the slot reference turns round in place first (see
             :meth:`_turn_around`).
+        squeeze_after_s: a follower that has avoided without a break for this long starts to
+            hold the avoided robots closer, down to ``squeeze_separation_m`` over
+            ``squeeze_ramp_s`` (see :meth:`_avoid`); ``None`` (the base's and the hybrid's
+            default) turns squeezing off.
+        squeeze_ramp_s: how long the separation takes to shrink from the detection
+            distance to ``squeeze_separation_m``.
+        squeeze_separation_m: the least centre distance a squeezing robot holds, in
+            ``(2 body_radius_m + brake_margin_m, 2 clearance_radius_m)``.
     """
 
     name = "strategy"
@@ -79,7 +87,8 @@ class FormationStrategy:
                  avoid_hysteresis_m: float = 0.05, brake_gain_per_s: float | None = 2.0,
                  brake_margin_m: float = 0.05, yield_speed_m_s: float | None = None,
                  yield_below: float = 0.9, yield_after_s: float = 1.0, detour: bool = False,
-                 turn_around: bool = False) -> None:
+                 turn_around: bool = False, squeeze_after_s: float | None = None, squeeze_ramp_s: float = 5.0,
+                 squeeze_separation_m: float | None = None) -> None:
         if not avoid_hysteresis_m >= 0:
             raise ValueError(f"avoid_hysteresis_m must be >= 0, got {avoid_hysteresis_m!r}")
         if not 0.0 <= brake_margin_m < 2.0 * (config.clearance_radius_m - config.body_radius_m):
@@ -104,6 +113,20 @@ class FormationStrategy:
         self._yield_after_steps = max(1, int(round(yield_after_s / config.dt_s)))
         self.detour = bool(detour)
         self.turn_around = bool(turn_around)
+        if squeeze_after_s is not None and not squeeze_after_s >= 0.0:
+            raise ValueError(f"squeeze_after_s must be >= 0 or None (no squeezing), got {squeeze_after_s!r}")
+        if not squeeze_ramp_s > 0.0:
+            raise ValueError(f"squeeze_ramp_s must be > 0, got {squeeze_ramp_s!r}")
+        floor_m = 2.0 * config.body_radius_m + self.brake_margin_m
+        if squeeze_separation_m is None:
+            squeeze_separation_m = floor_m + 0.1
+        if not floor_m < squeeze_separation_m < 2.0 * config.clearance_radius_m:
+            raise ValueError(f"squeeze_separation_m must be in (2 body_radius_m + brake_margin_m = {floor_m:.3g}, "
+                             f"2 clearance_radius_m = {2.0 * config.clearance_radius_m:.3g}), "
+                             f"got {squeeze_separation_m!r}")
+        self.squeeze_after_steps = None if squeeze_after_s is None else int(round(squeeze_after_s / config.dt_s))
+        self.squeeze_ramp_steps = max(1, int(round(squeeze_ramp_s / config.dt_s)))
+        self.squeeze_separation_m = float(squeeze_separation_m)
         self.config = config
         self.avoidance = avoidance
         limits = dict(v_max_m_s=config.v_max_m_s, omega_max_rad_s=config.omega_max_rad_s)
@@ -119,6 +142,7 @@ class FormationStrategy:
         self.phase = np.zeros((0, n), dtype=np.int8)
         self._blocked_steps = np.zeros((0, n), dtype=np.int64)
         self._turning = np.zeros((0, n), dtype=bool)
+        self._avoiding_steps = np.zeros((0, n), dtype=np.int64)
         # Floats in the core's dtype: a float32 fleet is then driven in float32.
         self.dtype = config.float_dtype
 
@@ -131,11 +155,13 @@ class FormationStrategy:
             self.phase = np.zeros((b, n), dtype=np.int8)
             self._blocked_steps = np.zeros((b, n), dtype=np.int64)
             self._turning = np.zeros((b, n), dtype=bool)
+            self._avoiding_steps = np.zeros((b, n), dtype=np.int64)
         idx = slice(None) if env_mask is None else np.asarray(env_mask)
         self.phase[idx] = Mode.FOLLOW_LEADER
         self.mode[idx] = Mode.FOLLOW_LEADER
         self._blocked_steps[idx] = 0
         self._turning[idx] = False
+        self._avoiding_steps[idx] = 0
 
     # -- shared pieces --------------------------------------------------------------
     @staticmethod
@@ -274,6 +300,9 @@ class FormationStrategy:
                             self._brake(fleet, pose, yielder, near_dist[at], v)
         b, n = fleet.batch_size, self.config.n_followers
         mode = mode.reshape(b, n)
+        if self.squeeze_after_steps is not None:  # unbroken l-phi / l-l, for the squeeze
+            held_off = (mode == Mode.L_PHI) | (mode == Mode.L_L)
+            self._avoiding_steps = np.where(held_off, self._avoiding_steps + 1, 0)
         self._after_avoidance(fleet, mode)
         self.mode = mode
         return np.stack((v, w), axis=-1).reshape(b, n, 2)
@@ -396,6 +425,16 @@ class FormationStrategy:
         # zone and avoidance ends; at the paper's l* the robot can settle d inside it and
         # stay in avoidance for ever.
         l_star = 2.0 * cfg.clearance_radius_m + 2.0 * self.avoid_hysteresis_m + (self.l_phi.d_m if self.detour else 0.0)
+        if self.squeeze_after_steps is not None:
+            # The squeeze: a follower held off for long (boxed in among robots that hold their
+            # slots, their gaps narrower than 2 l*) holds them closer, down to the squeeze
+            # separation, and slips through a gap wider than its body needs.
+            held_for = self._avoiding_steps.reshape(-1)[rows] - self.squeeze_after_steps
+            # Only between two robots: round a single one the robot keeps l*, which puts it
+            # outside detection, so that its avoidance ends.
+            share = np.clip(held_for / self.squeeze_ramp_steps, 0.0, 1.0) * (n_conflict >= 2)
+            l_nominal = l_star
+            l_star = l_star - share * (l_star - self.squeeze_separation_m)
         p1, v1 = robots[env, first], vel[env, first]
         g = goal[rows]
         # Steer around the conflicting robot toward the side where the goal lies.
@@ -420,10 +459,19 @@ class FormationStrategy:
                     other = wrap_angle(np.arctan2(p2[at, 1] - p1[at, 1], p2[at, 0] - p1[at, 0]) - p1[at, 2] - phi)
                     to_goal = wrap_angle(phi_star[at] - phi)
                     through = (np.sign(other) == np.sign(to_goal)) & (np.abs(other) < np.abs(to_goal))
+                    # Between the pair where the gap leaves l* to each (a squeezing robot's).
+                    l_at = np.broadcast_to(l_star, rows.shape)[at]
+                    gap = np.hypot(p2[at, 0] - p1[at, 0], p2[at, 1] - p1[at, 1])
+                    through &= gap < 2.0 * l_at
                     to_goal = np.where(through, to_goal - 2.0 * np.pi * np.sign(to_goal), to_goal)
                     step = phi + np.clip(to_goal, -0.5 * np.pi, 0.5 * np.pi)
-                    v_new[at], w_new[at] = self.l_phi(me[at], p1[at], v1[at, 0], v1[at, 1], l_star, step)
+                    v_new[at], w_new[at] = self.l_phi(me[at], p1[at], v1[at, 0], v1[at, 1], l_at, step)
                     use_ll &= ~across
+            if self.squeeze_after_steps is not None:
+                # A squeezing robot has waited on l-l's goal-free hold long enough: it steers
+                # round the nearer robot toward its goal (l-phi at the squeezed l*, the one
+                # computed first), the brake keeping it off the other.
+                use_ll &= ~(np.broadcast_to(l_star, rows.shape) < l_nominal)
             v_new = np.where(use_ll, v_ll, v_new)
             w_new = np.where(use_ll, w_ll, w_new)
         v[rows], w[rows] = v_new, w_new
@@ -508,11 +556,12 @@ class CascadeStrategy(FormationStrategy):
                  pop_back_off_m: float | None = None, pop_lateral_margin_m: float | None = None,
                  exempt_predecessor: bool = True, turn_tolerance_rad: float = 0.02, reference_lead_m: float = 1.0,
                  turn_drift_m: float = 0.1, brake_margin_m: float = 0.15, yield_speed_m_s: float | None = None,
-                 detour: bool = True, turn_around: bool = True, **kwargs) -> None:
+                 detour: bool = True, turn_around: bool = True, squeeze_after_s: float | None = 5.0,
+                 **kwargs) -> None:
         if yield_speed_m_s is None:
             yield_speed_m_s = 0.5 * config.v_max_m_s
         super().__init__(config, brake_margin_m=brake_margin_m, yield_speed_m_s=yield_speed_m_s, detour=detour,
-                         turn_around=turn_around, **kwargs)
+                         turn_around=turn_around, squeeze_after_s=squeeze_after_s, **kwargs)
         if not turn_drift_m > 0.0:
             raise ValueError(f"turn_drift_m must be > 0, got {turn_drift_m!r}")
         self.turn_drift_m = float(turn_drift_m)

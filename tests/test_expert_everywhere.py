@@ -21,10 +21,10 @@ class _Env:
         self.task = task
 
 
-def _run_expert(config: CascadeFormationConfig, seeds: list[int]) -> FormationTask:
+def _run_expert(config: CascadeFormationConfig, seeds: list[int], **strategy_kwargs) -> FormationTask:
     task = FormationTask(config, len(seeds))
     task.reset(seeds=seeds)
-    expert = StrategyPolicy(_Env(task), "cascade")
+    expert = StrategyPolicy(_Env(task), "cascade", **strategy_kwargs)
     for _ in range(config.max_steps):
         task.step(expert.actions())
     return task
@@ -111,6 +111,34 @@ def test_deadlock_seeds_reach_the_formation(seed):
     task = _run_expert(config, [seed])
     assert not task.collided.any()
     assert task.formed_since[0] >= 0, task.pos_err_m
+
+
+@pytest.mark.slow
+def test_a_follower_boxed_in_among_held_slots_squeezes_through_to_its_own():
+    """Diamond N = 16: a late follower sits between rows of robots that hold their slots, every
+    gap narrower than twice the avoidance separation. Without the squeeze it stays there to the
+    end; with it, it slips through a gap (holding the squeezed separation, no collision)."""
+    config = CascadeFormationConfig(n_followers=16, formation="diamond")
+    seeds = [793, 822]
+    boxed = _run_expert(config, seeds, squeeze_after_s=None)
+    assert (boxed.formed_since < 0).all()
+    assert (boxed.pos_err_m > 1.0).any(axis=1).all()
+    squeezed = _run_expert(config, seeds)
+    assert not squeezed.collided.any()
+    assert (squeezed.formed_since >= 0).all(), squeezed.pos_err_m
+
+
+def test_squeeze_settings_are_checked():
+    config = CascadeFormationConfig(n_followers=4)
+    with pytest.raises(ValueError, match="squeeze_after_s"):
+        make_strategy("cascade", config, squeeze_after_s=-1.0)
+    with pytest.raises(ValueError, match="squeeze_ramp_s"):
+        make_strategy("cascade", config, squeeze_ramp_s=0.0)
+    with pytest.raises(ValueError, match=r"squeeze_separation_m must be in \(2 body_radius_m"):
+        make_strategy("cascade", config, squeeze_separation_m=0.2)
+    with pytest.raises(ValueError, match="squeeze_separation_m"):
+        make_strategy("cascade", config, squeeze_separation_m=0.6)
+    assert make_strategy("hybrid", config).squeeze_after_steps is None  # the paper's hybrid never squeezes
 
 
 def test_yielding_is_an_avoidance_mode_in_the_core():
