@@ -544,10 +544,12 @@ class CascadeStrategy(FormationStrategy):
     avoided while on its way to the P.O.P turns toward it again afterwards. Its
     brake stops ``brake_margin_m = 0.15`` m from body contact (the hybrid's 0.05 m),
     which leaves a policy imitating it 15 cm, not 5, between braking and a
-    collision. Two deadlock breakers are on (docs/control.md): yielding
+    collision. Three deadlock breakers are on (docs/control.md): yielding
     (``yield_speed_m_s``, default half of ``v_max_m_s``: a robot that blocks a
-    higher-priority one for ``yield_after_s`` gets out of its way) and the detour
-    round a pair when l-l would hold the follower in front of them.
+    higher-priority one for ``yield_after_s`` gets out of its way), the detour
+    round a pair when l-l would hold the follower in front of them, and the
+    squeeze (``squeeze_after_s``, default 5 s: a follower boxed in among robots
+    that hold their slots slips through a gap at a smaller separation).
     """
 
     name = "cascade"
