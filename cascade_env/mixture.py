@@ -28,7 +28,7 @@ episode's end each of its slots' infos holds, beside the view's own
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -36,7 +36,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from .core.config import CascadeFormationConfig
 from .core.task import observation_layout
-from .sb3 import FollowerVecEnv, FormationVecEnv
+from .sb3 import EpisodeHooks, FollowerVecEnv, FormationVecEnv
 from .single import check_seed
 from .vector import check_batched_action
 
@@ -76,6 +76,9 @@ class TaskMixtureVecEnv(VecEnv):
             ``(2 N,)``, for tasks of one team size).
         names: a name per task (distinct strings); by default :func:`task_name`,
             ``#2``, ``#3``, ... added to repeats.
+        episode_hooks: ``episode_hooks(k, config)`` gives task ``k``'s view its
+            :class:`~cascade_env.sb3.EpisodeHooks` (fresh instances: one serves one
+            view); ``None`` for none.
 
     Attributes:
         configs: the tasks' configs, in order.
@@ -92,7 +95,9 @@ class TaskMixtureVecEnv(VecEnv):
     """
 
     def __init__(self, tasks: Sequence[CascadeFormationConfig], fleets_per_task: int | Sequence[int],
-                 view: str = "shared", names: Sequence[str] | None = None) -> None:
+                 view: str = "shared", names: Sequence[str] | None = None,
+                 episode_hooks: Callable[[int, CascadeFormationConfig], Sequence[EpisodeHooks]] | None = None
+                 ) -> None:
         if isinstance(tasks, CascadeFormationConfig) or not isinstance(tasks, Sequence) or len(tasks) == 0:
             raise ValueError(f"tasks must be a non-empty sequence of CascadeFormationConfig, got {tasks!r}")
         bad = [i for i, c in enumerate(tasks) if not isinstance(c, CascadeFormationConfig)]
@@ -107,7 +112,12 @@ class TaskMixtureVecEnv(VecEnv):
         self.view = view
         self._check_layouts()
         cls = FollowerVecEnv if view == "shared" else FormationVecEnv
-        self.envs: tuple[VecEnv, ...] = tuple(cls(b, c) for b, c in zip(self.fleets_per_task, self.configs))
+        if episode_hooks is not None and not callable(episode_hooks):
+            raise ValueError(f"episode_hooks must be None or a function (task index, config) -> hooks, "
+                             f"got {episode_hooks!r}")
+        self.envs: tuple[VecEnv, ...] = tuple(
+            cls(b, c, episode_hooks=() if episode_hooks is None else episode_hooks(k, c))
+            for k, (b, c) in enumerate(zip(self.fleets_per_task, self.configs)))
         sizes = [env.num_envs for env in self.envs]
         starts = np.concatenate(([0], np.cumsum(sizes)))
         self.slices: tuple[slice, ...] = tuple(slice(int(a), int(b)) for a, b in zip(starts[:-1], starts[1:]))

@@ -124,3 +124,38 @@ def test_mismatched_observations_and_bad_input_are_refused():
     bad[6, 1] = np.nan
     with pytest.raises(ValueError, match=r"NaN or inf, first at index \(6, 1\)"):
         mixture.step(bad)
+
+
+def test_each_task_gets_its_own_episode_hooks():
+    from training.episode_starts import StaggeredFirstEpisodes
+
+    seen = []
+
+    def hooks(k, config):
+        seen.append((k, config))
+        return [StaggeredFirstEpisodes()]
+
+    mixture = TaskMixtureVecEnv(TASKS, FLEETS, episode_hooks=hooks)
+    assert seen == list(enumerate(TASKS))
+    alone = [FollowerVecEnv(b, c, episode_hooks=[StaggeredFirstEpisodes()]) for b, c in zip(FLEETS, TASKS)]
+    mixture.seed(3)
+    mixture.reset()
+    for env, part in zip(alone, mixture.slices):
+        env.seed(3 + part.start)
+        env.reset()
+    zeros = np.zeros((mixture.num_envs, 2), dtype=np.float32)
+    first_ends = np.full(mixture.num_envs, -1)
+    for t in range(30):
+        _, _, dones, _ = mixture.step(zeros)
+        for env, part in zip(alone, mixture.slices):
+            np.testing.assert_array_equal(dones[part], env.step(zeros[part])[2])
+        first_ends[(first_ends < 0) & dones] = t + 1
+    # Task k's fleet b of B ends its first episode after round(max_steps (b + 1) / B) steps.
+    for k, part in enumerate(mixture.slices):
+        n, b = TASKS[k].n_followers, FLEETS[k]
+        expected = np.repeat(np.round(TASKS[k].max_steps * np.arange(1, b + 1) / b), n)
+        assert (first_ends[part] > 0).all()
+        collided = first_ends[part] < expected  # the crowded task's collisions end some sooner
+        assert (first_ends[part][~collided] == expected[~collided]).all() and (~collided).sum() >= n
+    with pytest.raises(ValueError, match="episode_hooks must be None or a function"):
+        TaskMixtureVecEnv(TASKS, 1, episode_hooks=[StaggeredFirstEpisodes()])

@@ -72,10 +72,16 @@ class _Refuse(argparse.Action):
 # Each train subcommand's own options beyond the shared ones; what another one offered is refused by name.
 _TRAIN_BUDGET = {"ppo": "--timesteps", "bc": "--episodes (or --dataset)", "dagger": "--iterations",
                  "rllib": "--timesteps"}
-_TRAIN_OWN = {"ppo": ("--timesteps", "--init", "--view", "--set", "--no-progress"),
-              "bc": ("--episodes", "--dataset", "--root", "--init", "--view", "--set"),
-              "dagger": ("--iterations", "--init", "--view", "--set"),
+_TRAIN_OWN = {"ppo": ("--timesteps", "--init", "--view", "--set", "--no-progress", "--tasks"),
+              "bc": ("--episodes", "--dataset", "--root", "--init", "--view", "--set", "--tasks"),
+              "dagger": ("--iterations", "--init", "--view", "--set", "--tasks"),
               "rllib": ("--timesteps", "--env-runners", "--learners", "--address")}
+
+
+_TASKS_HELP = ("a task set: a preset (train-grid, held-out, default, smoke) or a JSON file of cells "
+               "({'name': ..., 'cells': [{'n_followers': 4, 'formation': 'grid', 'trajectory': 'straight'}, ...]})")
+# The options a task set's cells set themselves, refused beside --tasks.
+_CELL_FLAGS = (("--n-followers", "n_followers"), ("--formation", "formation"), ("--trajectory", "trajectory"))
 
 
 def _settings_item(text: str) -> tuple[str, object]:
@@ -118,6 +124,10 @@ def _add_train_parser(algos, algo: str, help_text: str) -> argparse.ArgumentPars
                        metavar="KEY=VALUE",
                        help=f"a setting of training/hyperparameters.json's [{algo}] section, VALUE as JSON "
                             "(--set learning_rate=1e-4 --set net_arch=[64,64]); an unknown KEY is refused")
+    if "--tasks" in own:
+        p.add_argument("--tasks", default=None, metavar="SET", help=_TASKS_HELP + "; train one policy on all its "
+                       "cells (the budget's episodes or fleets spread over them; the config options are the cells' "
+                       "base). Default: the task set of --init's model where it has one")
     p.add_argument("--out", default=None, help=f"output folder (default: runs/{algo})")
     p.add_argument("--seed", type=_non_negative_int, default=0)
     _add_config_options(p)
@@ -156,7 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     model_config = ("; a saved model brings the config it was trained with (its training.json), which these "
                     "options change only where they say so: --observe-plan and --no-last-action must agree with it")
     roll = sub.add_parser("rollout", help="run a policy on the gym env, print a table per episode and a summary")
-    roll.add_argument("--policy", default="expert", help="expert | hybrid | vr | random | PATH of a saved model "
+    roll.add_argument("--policy", default="expert", help="expert | hybrid | vr | random | PATH of a saved model | "
+                                                         "pretrained:NAME of a model shipped in the package "
                                                          "(default: %(default)s)" + model_config)
     roll.add_argument("--episodes", type=_positive_int, default=5, help="episodes (default: %(default)s)")
     roll.add_argument("--seed", type=_non_negative_int, default=0, help="episode i starts from reset(seed=SEED + i)")
@@ -176,13 +187,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("evaluate", help="score a policy on seeded episodes, against the expert on the same ones")
     ev.add_argument("--policy", default="expert",
-                    help="expert | hybrid | vr | random | PATH of a saved SB3 model | "
-                         "rllib:PATH of an RLlib checkpoint" + model_config)
+                    help="expert | hybrid | vr | random | PATH of a saved SB3 model | pretrained:NAME of a model "
+                         "shipped in the package | rllib:PATH of an RLlib checkpoint" + model_config)
     ev.add_argument("--episodes", type=_positive_int, default=20)
     ev.add_argument("--seed", type=_non_negative_int, default=0)
     ev.add_argument("--record", default=None, help="folder for episode_<i>.mp4 of the first episode and "
                                                    "trajectories.png")
-    ev.add_argument("--json", default=None, help="write {'episodes', 'summary', 'normalized'} to FILE")
+    ev.add_argument("--json", default=None, help="write {'episodes', 'summary', 'normalized'} to FILE; with a task "
+                                                 "set, the per-cell table")
+    ev.add_argument("--tasks", default=None, metavar="SET",
+                    help=_TASKS_HELP + "; score the policy and the expert on --episodes seeded episodes of every "
+                         "cell. Default: the task set a model was trained on, unless --n-followers, --formation, "
+                         "--trajectory or --record ask for one config")
+    ev.add_argument("--figure", default=None, metavar="FILE",
+                    help="with a task set: draw the per-cell table, ratios to the expert, as a heat map "
+                         "(.png, .pdf or .svg)")
     _add_config_options(ev)
 
     data = sub.add_parser("dataset", help="write a Minari dataset of expert (or hybrid, VR-only) episodes, for "
@@ -264,6 +283,14 @@ def _check_model_path(spec: str, flag: str, rllib: bool = True) -> None:
 
     if rllib and spec in BUILTIN_POLICIES:
         return
+    from .models import PRETRAINED_PREFIX, pretrained_files
+
+    if spec.startswith(PRETRAINED_PREFIX):
+        try:
+            pretrained_files(spec[len(PRETRAINED_PREFIX):])
+        except ValueError as exc:
+            raise ValueError(f"argument {flag}: {exc}") from None
+        return
     if rllib and spec.startswith("rllib:"):
         if not _have_module("ray"):
             raise ValueError(f"argument {flag}: {spec!r} {_NEEDS_RAY}")
@@ -275,8 +302,9 @@ def _check_model_path(spec: str, flag: str, rllib: bool = True) -> None:
     if not path.exists() and path.with_suffix(".zip").exists():
         path = path.with_suffix(".zip")
     if not path.exists():
-        accepted = (f"the policy must be one of {', '.join(BUILTIN_POLICIES)}, the path of a saved model (.zip) "
-                    "or rllib:PATH" if rllib else "must be the path of a saved model (.zip)")
+        accepted = (f"the policy must be one of {', '.join(BUILTIN_POLICIES)}, the path of a saved model (.zip), "
+                    "pretrained:NAME or rllib:PATH" if rllib
+                    else "must be the path of a saved model (.zip) or pretrained:NAME")
         raise ValueError(f"argument {flag}: {accepted}; there is no file {spec!r}")
     if path.is_dir():
         inside = " (it holds model.zip: give that)" if (path / "model.zip").is_file() else ""
@@ -359,14 +387,16 @@ def _model_config(args: argparse.Namespace, spec: str, flag: str):
     Returns ``(config, where)``, ``where`` naming the record read (``None`` for a
     built-in policy or a model without one, which the options alone configure).
     """
-    from .models import config_from_dict, read_training_record
+    from .models import config_from_dict, model_record, read_training_record
 
+    args.model_record = None
     if spec in BUILTIN_POLICIES:
         return config_from_args(args), None
-    found = read_training_record(spec[len("rllib:"):] if spec.startswith("rllib:") else spec)
+    found = read_training_record(spec[len("rllib:"):]) if spec.startswith("rllib:") else model_record(spec)
     if found is None:
         return config_from_args(args), None
     record, where = found
+    args.model_record = found
     base = config_from_dict(record.get("config", {}), f"argument {flag}: {where}: ")
     return merge_config(base, args, where), where
 
@@ -398,9 +428,12 @@ def _check_args(args: argparse.Namespace) -> None:
         raise ValueError(args.refused)
     command = args.command
     args.config_source = None
+    args.task_set, args.task_set_source = None, None
     if command in ("rollout", "evaluate"):
         _check_model_path(args.policy, "--policy")
         args.config, args.config_source = _model_config(args, args.policy, "--policy")
+    if command == "evaluate":
+        _check_evaluate_tasks(args)
     if command == "train":
         if args.algo == "rllib" and not _have_module("ray"):
             raise ValueError(f"argument algo: train rllib {_NEEDS_RAY}")
@@ -418,6 +451,8 @@ def _check_args(args: argparse.Namespace) -> None:
             args.config, args.config_source = _model_config(args, args.init, "--init")
         else:
             args.config = config_from_args(args)
+        if args.algo != "rllib":
+            _check_train_tasks(args)
     if command == "dataset":
         from .imitation import check_dataset_id, dataset_root
 
@@ -455,6 +490,82 @@ def _check_args(args: argparse.Namespace) -> None:
             _check_folder("--record", record)
 
 
+def _given_cell_flags(args: argparse.Namespace) -> list[str]:
+    return [flag for flag, attr in _CELL_FLAGS if getattr(args, attr, None) is not None]
+
+
+def _load_tasks_arg(args: argparse.Namespace, view: str | None = None):
+    """``--tasks`` as a TaskSet, its cells checked on ``args.config`` (and ``view``); ValueError naming the flag."""
+    from .tasks import configs_for, load_task_set
+
+    given = _given_cell_flags(args)
+    if given:
+        raise ValueError(f"argument {given[0]}: --tasks {args.tasks} sets each cell's team size, formation and "
+                         f"path; leave {given[0]} out")
+    try:
+        task_set = load_task_set(args.tasks)
+        configs_for(task_set, args.config, view)
+    except ValueError as exc:
+        raise ValueError(f"argument --tasks: {exc}") from None
+    return task_set
+
+
+def _recorded_tasks(args: argparse.Namespace, flag: str):
+    """The task set the model's training record names (``None``: none), checked on ``args.config``."""
+    from .models import record_task_set
+    from .tasks import configs_for
+
+    found = getattr(args, "model_record", None)
+    if found is None:
+        return None, None
+    record, where = found
+    try:
+        task_set = record_task_set(record, where)
+        if task_set is not None:
+            configs_for(task_set, args.config)
+    except ValueError as exc:
+        raise ValueError(f"argument {flag}: {exc}") from None
+    return task_set, where
+
+
+def _check_train_tasks(args: argparse.Namespace) -> None:
+    """Sets ``args.task_set``: ``--tasks``, else the task set of ``--init``'s model (unless cell options are given)."""
+    if args.tasks is not None:
+        if getattr(args, "dataset", None) is not None:
+            raise ValueError(f"argument --tasks: train bc --dataset learns the dataset's episodes (one config); "
+                             f"give --tasks {args.tasks} or --dataset {args.dataset}, not both")
+        view = None if getattr(args, "init", None) is not None else args.settings_changes.get("view")
+        if view is None and getattr(args, "init", None) is None:
+            from .models import settings_for
+
+            view = settings_for(args.algo).view
+        args.task_set, args.task_set_source = _load_tasks_arg(args, view), "--tasks"
+    elif getattr(args, "init", None) is not None and not _given_cell_flags(args):
+        args.task_set, args.task_set_source = _recorded_tasks(args, "--init")
+
+
+def _check_evaluate_tasks(args: argparse.Namespace) -> None:
+    """Sets ``args.task_set`` (``--tasks``, else the model's, unless one config is asked for); checks ``--figure``."""
+    if args.tasks is not None:
+        args.task_set, args.task_set_source = _load_tasks_arg(args), "--tasks"
+    elif not _given_cell_flags(args) and args.record is None:
+        args.task_set, args.task_set_source = _recorded_tasks(args, "--policy")
+    if args.task_set is not None:
+        if args.record is not None:
+            raise ValueError(f"argument --record: records one config's episodes, and evaluate runs the task set "
+                             f"{args.task_set.name!r} ({args.task_set_source}); leave --tasks out, or --record")
+        if args.policy.startswith("rllib:"):
+            raise ValueError(f"argument --policy: a task set is scored with SB3 models and the built-in policies, "
+                             f"not an RLlib checkpoint ({args.policy!r})")
+    if args.figure is not None:
+        if args.task_set is None:
+            raise ValueError("argument --figure: the heat map is of the per-cell table of a task set: give --tasks "
+                             "SET (or a model trained on one)")
+        if Path(args.figure).suffix.lower() not in (".png", ".pdf", ".svg"):
+            raise ValueError(f"argument --figure: must end in .png, .pdf or .svg, got {args.figure!r}")
+        _check_file("--figure", args.figure)
+
+
 def _check_minari(flag: str) -> None:
     if not (_have_module("minari") and _have_module("jax")):
         raise ValueError(f"argument {flag}: Minari datasets need Minari with its collector "
@@ -462,9 +573,14 @@ def _check_minari(flag: str) -> None:
 
 
 def _say_config(args: argparse.Namespace) -> None:
+    task_set = getattr(args, "task_set", None)
+    if task_set is not None:
+        print(f"task set {task_set.name!r} ({len(task_set)} cells) from {args.task_set_source}: "
+              + ", ".join(task_set.cell_names[:8]) + (", ..." if len(task_set) > 8 else ""))
     if args.config_source is not None:
         c = args.config
-        print(f"config from {args.config_source}: observe_plan={c.observe_plan}, observe_last_action="
+        what = "base config" if task_set is not None else "config"
+        print(f"{what} from {args.config_source}: observe_plan={c.observe_plan}, observe_last_action="
               f"{c.observe_last_action}, n_followers={c.n_followers}, formation={c.formation!r}, "
               f"trajectory={c.trajectory!r}, max_steps={c.max_steps}")
 
@@ -501,18 +617,18 @@ def _train(args: argparse.Namespace) -> int:
         from .ppo import train_ppo
 
         result = train_ppo(config, out, args.timesteps or 1_000_000, seed=args.seed, init=args.init,
-                           progress_bar=not args.no_progress, **args.settings_changes)
+                           progress_bar=not args.no_progress, tasks=args.task_set, **args.settings_changes)
     elif args.algo == "bc":
         if args.dataset is not None:
             result = imitation.train_bc(config, out, seed=args.seed, init=args.init, dataset=args.dataset,
                                         root=args.root, **args.settings_changes)
         else:
             result = imitation.train_bc(config, out, episodes=args.episodes, seed=args.seed, init=args.init,
-                                        **args.settings_changes)
+                                        tasks=args.task_set, **args.settings_changes)
         result.pop("curve", None)
     else:
         result = imitation.train_dagger(config, out, iterations=args.iterations, seed=args.seed, init=args.init,
-                                        **args.settings_changes)
+                                        tasks=args.task_set, **args.settings_changes)
     print(json.dumps(result, indent=2, default=str))
     return 0
 
@@ -537,6 +653,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     config = args.config
     _say_config(args)
+    if args.task_set is not None:
+        return _evaluate_tasks(args)
     record = None if args.record is None else Path(args.record)
     result = evaluate(config, args.policy, episodes=args.episodes, seed=args.seed, record=record)
     expert = evaluate_batched(config, "expert", args.episodes, args.seed)["summary"]
@@ -555,6 +673,18 @@ def _evaluate(args: argparse.Namespace) -> int:
         print(f"wrote {record}/episode_0.mp4 and {png}")
     if args.json:
         print(f"wrote {write_json(result, args.json)}")
+    return 0
+
+
+def _evaluate_tasks(args: argparse.Namespace) -> int:
+    from .task_evaluation import draw_task_heatmap, evaluate_tasks, format_task_table, write_task_table
+
+    result = evaluate_tasks(args.policy, args.task_set, args.config, episodes=args.episodes, seed=args.seed)
+    print(format_task_table(result))
+    if args.json:
+        print(f"wrote {write_task_table(result, args.json)}")
+    if args.figure:
+        print(f"wrote {draw_task_heatmap(result, args.figure)}")
     return 0
 
 

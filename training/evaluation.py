@@ -40,8 +40,10 @@ def make_policy(spec: str, env: gym.Env, seed: int = 0) -> Callable[[np.ndarray]
     """A function ``observation -> action`` for the gym env: a built-in name or a saved model's path.
 
     Built-ins: ``expert`` (cascade), ``hybrid``, ``vr`` (VR-only), ``random``
-    (uniform actions from a seeded action space). Anything else is loaded as a
-    stable-baselines3 model (``PPO.load``), acting deterministically.
+    (uniform actions from a seeded action space). ``pretrained:NAME`` is the
+    model shipped in the package as ``training/pretrained/NAME.zip``. Anything
+    else is loaded as a stable-baselines3 model (``PPO.load``), acting
+    deterministically.
     """
     if spec in _STRATEGY_OF:
         policy = StrategyPolicy(env, _STRATEGY_OF[spec])
@@ -58,13 +60,14 @@ def make_policy(spec: str, env: gym.Env, seed: int = 0) -> Callable[[np.ndarray]
 
         task = env.unwrapped.task
         return load_rllib_policy(spec[len("rllib:"):], task.config, task.obs_dim)
-    path = Path(spec)
-    if not (path.exists() or path.with_suffix(".zip").exists()):
-        raise ValueError(f"policy must be one of {BUILTIN_POLICIES} or the path of a saved model, got {spec!r}")
-    from .models import ModelPolicy, load_model
+    from .models import PRETRAINED_PREFIX, ModelPolicy, load_model
 
+    path = Path(spec)
+    if not (spec.startswith(PRETRAINED_PREFIX) or path.exists() or path.with_suffix(".zip").exists()):
+        raise ValueError(f"policy must be one of {BUILTIN_POLICIES}, the path of a saved model or "
+                         f"{PRETRAINED_PREFIX}NAME (a model shipped in the package), got {spec!r}")
     task = env.unwrapped.task
-    return ModelPolicy(load_model(path), task.config, task.obs_dim)
+    return ModelPolicy(load_model(spec if spec.startswith(PRETRAINED_PREFIX) else path), task.config, task.obs_dim)
 
 
 def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, seed: int = 0,

@@ -48,11 +48,12 @@ from .models import (
     load_model,
     make_model,
     make_vec_env,
-    read_training_record,
+    model_record,
     save_model,
     training_record,
     write_training_record,
 )
+from .tasks import TaskSet, configs_for, mixture_for, split_count
 
 __all__ = ["collect_expert", "near_contact", "bc_fit", "action_error", "train_bc", "train_dagger",
            "DATASET_METADATA_KEY", "DATASET_POLICIES", "check_dataset_id", "dataset_root", "datasets_root",
@@ -64,8 +65,60 @@ def _env_actions(venv, expert_actions: np.ndarray) -> np.ndarray:
     return expert_actions.reshape(venv.num_envs, -1).astype(np.float32)
 
 
+class _Experts:
+    """The cascade expert of every task of a batched view: one for a view, one per sub-batch of a task mixture.
+
+    Each is the vectorized expert of its own :class:`~cascade_env.core.task.FormationTask`,
+    asked whole-array; :meth:`actions` concatenates them in the mixture's slot order.
+    """
+
+    def __init__(self, venv) -> None:
+        from cascade_env.mixture import TaskMixtureVecEnv
+
+        self.envs = list(venv.envs) if isinstance(venv, TaskMixtureVecEnv) else [venv]
+        self.experts = [expert_policy(env) for env in self.envs]
+
+    def actions(self) -> np.ndarray:
+        """The experts' actions on the current state, ``(num_envs, action size)`` float32, in the env's layout."""
+        parts = [_env_actions(env, expert.actions()) for env, expert in zip(self.envs, self.experts)]
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+def _batched_view(config: CascadeFormationConfig, view: str, fleets: int, tasks: TaskSet | None):
+    """The view the data is collected on, each slot's episode length in steps, and each fleet's slots.
+
+    Without ``tasks``: ``make_vec_env``'s view of ``config`` with ``fleets`` fleets.
+    With them: the task mixture of their cells on ``config``, ``fleets`` spread over
+    the cells (:func:`~training.tasks.split_count`).
+    """
+    if tasks is None:
+        venv = make_vec_env(config, view, fleets)
+        return venv, np.full(venv.num_envs, config.max_steps), np.full(fleets, venv.num_envs // fleets)
+    venv = mixture_for(tasks, config, split_count(fleets, len(tasks)), view)
+    sizes = [env.num_envs for env in venv.envs]
+    steps = np.repeat([c.max_steps for c in venv.configs], sizes)
+    per_fleet = np.repeat([n // b for n, b in zip(sizes, venv.fleets_per_task)], venv.fleets_per_task)
+    return venv, steps, per_fleet
+
+
+def _live_rows(rows: np.ndarray, live: np.ndarray) -> np.ndarray:
+    return rows if live.all() else rows[live]
+
+
+def _validate(model, config: CascadeFormationConfig, tasks: TaskSet | None, episodes: int, seed: int) -> dict:
+    """The validation summary of an iterate: ``config``'s episodes, or over the task set's cells."""
+    from .evaluation import evaluate_batched
+
+    if tasks is None:
+        return evaluate_batched(config, model, episodes, seed=seed)["summary"]
+    from .task_evaluation import validation_summary
+
+    return validation_summary(model, tasks, config, episodes, seed)
+
+
 def collect_expert(config: CascadeFormationConfig, view: str, episodes: int, seed: int,
-                   every: int = 1, action_noise_std: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                   every: int = 1, action_noise_std: float = 0.0,
+                   tasks: TaskSet | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Observations and expert actions of ``episodes`` expert episodes (one batch), every ``every``-th step.
 
     ``action_noise_std`` > 0 drives the fleets with the expert's action plus
@@ -75,20 +128,28 @@ def collect_expert(config: CascadeFormationConfig, view: str, episodes: int, see
     little off its own path, which plain behaviour cloning never sees and an
     imperfect learner drifts into. The expert is asked at every step, so its
     phase follows the states actually visited, as in DAgger.
+
+    With ``tasks`` the episodes are spread over the task set's cells (one
+    sub-batch per cell, each with its own expert, on ``config`` as the base:
+    :func:`~training.tasks.split_count`, at least one per cell), stepped as one
+    task mixture seeded ``seed``; each fleet gives the steps of one episode of
+    its cell (its ``max_steps``). The samples are step-major, the cells in
+    order within a step.
     """
     if not (np.isfinite(action_noise_std) and action_noise_std >= 0.0):
         raise ValueError(f"action_noise_std must be a finite number >= 0, got {action_noise_std!r}")
-    venv = make_vec_env(config, view, episodes)
+    venv, slot_steps, _ = _batched_view(config, view, episodes, tasks)
     venv.seed(seed)
     obs = venv.reset()
-    expert = expert_policy(venv)
+    expert = _Experts(venv)
     rng = np.random.default_rng(seed)
     all_obs, all_act = [], []
-    for t in range(config.max_steps):
-        act = _env_actions(venv, expert.actions())
+    for t in range(int(slot_steps.max())):
+        act = expert.actions()
         if t % every == 0:
-            all_obs.append(obs)
-            all_act.append(act)
+            live = slot_steps > t  # the slots still in their cell's first episode
+            all_obs.append(_live_rows(obs, live))
+            all_act.append(_live_rows(act, live))
         if action_noise_std > 0.0:
             noisy = act + rng.normal(0.0, action_noise_std, act.shape).astype(np.float32)
             obs, _, _, _ = venv.step(np.clip(noisy, -1.0, 1.0))
@@ -189,7 +250,7 @@ def _check_imitable(config: CascadeFormationConfig) -> None:
 def _new_model(config, view, seed, net_arch, init: str | None):
     venv = make_vec_env(config, view, 1)
     if init is not None:
-        found = read_training_record(init)
+        found = model_record(init)
         if found is not None:
             check_model_config(found[0], config, f"the model to start from ({found[1]})")
         return load_model(init, venv)
@@ -205,7 +266,8 @@ def _write_curve(path: Path, rows: list[dict]) -> None:
 
 def train_bc(config: CascadeFormationConfig | None, out: str | Path, episodes: int | None = None, seed: int = 0,
              init: str | None = None, eval_episodes: int = 50, settings: BCSettings | None = None,
-             dataset: str | None = None, root: str | Path | None = None, **overrides: Any) -> dict:
+             dataset: str | None = None, root: str | Path | None = None, tasks: TaskSet | None = None,
+             **overrides: Any) -> dict:
     """Behaviour cloning on expert episodes; saves ``out/model.zip``, ``out/curve.csv`` and ``out/training.json``.
 
     The episodes are collected live (:func:`collect_expert`: ``episodes`` fleets
@@ -218,10 +280,16 @@ def train_bc(config: CascadeFormationConfig | None, out: str | Path, episodes: i
     model. ``settings`` (default: ``hyperparameters.json``'s) with ``overrides``,
     any field of :class:`~training.models.BCSettings`; an unknown name or a value
     out of range raises ``ValueError`` naming it.
-    """
-    from .evaluation import evaluate_batched
 
+    ``tasks`` (a :class:`~training.tasks.TaskSet`) trains one policy on all its
+    cells, ``config`` their base: the settings' ``episodes`` (and
+    ``eval_episodes``) are spread over the cells (:func:`collect_expert`), and
+    the record holds the set. Not with a dataset (one config's episodes).
+    """
     hp = (settings or BCSettings.defaults()).replace(**overrides)
+    if dataset is not None and tasks is not None:
+        raise ValueError(f"dataset={dataset!r} and tasks={tasks.name!r}: a dataset holds one config's episodes; "
+                         "give one of them")
     if dataset is not None:
         if episodes is not None:
             raise ValueError(f"episodes={episodes!r} and dataset={dataset!r}: the dataset holds its own episodes; "
@@ -240,29 +308,35 @@ def train_bc(config: CascadeFormationConfig | None, out: str | Path, episodes: i
         hp = hp if episodes is None else hp.replace(episodes=episodes)
         data = {"seed": seed}
     _check_imitable(config)
+    configs = [config] if tasks is None else configs_for(tasks, config, hp.view)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if dataset is None:
-        obs, act = collect_expert(config, hp.view, hp.episodes, seed, action_noise_std=hp.action_noise_std)
-    model = _new_model(config, hp.view, seed, hp.net_arch, init)
+        obs, act = collect_expert(config, hp.view, hp.episodes, seed, action_noise_std=hp.action_noise_std,
+                                  tasks=tasks)
+    model = _new_model(configs[0], hp.view, seed, hp.net_arch, init)
     curve = []
     bc_fit(model, obs, act, hp.epochs, hp.batch_size, hp.learning_rate, seed,
            weights=_sample_weights(config, obs, hp.near_contact_weight),
            final_lr_fraction=hp.final_lr_fraction,
            on_epoch=lambda e, loss: curve.append({"epoch": e + 1, "nll": loss,
                                                   "wall_s": time.perf_counter() - t0}))
-    record = training_record("bc", config, hp, seed=seed, init=None if init is None else str(init), data=data)
+    record = training_record("bc", config, hp, tasks=tasks, seed=seed, init=None if init is None else str(init),
+                             data=data)
     attach_training_record(model, record)
     save_model(model, out / "model.zip")
     write_training_record(out, record)
     _write_curve(out / "curve.csv", curve)
-    result = {"samples": len(obs), "episodes": hp.episodes, "train_wall_s": time.perf_counter() - t0,
+    episodes_run = hp.episodes if tasks is None else sum(split_count(hp.episodes, len(tasks)))
+    result = {"samples": len(obs), "episodes": episodes_run, "train_wall_s": time.perf_counter() - t0,
               "model": str(out / "model.zip"), "curve": curve}
     if dataset is not None:
         result["dataset"] = dataset
+    if tasks is not None:
+        result["tasks"] = tasks.name
     if eval_episodes:
-        result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
+        result["evaluation"] = _validate(model, config, tasks, eval_episodes, 10_000 + seed)
     return result
 
 
@@ -425,7 +499,7 @@ def load_dataset_samples(name: str, view: str, root: str | Path | None = None
 
 def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: int | None = None, seed: int = 0,
                  init: str | None = None, eval_episodes: int = 50, settings: DAggerSettings | None = None,
-                 **overrides: Any) -> dict:
+                 tasks: TaskSet | None = None, **overrides: Any) -> dict:
     """DAgger: ``iterations`` rounds of (drive with expert or learner, label with the expert, refit).
 
     ``settings`` (default: ``hyperparameters.json``'s) with ``overrides``, any
@@ -437,9 +511,14 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
     best of them (highest success, then lowest collision rate), as DAgger's
     guarantee is for the best policy of the sequence, not the last; the last is
     ``out/last.zip``. Without it ``model.zip`` is the last iterate.
-    """
-    from .evaluation import evaluate_batched
 
+    ``tasks`` (a :class:`~training.tasks.TaskSet`) trains one policy on all its
+    cells, ``config`` their base: each iteration drives one task mixture of
+    ``episodes_per_iteration`` fleets spread over the cells
+    (:func:`~training.tasks.split_count`), each cell's sub-batch labelled by its
+    own expert and kept for one episode of its own length; the validation's
+    ``eval_episodes`` are spread over the cells too, and the record holds the set.
+    """
     _check_imitable(config)
     hp = (settings or DAggerSettings.defaults()).replace(**overrides)
     if iterations is not None:
@@ -448,8 +527,9 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     view, fleets = hp.view, hp.episodes_per_iteration
-    model = _new_model(config, view, seed, hp.net_arch, init)
-    record = training_record("dagger", config, hp, seed=seed, init=None if init is None else str(init))
+    configs = [config] if tasks is None else configs_for(tasks, config, view)
+    model = _new_model(configs[0], view, seed, hp.net_arch, init)
+    record = training_record("dagger", config, hp, tasks=tasks, seed=seed, init=None if init is None else str(init))
     attach_training_record(model, record)
     rng = np.random.default_rng(seed)
     data_obs: list[np.ndarray] = []
@@ -463,17 +543,17 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
     data_config = config.replace(terminate_on_collision=False) if hp.collect_through_collisions else config
     for it in range(iterations):
         beta = hp.beta_decay ** it if init is None else 0.0
-        venv = make_vec_env(data_config, view, fleets)
+        venv, slot_steps, slots = _batched_view(data_config, view, fleets, tasks)
         venv.seed(seed + 1000 * it)
         obs = venv.reset()
-        expert = expert_policy(venv)
-        slots = venv.num_envs // fleets
-        expert_drives = np.repeat(rng.random(fleets) < beta, slots)[:, None]
-        for _ in range(config.max_steps):
-            labels = _env_actions(venv, expert.actions())  # asked every step: its phase follows the visited states
+        expert = _Experts(venv)
+        expert_drives = np.repeat(rng.random(len(slots)) < beta, slots)[:, None]
+        for t in range(int(slot_steps.max())):
+            labels = expert.actions()  # asked every step: its phase follows the visited states
             learner, _ = model.predict(obs, deterministic=True)
-            data_obs.append(obs)
-            data_act.append(labels)
+            live = slot_steps > t  # the slots still in their cell's first episode
+            data_obs.append(_live_rows(obs, live))
+            data_act.append(_live_rows(labels, live))
             obs, _, _, _ = venv.step(np.where(expert_drives, labels, np.clip(learner, -1, 1)))
         obs_all, act_all = np.concatenate(data_obs), np.concatenate(data_act)
         # A learning rate decaying across iterations (lr_decay < 1) settles the iterates down.
@@ -481,7 +561,7 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
         losses = bc_fit(model, obs_all, act_all, hp.epochs_per_iteration, hp.batch_size, learning_rate,
                         seed + it, weights=_sample_weights(config, obs_all, hp.near_contact_weight),
                         final_lr_fraction=hp.final_lr_fraction)
-        summary = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"] if eval_episodes else {}
+        summary = _validate(model, config, tasks, eval_episodes, 10_000 + seed) if eval_episodes else {}
         curve.append({"iteration": it + 1, "beta": beta, "samples": len(obs_all), "nll": losses[-1],
                       "success_rate": summary.get("success_rate"), "collision_rate": summary.get("collision_rate"),
                       "wall_s": time.perf_counter() - t0})
@@ -492,7 +572,10 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
             save_model(model, out / "model.zip")  # the best so far: replaced whole, never half-written
         _write_curve(out / "curve.csv", curve)
     write_training_record(out, record)
-    return {"iterations": iterations, "samples": int(sum(len(o) for o in data_obs)), "curve": curve,
-            "train_wall_s": time.perf_counter() - t0, "model": str(out / "model.zip"),
-            "last_model": str(out / "last.zip"), "selected_iteration": selected,
-            "evaluation": curve[selected - 1] if curve else None}
+    result = {"iterations": iterations, "samples": int(sum(len(o) for o in data_obs)), "curve": curve,
+              "train_wall_s": time.perf_counter() - t0, "model": str(out / "model.zip"),
+              "last_model": str(out / "last.zip"), "selected_iteration": selected,
+              "evaluation": curve[selected - 1] if curve else None}
+    if tasks is not None:
+        result["tasks"] = tasks.name
+    return result

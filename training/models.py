@@ -28,7 +28,9 @@ __all__ = ["HYPERPARAMETERS", "hyperparameters", "TrainingSettings", "PPOSetting
            "SETTINGS", "settings_for", "config_to_dict", "config_from_dict", "training_record", "read_training_record",
            "write_training_record", "attach_training_record", "check_model_config", "OBSERVATION_FIELDS",
            "RECORD_NAME", "RECORD_ATTRIBUTE", "make_vec_env", "make_model", "load_model", "save_model",
-           "atomic_checkpoint_callback", "ModelPolicy", "VIEWS"]
+           "atomic_checkpoint_callback", "ModelPolicy", "VIEWS", "observation_options", "record_task_set",
+           "PRETRAINED_DIR", "PRETRAINED_PREFIX", "pretrained_names", "pretrained_files", "model_path", "model_record",
+           "load_pretrained"]
 
 HYPERPARAMETERS = Path(__file__).with_name("hyperparameters.json")
 VIEWS = ("shared", "central")
@@ -332,32 +334,61 @@ OBSERVATION_FIELDS = ("observe_plan", "observe_last_action", "n_neighbours", "ob
                       "obs_fine_scale_m", "v_max_m_s", "omega_max_rad_s", "dt_s")
 
 
+def observation_options(config: CascadeFormationConfig) -> dict[str, Any]:
+    """The config's fields of :data:`OBSERVATION_FIELDS` (what a model observes and how it acts), JSON-ready."""
+    return {name: getattr(config, name) for name in OBSERVATION_FIELDS}
+
+
 def check_model_config(record: Mapping[str, Any], config: CascadeFormationConfig, where: str) -> None:
     """Refuse ``config`` where it differs from the model's record in what the model observes or how it acts.
 
-    ``record`` is a :func:`training_record`; the ValueError names each differing
-    field with both values: the model's (``where``) and the config's.
+    ``record`` is a :func:`training_record`; its ``observation`` (older records:
+    its config's fields of :data:`OBSERVATION_FIELDS`) is compared with
+    ``config``'s. The ValueError names each differing field with both values:
+    the model's (``where``) and the config's.
     """
     trained = config_from_dict(record.get("config", {}), f"{where}: ")
-    differ = [name for name in OBSERVATION_FIELDS if getattr(trained, name) != getattr(config, name)]
+    options = observation_options(trained)
+    recorded = record.get("observation")
+    if isinstance(recorded, Mapping):
+        options.update({k: v for k, v in recorded.items() if k in OBSERVATION_FIELDS})
+    differ = [name for name in OBSERVATION_FIELDS if options[name] != getattr(config, name)]
     if differ:
-        both = ", ".join(f"{n}={getattr(trained, n)!r} there, {getattr(config, n)!r} here" for n in differ)
+        both = ", ".join(f"{n}={options[n]!r} there, {getattr(config, n)!r} here" for n in differ)
         raise ValueError(f"{where} was trained on other observations: {both}")
 
 
 def training_record(algo: str, config: CascadeFormationConfig, settings: TrainingSettings | Mapping[str, Any],
-                    **extra: Any) -> dict[str, Any]:
+                    tasks: Any = None, **extra: Any) -> dict[str, Any]:
     """What travels with a model: the algorithm, the env config and the settings it was trained with, and ``extra``.
 
     ``config`` is the config the model acts on (what ``evaluate`` and ``rollout``
-    then use); ``extra`` holds the run's other facts (seed, budget, the model it
-    started from, the dataset it learnt from).
+    then use; with a task set, the base of its cells); ``observation`` holds
+    its :func:`observation_options` and ``observation_dim`` the entries of one
+    agent's observation. ``tasks`` (a :class:`~training.tasks.TaskSet`), where
+    the model was trained on a task set, is recorded as ``{"name", "cells"}``.
+    ``extra`` holds the run's other facts (seed, budget, the model it started
+    from, the dataset it learnt from).
     """
     from cascade_env import __version__
+    from cascade_env.core.task import observation_layout
 
     settings = settings.to_dict() if isinstance(settings, TrainingSettings) else dict(settings)
-    return {"algo": algo, "config": config_to_dict(config), "settings": settings, **extra,
-            "cascade_formation_version": __version__}
+    record = {"algo": algo, "config": config_to_dict(config), "observation": observation_options(config),
+              "observation_dim": len(observation_layout(config)), "settings": settings}
+    if tasks is not None:
+        record["tasks"] = tasks.to_dict()
+    return {**record, **extra, "cascade_formation_version": __version__}
+
+
+def record_task_set(record: Mapping[str, Any], where: str = ""):
+    """The :class:`~training.tasks.TaskSet` a record says its model was trained on, or ``None`` (one config)."""
+    from .tasks import task_set_from_dict
+
+    data = record.get("tasks")
+    if data is None:
+        return None
+    return task_set_from_dict(data, where=f"{where}: the record's task set: " if where else "")
 
 
 def attach_training_record(model, record: Mapping[str, Any]) -> None:
@@ -409,6 +440,60 @@ def read_training_record(path: str | Path) -> tuple[dict[str, Any], str] | None:
     return None
 
 
+# -- models shipped in the package: pretrained:NAME -------------------------------------------------
+#: Where the shipped models are: ``NAME.zip`` (the SB3 model) and ``NAME.json`` (its training record,
+#: with the scores it was measured with), package data of ``training``.
+PRETRAINED_DIR = Path(__file__).with_name("pretrained")
+PRETRAINED_PREFIX = "pretrained:"
+
+
+def pretrained_names() -> list[str]:
+    """The names of the models shipped in the package (``pretrained:NAME``), sorted."""
+    folder = PRETRAINED_DIR
+    return sorted(p.stem for p in folder.glob("*.zip")) if folder.is_dir() else []
+
+
+def pretrained_files(name: str) -> tuple[Path, Path]:
+    """The shipped model ``name``'s ``NAME.zip`` and ``NAME.json``; ValueError listing the names for another."""
+    names = pretrained_names()
+    if not isinstance(name, str) or name not in names:
+        shipped = f"the shipped ones are {names}" if names else "none is shipped in this installation"
+        raise ValueError(f"no pretrained model {name!r} ({PRETRAINED_PREFIX}NAME): {shipped}")
+    return PRETRAINED_DIR / f"{name}.zip", PRETRAINED_DIR / f"{name}.json"
+
+
+def model_path(spec: str | Path) -> Path:
+    """The file of a model spec: ``pretrained:NAME`` (:func:`pretrained_files`) or a path (``.zip`` optional)."""
+    if isinstance(spec, str) and spec.startswith(PRETRAINED_PREFIX):
+        return pretrained_files(spec[len(PRETRAINED_PREFIX):])[0]
+    path = Path(spec)
+    if not path.exists() and path.with_suffix(".zip").exists():
+        path = path.with_suffix(".zip")
+    return path
+
+
+def model_record(spec: str | Path) -> tuple[dict[str, Any], str] | None:
+    """The training record of a model spec and where it was read: :func:`read_training_record`'s.
+
+    For ``pretrained:NAME`` the shipped ``NAME.json`` (the record, with the
+    scores it was measured with), else the record inside ``NAME.zip``.
+    """
+    if isinstance(spec, str) and spec.startswith(PRETRAINED_PREFIX):
+        archive, record = pretrained_files(spec[len(PRETRAINED_PREFIX):])
+        if record.is_file():
+            try:
+                return json.loads(record.read_text()), str(record)
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"cannot read the training record {str(record)!r}: {exc}") from None
+        return read_training_record(archive)
+    return read_training_record(spec)
+
+
+def load_pretrained(name: str, venv=None):
+    """The shipped model ``name`` (``pretrained:NAME``) as an SB3 ``PPO``, on the CPU."""
+    return load_model(pretrained_files(name)[0], venv)
+
+
 def make_vec_env(config: CascadeFormationConfig, view: str, n_fleets: int, stagger_first_episodes: bool = False,
                  start_pool: np.ndarray | None = None, start_pool_fraction: float = 0.0):
     """The batched SB3 view: ``FollowerVecEnv`` (shared) or ``FormationVecEnv`` (central).
@@ -437,12 +522,13 @@ def make_model(venv, seed: int, net_arch: list[int], log_std_init: float = -1.0,
 
 
 def load_model(path: str | Path, venv=None, **overrides: Any):
-    """``PPO.load`` of a saved model (``.zip`` optional), on the CPU; ``overrides`` replace saved PPO settings."""
+    """``PPO.load`` of a saved model (``.zip`` optional, or ``pretrained:NAME``), on the CPU.
+
+    ``overrides`` replace saved PPO settings.
+    """
     from stable_baselines3 import PPO
 
-    path = Path(path)
-    if not path.exists() and path.with_suffix(".zip").exists():
-        path = path.with_suffix(".zip")
+    path = model_path(path)
     if not path.exists():
         raise ValueError(f"no saved model at {str(path)!r}")
     return PPO.load(path, env=venv, device="cpu", **overrides)

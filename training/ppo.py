@@ -25,11 +25,12 @@ from .models import (
     load_model,
     make_model,
     make_vec_env,
-    read_training_record,
+    model_record,
     save_model,
     training_record,
     write_training_record,
 )
+from .tasks import TaskSet, configs_for, mixture_for, split_count
 
 __all__ = ["train_ppo", "fit_critic", "hard_starts"]
 
@@ -39,7 +40,7 @@ _PPO_KEYS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae
 
 def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, seed: int = 0, init: str | None = None,
               progress_bar: bool = True, eval_episodes: int = 50, settings: PPOSettings | None = None,
-              **overrides: Any) -> dict:
+              tasks: TaskSet | None = None, **overrides: Any) -> dict:
     """Train (or, with ``init``, fine-tune) PPO for ``timesteps``; saves ``out/model.zip``.
 
     ``settings`` (default: ``hyperparameters.json``'s) with ``overrides``, any
@@ -62,16 +63,27 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     (:class:`~training.expert_imitation.ExpertImitation`). With
     ``train_through_collisions`` (the default) training episodes do not end at a
     collision; the evaluation's do, as ``config`` says.
+
+    ``tasks`` (a :class:`~training.tasks.TaskSet`) trains on all its cells at
+    once, ``config`` their base: the ``n_fleets`` fleets are spread over the
+    cells (:func:`~training.tasks.split_count`) in one task mixture, each
+    cell's sub-batch with its own staggered first episodes and, for a
+    fine-tune, its own hard starts (the probe's episodes spread over the cells
+    too); the validation's ``eval_episodes`` are spread likewise, and the
+    record holds the set. The expert imitation of a fine-tune
+    (``finetune_imitation_steps`` > 0) takes one config and is refused with it.
     """
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from .evaluation import evaluate_batched
-
     if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
         raise ValueError(f"timesteps must be an integer >= 1, got {timesteps!r}")
     hp = (settings or PPOSettings.defaults()).replace(**overrides)
+    if tasks is not None and init is not None and hp.finetune_imitation_steps:
+        raise ValueError(f"finetune_imitation_steps={hp.finetune_imitation_steps}: the fine-tune's expert "
+                         f"imitation takes one config, not a task set ({tasks.name!r}); set it to 0")
+    configs = [config] if tasks is None else configs_for(tasks, config, None if init is not None else hp.view)
     out = Path(out)
     ppo_kwargs = {k: getattr(hp, k) for k in _PPO_KEYS}
     if init is not None and "learning_rate" not in overrides:
@@ -93,33 +105,34 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
 
         from .models import ModelPolicy
 
-        found = read_training_record(init)
+        found = model_record(init)
         if found is not None:
             check_model_config(found[0], config, f"the model to fine-tune ({found[1]})")
         probe = load_model(init)
-        view = ModelPolicy(probe, config, len(observation_layout(config))).view
+        view = ModelPolicy(probe, configs[0], len(observation_layout(config))).view
         if "view" in overrides and overrides["view"] != view:
             raise ValueError(f"view={overrides['view']!r}, but the model to fine-tune ({init}) is a {view} policy: "
                              "a fine-tune keeps its model's view; leave view out")
         hp = hp.replace(view=view)
-        pool, pool_fraction = None, 0.0
+        if tasks is not None:
+            configs_for(tasks, config, view)  # a central model: one team size
+        pools = None
         if hard_fraction and probe_episodes:
             # The starting model's failures are a percent of episodes or less: a fine-tune
             # of 2 M steps sees a handful, too few to learn from, unless it replays them
             # (training.episode_starts.StartPool).
-            hard = hard_starts(probe, config, probe_episodes)
-            if len(hard):
-                pool, pool_fraction = hard, hard_fraction
-        venv = VecMonitor(make_vec_env(train_config, view, hp.n_fleets, hp.stagger_first_episodes,
-                                       start_pool=pool, start_pool_fraction=pool_fraction))
+            counts = [probe_episodes] if tasks is None else split_count(probe_episodes, len(tasks))
+            pools = [hard_starts(probe, c, n) for c, n in zip(configs, counts)]
+            hard = sum(len(p) for p in pools)
+        venv = VecMonitor(_training_view(train_config, view, hp, tasks, pools, hard_fraction))
         # PPO.load applies these over the saved settings before building the model.
         model = load_model(init, venv, **ppo_kwargs)
         model.set_random_seed(seed)  # PPO.load leaves torch's, numpy's and the env's seeds as they were
     else:
         view = hp.view
-        venv = VecMonitor(make_vec_env(train_config, view, hp.n_fleets, hp.stagger_first_episodes))
+        venv = VecMonitor(_training_view(train_config, view, hp, tasks))
         model = make_model(venv, seed, list(hp.net_arch), hp.log_std_init, **ppo_kwargs)
-    record = training_record("ppo", config, hp, seed=seed, timesteps=timesteps,
+    record = training_record("ppo", config, hp, tasks=tasks, seed=seed, timesteps=timesteps,
                              init=None if init is None else str(init))
     attach_training_record(model, record)  # in the model and every checkpoint
     out.mkdir(parents=True, exist_ok=True)
@@ -144,12 +157,45 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     result = {"view": view, "timesteps": int(model.num_timesteps), "value_warmup_timesteps": warmup,
               "train_wall_s": wall, "model": str(out / "model.zip"),
               "train_terminate_on_collision": train_config.terminate_on_collision,
-              "hard_starts": 0 if hard is None else len(hard),
-              "hard_start_fraction": hard_fraction if hard is not None and len(hard) else 0.0,
+              "hard_starts": 0 if hard is None else hard,
+              "hard_start_fraction": hard_fraction if hard else 0.0,
               "imitation_samples": 0 if imitation is None else imitation.samples}
+    if tasks is not None:
+        result["tasks"] = tasks.name
     if eval_episodes:
-        result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
+        if tasks is None:
+            from .evaluation import evaluate_batched
+
+            result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
+        else:
+            from .task_evaluation import validation_summary
+
+            result["evaluation"] = validation_summary(model, tasks, config, eval_episodes, 10_000 + seed)
     return result
+
+
+def _training_view(train_config: CascadeFormationConfig, view: str, hp: PPOSettings, tasks: TaskSet | None,
+                   pools: list[np.ndarray] | None = None, pool_fraction: float = 0.0):
+    """PPO's batched view: ``config``'s (``make_vec_env``), or the task mixture of ``tasks`` on it.
+
+    ``pools`` (one per task; the one of ``config`` without tasks) are the hard
+    starts, each replayed in ``pool_fraction`` of its task's autoresets where it is not empty.
+    """
+    def pool_of(k: int) -> tuple[np.ndarray | None, float]:
+        pool = None if pools is None or not len(pools[k]) else pools[k]
+        return pool, (pool_fraction if pool is not None else 0.0)
+
+    if tasks is None:
+        pool, fraction = pool_of(0)
+        return make_vec_env(train_config, view, hp.n_fleets, hp.stagger_first_episodes, start_pool=pool,
+                            start_pool_fraction=fraction)
+    from .episode_starts import training_episode_hooks
+
+    def hooks(k: int, _config: CascadeFormationConfig):
+        pool, fraction = pool_of(k)
+        return training_episode_hooks(hp.stagger_first_episodes, pool, fraction)
+
+    return mixture_for(tasks, train_config, split_count(hp.n_fleets, len(tasks)), view, episode_hooks=hooks)
 
 
 # Probe episodes for hard starts are seeded from here: apart from the validation

@@ -28,7 +28,8 @@ from cascade_env.core.config import CascadeFormationConfig
 
 from .tasks import TaskSet, config_for, load_task_set
 
-__all__ = ["METRICS", "evaluate_tasks", "write_task_table", "draw_task_heatmap", "format_task_table"]
+__all__ = ["METRICS", "evaluate_tasks", "resolve_policy", "validation_summary", "write_task_table",
+           "draw_task_heatmap", "format_task_table"]
 
 #: The table's figures: name -> (words the evaluator's summary key holds, whether higher is better).
 METRICS: dict[str, tuple[tuple[str, ...], bool]] = {
@@ -61,47 +62,91 @@ def _number(value: Any) -> float | None:
     return None if value is None else float(value)
 
 
-def evaluate_tasks(policy: Any, task_set: TaskSet | str, base_config: CascadeFormationConfig | None = None,
-                   episodes: int = 50, seed: int = 0, label: str | None = None,
-                   progress: bool = False) -> dict[str, Any]:
+def resolve_policy(policy: Any) -> tuple[Any, str, tuple[dict, str] | None]:
+    """``(policy for evaluate_batched, label, (record, where) or None)`` of a policy spec or model.
+
+    A built-in name stays a name; a path or ``pretrained:NAME`` is loaded, with
+    its training record; a live SB3 model brings the record attached to it.
+    """
+    from .evaluation import BUILTIN_POLICIES
+    from .models import RECORD_ATTRIBUTE, load_model, model_record
+
+    if isinstance(policy, str) and policy in BUILTIN_POLICIES:
+        return policy, policy, None
+    if isinstance(policy, (str, Path)):
+        found = model_record(str(policy))
+        return load_model(str(policy)), str(policy), found
+    record = getattr(policy, RECORD_ATTRIBUTE, None)
+    return policy, "model", (record, "the model's training record") if isinstance(record, dict) else None
+
+
+def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
+                   base_config: CascadeFormationConfig | None = None, episodes: int = 50, seed: int = 0,
+                   label: str | None = None, progress: bool = False) -> dict[str, Any]:
     """Score ``policy`` and the expert on ``episodes`` seeded episodes of every cell of ``task_set``.
 
     Args:
         policy: a strategy name (``expert``, ``hybrid``, ``vr``), ``random``, an
-            SB3 model or a saved one's path (a shared model acts on any team
-            size; a central one on its own only).
-        task_set: a :class:`~training.tasks.TaskSet`, a preset's name or a task-set file.
-        base_config: every field but the cell's (default: the env's default config);
-            its observation options must be those the model was trained with.
+            SB3 model, a saved one's path or ``pretrained:NAME`` (a shared model
+            acts on any team size; a central one on its own only).
+        task_set: a :class:`~training.tasks.TaskSet`, a preset's name or a
+            task-set file; default: the one the model's training record names,
+            else the one cell of the base config.
+        base_config: every field but the cell's; default: the model's recorded
+            config, else the env's default. A model's record is checked against
+            it: other observation options (``observe_plan``, ``n_neighbours``,
+            ...) are refused with a ``ValueError`` naming both values.
         episodes: episodes per cell, an integer >= 1.
         seed: episode ``i`` of every cell starts from ``reset(seed=seed + i)``, an integer >= 0.
-        label: the policy's name in the table (default: the strategy's name, or ``model``).
+        label: the policy's name in the table (default: the strategy's name, the
+            model's path, or ``model``).
         progress: print one line per cell as it is scored.
 
-    Returns ``{"task_set", "policy", "episodes", "seed", "metrics", "summary_keys",
-    "cells": [...], "overall"}``: each cell ``{"cell", "n_followers",
-    "formation", "trajectory", "policy": {metric: value}, "expert": {...},
-    "vs_expert": {metric: ratio}, "policy_summary", "expert_summary"}`` (the
-    last two the evaluator's summaries whole); ``overall`` the cells' mean of
-    each figure and ratio, the least success ratio, the largest collision rate
-    and the fraction of cells the policy is faster to formation in.
+    Returns ``{"task_set", "policy", "episodes", "seed", "base_config",
+    "trained_on", "metrics", "summary_keys", "cells": [...], "overall"}``:
+    each cell ``{"cell", "n_followers", "formation", "trajectory", "policy":
+    {metric: value}, "expert": {...}, "vs_expert": {metric: ratio},
+    "policy_summary", "expert_summary"}`` (the last two the evaluator's
+    summaries whole); ``overall`` the cells' mean of each figure and ratio, the
+    least success ratio, the largest collision rate and the fraction of cells
+    the policy is faster to formation in; ``trained_on`` the task set the
+    model's record names (``None``: one config, or no record).
     """
-    from .evaluation import BUILTIN_POLICIES, evaluate_batched
-    from .models import config_to_dict
+    from .evaluation import evaluate_batched
+    from .models import ModelPolicy, check_model_config, config_from_dict, config_to_dict, record_task_set
+    from .tasks import TaskCell
 
-    task_set = load_task_set(task_set)
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    policy, default_label, found = resolve_policy(policy)
+    label = default_label if label is None else label
+    trained_on = None
+    if found is not None:
+        record, where = found
+        trained_on = record_task_set(record, where)
+        if base_config is None:
+            base_config = config_from_dict(record.get("config", {}), f"{where}: ")
+        check_model_config(record, base_config, f"the model ({where})")
     base = CascadeFormationConfig() if base_config is None else base_config
+    if task_set is None:
+        if trained_on is not None:
+            task_set = trained_on
+        elif isinstance(base.formation, str):
+            task_set = TaskSet("config", (TaskCell(base.n_followers, base.formation, base.trajectory),))
+        else:
+            raise ValueError("the base config has custom formation slots, which no task cell names: give a task set")
+    task_set = load_task_set(task_set)
     configs = [config_for(cell, base) for cell in task_set.cells]  # every cell checked before any episode runs
-    if label is None:
-        label = policy if isinstance(policy, str) else "model"
-    if isinstance(policy, str) and policy not in BUILTIN_POLICIES:
-        from .models import load_model
+    if not isinstance(policy, str):
+        from cascade_env.core.task import observation_layout
 
-        policy = load_model(policy)  # a saved model's path
+        for cell, config in zip(task_set.cells, configs):
+            try:
+                ModelPolicy(policy, config, len(observation_layout(config)))
+            except ValueError as exc:
+                raise ValueError(f"cell {cell.name}: {exc}") from None
     keys: dict[str, str] | None = None
     cells = []
     for cell, config in zip(task_set.cells, configs):
@@ -120,8 +165,43 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str, base_config: CascadeFor
             print(f"{cell.name}: success {fmt(row_policy['success'])} (expert {fmt(row_expert['success'])}), "
                   f"ratios " + ", ".join(f"{m} {fmt(r[m])}" for m in METRICS), flush=True)
     return {"task_set": task_set.to_dict(), "policy": label, "episodes": episodes, "seed": seed,
-            "base_config": config_to_dict(base), "metrics": list(METRICS), "summary_keys": keys,
+            "base_config": config_to_dict(base), "trained_on": None if trained_on is None else trained_on.to_dict(),
+            "metrics": list(METRICS), "summary_keys": keys,
             "cells": cells, "overall": _overall(cells)}
+
+
+def validation_summary(policy: Any, task_set: TaskSet, base_config: CascadeFormationConfig, episodes: int,
+                       seed: int) -> dict[str, Any]:
+    """The evaluator's summary of ``policy`` over a task set: ``episodes`` in all, spread over the cells.
+
+    The cells' summaries (:func:`~training.evaluation.evaluate_batched`, cell
+    ``k``'s episode ``i`` seeded ``seed + i``) combined by their episodes:
+    ``episodes`` summed, ``min_*`` figures the least, the others the
+    episode-weighted mean of the cells that have them (``None`` where none
+    has); ``cells`` holds each cell's summary by name. What training scores
+    its iterates with on a task set (no expert runs).
+    """
+    from .evaluation import evaluate_batched
+    from .tasks import split_count
+
+    counts = split_count(episodes, len(task_set))
+    summaries = {cell.name: evaluate_batched(config_for(cell, base_config), policy, n, seed)["summary"]
+                 for cell, n in zip(task_set.cells, counts)}
+    out: dict[str, Any] = {}
+    first = next(iter(summaries.values()))
+    for key in first:
+        values = [(s.get(key), n) for s, n in zip(summaries.values(), counts)]
+        known = [(v, n) for v, n in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
+        if key == "episodes":
+            out[key] = int(sum(counts))
+        elif not known:
+            out[key] = None
+        elif key.startswith("min_"):
+            out[key] = float(min(v for v, _ in known))
+        else:
+            out[key] = float(sum(v * n for v, n in known) / sum(n for _, n in known))
+    out["cells"] = summaries
+    return out
 
 
 def _mean(values: list[float | None]) -> float | None:

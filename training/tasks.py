@@ -44,8 +44,8 @@ from cascade_env.core.config import N_FOLLOWERS_MAX, CascadeFormationConfig
 from cascade_env.core.formations import FORMATIONS
 from cascade_env.core.trajectories import TRAJECTORIES
 
-__all__ = ["TaskCell", "TaskSet", "PRESETS", "config_for", "configs_for", "mixture_for", "load_task_set",
-           "task_set_from_dict", "overlap", "shared_factors"]
+__all__ = ["TaskCell", "TaskSet", "PRESETS", "config_for", "configs_for", "mixture_for", "split_count",
+           "load_task_set", "task_set_from_dict", "overlap", "shared_factors"]
 
 _CELL_KEYS = ("n_followers", "formation", "trajectory")
 
@@ -229,20 +229,44 @@ def config_for(cell: TaskCell, base: CascadeFormationConfig | None = None) -> Ca
         raise ValueError(f"cell {cell.name}: {exc}") from None
 
 
-def configs_for(task_set: TaskSet, base: CascadeFormationConfig | None = None) -> list[CascadeFormationConfig]:
-    """:func:`config_for` of every cell of ``task_set``, in order."""
+def configs_for(task_set: TaskSet, base: CascadeFormationConfig | None = None,
+                view: str | None = None) -> list[CascadeFormationConfig]:
+    """:func:`config_for` of every cell of ``task_set``, in order.
+
+    With ``view="central"`` (a policy of the whole fleet's observation) the cells
+    must share one team size: another set raises ``ValueError`` naming the sizes.
+    """
+    if view == "central":
+        sizes = sorted({c.n_followers for c in task_set.cells})
+        if len(sizes) > 1:
+            raise ValueError(f"the central view acts on one team size, and task set {task_set.name!r} has "
+                             f"n_followers {sizes}: train a shared policy (view shared) on it")
     return [config_for(cell, base) for cell in task_set.cells]
 
 
+def split_count(total: int, n_cells: int) -> list[int]:
+    """``total`` (fleets, episodes) spread over ``n_cells`` cells: as even as can be, the first cells one more.
+
+    Every cell gets at least one, so ``total < n_cells`` gives one each (``n_cells`` in all).
+    """
+    if isinstance(total, bool) or not isinstance(total, int) or total < 1:
+        raise ValueError(f"the count to spread over the cells must be an integer >= 1, got {total!r}")
+    if total < n_cells:
+        return [1] * n_cells
+    return [total // n_cells + (k < total % n_cells) for k in range(n_cells)]
+
+
 def mixture_for(task_set: TaskSet, base: CascadeFormationConfig | None, fleets_per_task: int | Sequence[int],
-                view: str = "shared"):
+                view: str = "shared", episode_hooks=None):
     """The SB3 task mixture of ``task_set`` on ``base``: one sub-batch of ``fleets_per_task`` fleets per cell.
 
-    Its tasks are named after the cells (:attr:`TaskCell.name`).
+    Its tasks are named after the cells (:attr:`TaskCell.name`); ``episode_hooks``
+    is :class:`~cascade_env.mixture.TaskMixtureVecEnv`'s.
     """
     from cascade_env.mixture import TaskMixtureVecEnv
 
-    return TaskMixtureVecEnv(configs_for(task_set, base), fleets_per_task, view=view, names=task_set.cell_names)
+    return TaskMixtureVecEnv(configs_for(task_set, base), fleets_per_task, view=view, names=task_set.cell_names,
+                             episode_hooks=episode_hooks)
 
 
 def overlap(train: TaskSet, held_out: TaskSet) -> list[TaskCell]:
