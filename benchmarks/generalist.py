@@ -1,0 +1,144 @@
+"""Benchmark: one learned policy for every team size, formation and leader path.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/generalist.py [--out runs/generalist]
+        [--train train-grid] [--held-out held-out] [--iterations 8] [--episodes-per-iteration 64]
+        [--net-arch 128,128] [--finetune-timesteps 1000000] [--smoothness 0.5] [--eval-episodes 20]
+        [--seed 0] [--skip dagger finetune]
+
+The whole pipeline, each stage timed:
+
+1. DAgger on the training task set (one task mixture per iteration, each cell's
+   sub-batch labelled by its own vectorized expert), observing the cascade plan
+   and not its own last action, as imitation needs;
+2. a PPO fine-tune of DAgger's last iterate on the same mixture, its reward's
+   action-rate term (``reward_smoothness``) raised to ``--smoothness`` so that
+   PPO does not buy speed with jerky control;
+3. the per-cell table (:func:`training.task_evaluation.evaluate_tasks`) of both
+   learners and the expert on the same seeded episodes (seeds 50000+) of every
+   training and held-out cell, as JSON and heat maps.
+
+Targets (issue 17): on training cells >= 0.95 of the expert's success with
+collisions <= 0.5 %; on held-out cells >= 0.90 of it with collisions <= 1 %;
+the fine-tune faster to formation than the expert in >= 80 % of the cells; the
+shipped policy's control TV <= 2x the expert's; the whole run within 60 minutes.
+Prints each stage's wall time and samples and the targets met or short.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from cascade_env import CascadeFormationConfig
+from cascade_env.io import write_json_atomic
+from training.imitation import train_dagger
+from training.ppo import train_ppo
+from training.task_evaluation import draw_task_heatmap, evaluate_tasks, format_task_table, write_task_table
+from training.tasks import load_task_set, overlap
+
+EVAL_SEED = 50_000  # the table's episodes: apart from training's and validation's seeds
+
+
+def _ratio_mean(cells: list[dict], metric: str) -> float | None:
+    values = [c["vs_expert"].get(metric) for c in cells]
+    values = [v for v in values if v is not None]
+    return sum(values) / len(values) if values else None
+
+
+def targets(table: dict, held_out: bool) -> dict[str, Any]:
+    """The issue's targets on one table: success ratio and collision rate over its cells."""
+    cells = table["cells"]
+    success = [c["policy"]["success"] for c in cells]
+    expert = [c["expert"]["success"] for c in cells]
+    collision = sum(c["policy"]["collision"] for c in cells) / len(cells)
+    ratio = sum(success) / max(sum(expert), 1e-12)
+    faster = [c for c in cells if c["policy"]["time_to_formation"] is not None
+              and c["expert"]["time_to_formation"] is not None
+              and c["policy"]["time_to_formation"] < c["expert"]["time_to_formation"]]
+    tv = _ratio_mean(cells, "control_tv")
+    need_ratio, need_collision = (0.90, 0.01) if held_out else (0.95, 0.005)
+    return {"success_vs_expert": ratio, "success_target": need_ratio, "success_met": ratio >= need_ratio,
+            "collision_rate": collision, "collision_target": need_collision,
+            "collision_met": collision <= need_collision,
+            "faster_share": len(faster) / len(cells), "control_tv_vs_expert": tv,
+            "tv_met": tv is not None and tv <= 2.0}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default="runs/generalist")
+    parser.add_argument("--train", default="train-grid", help="the training task set (preset or file)")
+    parser.add_argument("--held-out", default="held-out", help="the held-out task set (preset or file)")
+    parser.add_argument("--iterations", type=int, default=8)
+    parser.add_argument("--episodes-per-iteration", type=int, default=64)
+    parser.add_argument("--net-arch", default="128,128")
+    parser.add_argument("--finetune-timesteps", type=int, default=1_000_000)
+    parser.add_argument("--finetune-lr", type=float, default=3e-5)
+    parser.add_argument("--smoothness", type=float, default=0.5,
+                        help="reward_smoothness of the fine-tune's env (the env's default is 0.05)")
+    parser.add_argument("--eval-episodes", type=int, default=20, help="episodes per cell of the table")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--skip", nargs="*", default=[], choices=["dagger", "finetune"])
+    args = parser.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    train, held = load_task_set(args.train), load_task_set(args.held_out)
+    shared = overlap(train, held)
+    if shared:
+        raise SystemExit(f"the held-out set shares cells with the training set: {[c.name for c in shared]}")
+    net_arch = [int(w) for w in args.net_arch.split(",")]
+    config = CascadeFormationConfig(observe_plan=True, observe_last_action=False)
+    results: dict[str, Any] = {"train": train.to_dict(), "held_out": held.to_dict(), "args": vars(args),
+                               "stages": {}, "tables": {}}
+    t_start = time.perf_counter()
+
+    def stage(name: str, wall: float, info: dict) -> None:
+        results["stages"][name] = {"wall_s": wall, **info}
+        write_json_atomic(out / "results.json", results)
+        print(f"[{name}] wall {wall:.0f} s  " + "  ".join(f"{k} {v}" for k, v in info.items()), flush=True)
+
+    if "dagger" not in args.skip:
+        t0 = time.perf_counter()
+        dagger = train_dagger(config, out / "dagger", iterations=args.iterations, seed=args.seed,
+                              eval_episodes=len(train), tasks=train, net_arch=net_arch,
+                              episodes_per_iteration=args.episodes_per_iteration)
+        stage("dagger", time.perf_counter() - t0, {"samples": dagger["samples"],
+                                                    "selected_iteration": dagger["selected_iteration"]})
+    if "finetune" not in args.skip:
+        t0 = time.perf_counter()
+        tuned = train_ppo(config.replace(reward_smoothness=args.smoothness), out / "finetune",
+                          args.finetune_timesteps, seed=args.seed, init=str(out / "dagger" / "last.zip"),
+                          progress_bar=False, eval_episodes=0, learning_rate=args.finetune_lr, tasks=train,
+                          finetune_hard_start_probe_episodes=10 * len(train),
+                          finetune_imitation_steps=0)
+        stage("finetune", time.perf_counter() - t0, {"timesteps": tuned["timesteps"],
+                                                      "hard_starts": tuned["hard_starts"],
+                                                      "agent_steps_per_s": round(tuned["timesteps"]
+                                                                                 / tuned["train_wall_s"])})
+    summary = {}
+    for learner in ("dagger", "finetune"):
+        model = out / learner / "model.zip"
+        if not model.exists():
+            continue
+        for split, task_set in (("train", train), ("held_out", held)):
+            t0 = time.perf_counter()
+            table = evaluate_tasks(str(model), task_set, config, episodes=args.eval_episodes, seed=EVAL_SEED,
+                                   label=learner)
+            name = f"{learner}_{split}"
+            write_task_table(table, out / f"{name}.json")
+            draw_task_heatmap(table, out / f"{name}.png")
+            print(format_task_table(table), flush=True)
+            summary[name] = targets(table, held_out=split == "held_out")
+            results["tables"][name] = summary[name]
+            stage(f"evaluate {name}", time.perf_counter() - t0, {"cells": len(task_set)})
+    results["total_wall_s"] = time.perf_counter() - t_start
+    write_json_atomic(out / "results.json", results)
+    print(json.dumps(summary, indent=1))
+    print(f"total wall {results['total_wall_s']:.0f} s (target 3600 s)")
+
+
+if __name__ == "__main__":
+    main()
