@@ -141,6 +141,7 @@ class FormationStrategy:
         self.mode = np.zeros((0, n), dtype=np.int8)
         self.phase = np.zeros((0, n), dtype=np.int8)
         self._blocked_steps = np.zeros((0, n), dtype=np.int64)
+        self._asked_by = np.zeros((0, n), dtype=np.int64)
         self._turning = np.zeros((0, n), dtype=bool)
         self._avoiding_steps = np.zeros((0, n), dtype=np.int64)
         # Floats in the core's dtype: a float32 fleet is then driven in float32.
@@ -154,12 +155,14 @@ class FormationStrategy:
             self.mode = np.zeros((b, n), dtype=np.int8)
             self.phase = np.zeros((b, n), dtype=np.int8)
             self._blocked_steps = np.zeros((b, n), dtype=np.int64)
+            self._asked_by = np.zeros((b, n), dtype=np.int64)
             self._turning = np.zeros((b, n), dtype=bool)
             self._avoiding_steps = np.zeros((b, n), dtype=np.int64)
         idx = slice(None) if env_mask is None else np.asarray(env_mask)
         self.phase[idx] = Mode.FOLLOW_LEADER
         self.mode[idx] = Mode.FOLLOW_LEADER
         self._blocked_steps[idx] = 0
+        self._asked_by[idx] = -1
         self._turning[idx] = False
         self._avoiding_steps[idx] = 0
 
@@ -283,6 +286,8 @@ class FormationStrategy:
         if yielding:
             held = self._blocked_steps.copy()  # steps each follower has been blocked, counted on in _yield
             self._blocked_steps[:] = 0
+            asked_by = self._asked_by.reshape(-1).copy()  # who asked each follower to make way last step
+            self._asked_by[:] = -1
         if self.avoidance:
             cfg = self.config
             # (B N,) in env-major order, like the flat rows below.
@@ -294,10 +299,18 @@ class FormationStrategy:
                 if self.brake_gain_per_s is not None:
                     scale, limiter = self._brake(fleet, pose, rows, near_dist, v)
                     if yielding:
-                        yielder = self._yield(fleet, pose, rows, scale, limiter, v, w, mode, held)
+                        yielder, root = self._yield(fleet, pose, rows, scale, limiter, v, w, mode, held, asked_by)
                         if len(yielder):  # the brake again, on the way out, toward the others
                             at = np.searchsorted(rows, yielder)
-                            self._brake(fleet, pose, yielder, near_dist[at], v)
+                            out_scale, out_limiter = self._brake(fleet, pose, yielder, near_dist[at], v)
+                            # A yielder wedged in (its way out held by a follower of lower priority
+                            # than the robot it makes way for) asks that one to make way for the same
+                            # robot at the next step: a knot unwinds from its inside out.
+                            wedged = (out_scale < self.yield_below) & (out_limiter > root)
+                            if wedged.any():
+                                n = self.config.n_followers
+                                asked = (yielder[wedged] // n) * n + out_limiter[wedged] - 1
+                                self._asked_by.reshape(-1)[asked] = root[wedged]
         b, n = fleet.batch_size, self.config.n_followers
         mode = mode.reshape(b, n)
         if self.squeeze_after_steps is not None:  # unbroken l-phi / l-l, for the squeeze
@@ -345,7 +358,8 @@ class FormationStrategy:
         return scale, np.argmin(ratio, axis=-1)
 
     def _yield(self, fleet: Fleet, pose: np.ndarray, rows: np.ndarray, scale: np.ndarray, limiter: np.ndarray,
-               v: np.ndarray, w: np.ndarray, mode: np.ndarray, held: np.ndarray) -> np.ndarray:
+               v: np.ndarray, w: np.ndarray, mode: np.ndarray, held: np.ndarray,
+               asked_by: np.ndarray | None = None) -> np.ndarray:
         """The deadlock breaker: a robot in the way of a higher-priority one gets out of its way.
 
         A follower yields when the brake has left a higher-priority follower i less than
@@ -359,7 +373,13 @@ class FormationStrategy:
         weighted by the overlap, so that a robot wedged between two does not back from
         one into the other. The brake still applies to it toward the others. Without
         this, a knot of robots each braked by the next stays put for ever while the
-        leader drives away. Returns the yielding rows (flat indices).
+        leader drives away. A yielder whose way out is held by a follower of lower priority
+        than the robot it makes way for asks that follower to make way for the same robot
+        at the next step (``asked_by``: flat ``(B N,)``, that robot's index, -1 for none):
+        a robot wedged among several cannot get out until one of them moves, and no robot
+        is ever asked to make way for one of lower priority than itself, so requests
+        cannot run round in a circle. Returns the yielding rows (flat indices) and the
+        robot each makes way for.
         """
         n, cfg = self.config.n_followers, self.config
         j, env = rows % n, rows // n
@@ -373,12 +393,14 @@ class FormationStrategy:
         lead_x, lead_y = fleet.rel_x_rnb[0, j, env], fleet.rel_y_rnb[0, j, env]
         threatened = ((fleet.dist_rnb[0, j, env] < 2.0 * cfg.clearance_radius_m)
                       & (fleet.cos_rb[0, env] * lead_x + fleet.sin_rb[0, env] * lead_y < 0.0))
-        if not (blocked.any() or threatened.any()):
-            return np.zeros(0, dtype=np.int64)
+        asker = np.full(len(rows), -1, dtype=np.int64) if asked_by is None else asked_by[rows]
+        asked = asker >= 0
+        if not (blocked.any() or threatened.any() or asked.any()):
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
         # (yielder, robot it yields to), the leader's first: a robot asked by several yields
         # to the highest-priority one.
-        yielder = np.concatenate((rows[threatened], env[blocked] * n + limiter[blocked] - 1))
-        blocker = np.concatenate((np.zeros(int(threatened.sum()), dtype=np.int64), j[blocked] + 1))
+        yielder = np.concatenate((rows[threatened], env[blocked] * n + limiter[blocked] - 1, rows[asked]))
+        blocker = np.concatenate((np.zeros(int(threatened.sum()), dtype=np.int64), j[blocked] + 1, asker[asked]))
         order = np.lexsort((blocker, yielder))
         yielder, first = np.unique(yielder[order], return_index=True)
         blocker = blocker[order][first]
@@ -401,7 +423,7 @@ class FormationStrategy:
         v[yielder] = self.yield_speed_m_s * cos_b
         w[yielder] = self.yield_turn_rad_s * 2.0 * sin_b * cos_b
         mode[yielder] = Mode.YIELD
-        return yielder
+        return yielder, blocker
 
     def _avoid(self, fleet: Fleet, pose: np.ndarray, rows: np.ndarray, dist: np.ndarray, vel, v, w, goal,
                mode) -> None:

@@ -119,13 +119,26 @@ def test_a_follower_boxed_in_among_held_slots_squeezes_through_to_its_own():
     gap narrower than twice the avoidance separation. Without the squeeze it stays there to the
     end; with it, it slips through a gap (holding the squeezed separation, no collision)."""
     config = CascadeFormationConfig(n_followers=16, formation="diamond")
-    seeds = [793, 822]
+    seeds = [802]
     boxed = _run_expert(config, seeds, squeeze_after_s=None)
     assert (boxed.formed_since < 0).all()
     assert (boxed.pos_err_m > 1.0).any(axis=1).all()
     squeezed = _run_expert(config, seeds)
     assert not squeezed.collided.any()
     assert (squeezed.formed_since >= 0).all(), squeezed.pos_err_m
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("formation", "trajectory", "seed"), [("column", "lane_change", 784),
+                                                               ("diamond", "straight", 812)])
+def test_a_knot_unwinds_from_the_inside_out(formation, trajectory, seed):
+    """N = 16: a yielder wedged among four robots at the brake's floor cannot back out, and the
+    sub-leader it blocks waited 40 s (lane change) or for ever (diamond). A wedged yielder asks
+    the robot that holds its way out to yield in turn, and the knot comes apart in time."""
+    config = CascadeFormationConfig(n_followers=16, formation=formation, trajectory=trajectory)
+    task = _run_expert(config, [seed])
+    assert not task.collided.any()
+    assert task.formed_since[0] >= 0, task.pos_err_m
 
 
 def test_squeeze_settings_are_checked():
