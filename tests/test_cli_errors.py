@@ -27,15 +27,6 @@ def no_work(monkeypatch):
         monkeypatch.setattr(module, name, refuse)
 
 
-def _run(argv, capsys) -> tuple[int, list[str]]:
-    try:
-        status = cli.main(argv)
-    except SystemExit as exc:  # argparse's own errors
-        status = exc.code
-    err = capsys.readouterr().err.strip().splitlines()
-    return status, err
-
-
 def _blocked(tmp_path: Path) -> Path:
     """A path no one can write: its parent is a regular file (root passes permission checks)."""
     blocker = tmp_path / "a_file"
@@ -80,19 +71,19 @@ def _cases(tmp_path: Path) -> list[tuple[list[str], str]]:
     ]
 
 
-def test_every_bad_argument_is_one_line_naming_its_flag_with_status_2_before_work(tmp_path, capsys, no_work):
+def test_every_bad_argument_is_one_line_naming_its_flag_with_status_2_before_work(tmp_path, run_cli, no_work):
     for argv, flag in _cases(tmp_path):
-        status, err = _run(argv, capsys)
+        status, _, err = run_cli(argv)
         assert status == 2, (argv, status, err)
         assert len(err) == 1 and flag in err[0] and "Traceback" not in err[0], (argv, err)
     assert not (tmp_path / "out.avi").exists()  # refused, not made a folder
 
 
-def test_rllib_without_ray_is_one_line_naming_the_policy(tmp_path, capsys, monkeypatch, no_work):
+def test_rllib_without_ray_is_one_line_naming_the_policy(tmp_path, run_cli, monkeypatch, no_work):
     monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
-    status, err = _run(["evaluate", "--policy", f"rllib:{tmp_path}"], capsys)
+    status, _, err = run_cli(["evaluate", "--policy", f"rllib:{tmp_path}"])
     assert status == 2 and len(err) == 1 and "--policy" in err[0] and "needs Ray RLlib" in err[0]
-    status, err = _run(["train", "rllib", "--out", str(tmp_path)], capsys)
+    status, _, err = run_cli(["train", "rllib", "--out", str(tmp_path)])
     assert status == 2 and len(err) == 1 and "needs Ray RLlib" in err[0]
 
 
