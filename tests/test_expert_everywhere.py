@@ -119,7 +119,7 @@ def test_a_follower_boxed_in_among_held_slots_squeezes_through_to_its_own():
     gap narrower than twice the avoidance separation. Without the squeeze it stays there to the
     end; with it, it slips through a gap (holding the squeezed separation, no collision)."""
     config = CascadeFormationConfig(n_followers=16, formation="diamond")
-    seeds = [802]
+    seeds = [812, 823]
     boxed = _run_expert(config, seeds, squeeze_after_s=None)
     assert (boxed.formed_since < 0).all()
     assert (boxed.pos_err_m > 1.0).any(axis=1).all()
