@@ -13,8 +13,9 @@ figures, each also as the ratio of the policy's to the expert's:
 ====================  ======================================================================
 
 A ratio is ``None`` where the expert's figure is 0 or missing (no collisions;
-never formed). The evaluator's summary keys are found by what they name, not
-by a fixed list (:data:`METRICS`), and the table records which keys it read.
+never formed). Each figure is the evaluator's summary entry of
+:data:`cascade_env.core.metrics.SUMMARY_NAMES` that :data:`METRICS` names, and the
+table records which keys it read.
 """
 
 from __future__ import annotations
@@ -31,25 +32,13 @@ from .tasks import TaskSet, config_for, load_task_set
 __all__ = ["METRICS", "evaluate_tasks", "resolve_policy", "validation_summary", "write_task_table",
            "draw_task_heatmap", "format_task_table"]
 
-#: The table's figures: name -> (words the evaluator's summary key holds, whether higher is better).
-METRICS: dict[str, tuple[tuple[str, ...], bool]] = {
-    "success": (("success",), True),
-    "collision": (("collision",), False),
-    "time_to_formation": (("time_to_formation",), False),
-    "control_tv": (("total_variation", "control_tv"), False),
+#: The table's figures: name -> (the evaluator's summary key, whether higher is better).
+METRICS: dict[str, tuple[str, bool]] = {
+    "success": ("success_rate", True),
+    "collision": ("collision_rate", False),
+    "time_to_formation": ("mean_time_to_formation_s", False),
+    "control_tv": ("mean_control_total_variation", False),
 }
-
-
-def _summary_key(summary: Mapping[str, Any], words: tuple[str, ...], metric: str) -> str:
-    """The one key of ``summary`` naming ``metric`` (holding one of ``words``); ValueError listing the keys."""
-    found = [k for k in summary if any(w in k for w in words) and not k.startswith("min_")]
-    if len(found) > 1:  # e.g. a rate and a count: the mean or rate first
-        preferred = [k for k in found if k.startswith("mean_") or k.endswith("_rate")]
-        found = preferred if len(preferred) == 1 else found
-    if len(found) != 1:
-        raise ValueError(f"the evaluator's summary has {'no' if not found else 'more than one'} key for {metric} "
-                         f"(a key holding {' or '.join(words)}): {sorted(summary)}")
-    return found[0]
 
 
 def _ratio(value: float | None, expert: float | None) -> float | None:
@@ -147,13 +136,11 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
                 ModelPolicy(policy, config, len(observation_layout(config)))
             except ValueError as exc:
                 raise ValueError(f"cell {cell.name}: {exc}") from None
-    keys: dict[str, str] | None = None
+    keys = {m: key for m, (key, _) in METRICS.items()}
     cells = []
     for cell, config in zip(task_set.cells, configs):
         mine = evaluate_batched(config, policy, episodes, seed, label=label)["summary"]
         expert = evaluate_batched(config, "expert", episodes, seed)["summary"]
-        if keys is None:
-            keys = {m: _summary_key(mine, words, m) for m, (words, _) in METRICS.items()}
         row_policy = {m: _number(mine[k]) for m, k in keys.items()}
         row_expert = {m: _number(expert[k]) for m, k in keys.items()}
         cells.append({**{"cell": cell.name}, **cell.to_dict(), "policy": row_policy, "expert": row_expert,
