@@ -32,6 +32,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from cascade_env import CascadeFormationConfig
 from cascade_env.io import write_json_atomic
 from training.imitation import train_dagger
@@ -42,23 +44,15 @@ from training.tasks import load_task_set, overlap
 EVAL_SEED = 50_000  # the table's episodes: apart from training's and validation's seeds
 
 
-def _ratio_mean(cells: list[dict], metric: str) -> float | None:
-    values = [c["vs_expert"].get(metric) for c in cells]
-    values = [v for v in values if v is not None]
-    return sum(values) / len(values) if values else None
-
-
 def targets(table: dict, held_out: bool) -> dict[str, Any]:
     """The issue's targets on one table: success ratio and collision rate over its cells."""
-    cells = table["cells"]
-    success = [c["policy"]["success"] for c in cells]
-    expert = [c["expert"]["success"] for c in cells]
-    collision = sum(c["policy"]["collision"] for c in cells) / len(cells)
-    ratio = sum(success) / max(sum(expert), 1e-12)
-    faster = [c for c in cells if c["policy"]["time_to_formation"] is not None
-              and c["expert"]["time_to_formation"] is not None
-              and c["policy"]["time_to_formation"] < c["expert"]["time_to_formation"]]
-    tv = _ratio_mean(cells, "control_tv")
+    cells, overall = table["cells"], table["overall"]
+    ratio = overall["mean_success"] / max(overall["mean_success_expert"], 1e-12)
+    collision = overall["mean_collision"]
+    # Over every cell: one where the policy never forms counts as not faster (the table's own
+    # fraction_faster_to_formation counts only the cells where both form).
+    faster = [c for c in cells if (c["vs_expert"]["time_to_formation"] or np.inf) < 1.0]
+    tv = overall["mean_control_tv_vs_expert"]
     need_ratio, need_collision = (0.90, 0.01) if held_out else (0.95, 0.005)
     return {"success_vs_expert": ratio, "success_target": need_ratio, "success_met": ratio >= need_ratio,
             "collision_rate": collision, "collision_target": need_collision,
