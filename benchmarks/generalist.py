@@ -113,6 +113,7 @@ def main() -> None:
                                                       "agent_steps_per_s": round(tuned["timesteps"]
                                                                                  / tuned["train_wall_s"])})
     summary = {}
+    first: dict[str, dict] = {}  # the first table of each split, whose expert figures the next one reuses
     for learner in ("dagger", "finetune"):
         model = out / learner / "model.zip"
         if not model.exists():
@@ -120,7 +121,8 @@ def main() -> None:
         for split, task_set in (("train", train), ("held_out", held)):
             t0 = time.perf_counter()
             table = evaluate_tasks(str(model), task_set, config, episodes=args.eval_episodes, seed=EVAL_SEED,
-                                   label=learner)
+                                   label=learner, expert_from=first.get(split))
+            first.setdefault(split, table)
             name = f"{learner}_{split}"
             write_task_table(table, out / f"{name}.json")
             draw_task_heatmap(table, out / f"{name}.png")

@@ -138,6 +138,10 @@ def test_evaluate_tasks_reports_every_cell_and_writes_the_table_and_heat_map(tmp
         assert cell["expert"] == expert_cell["expert"]  # the same seeded episodes
         tv, expert_tv = cell["policy"]["control_tv"], cell["expert"]["control_tv"]
         assert cell["vs_expert"]["control_tv"] == pytest.approx(tv / expert_tv)
+    # The expert's figures taken from an earlier table of the same episodes: the same table.
+    assert evaluate_tasks(model, smoke, base, episodes=2, seed=3, label="untrained", expert_from=expert) == result
+    with pytest.raises(ValueError, match=r"expert_from: .*seed differ"):
+        evaluate_tasks(model, smoke, base, episodes=2, seed=4, expert_from=expert)
     table = write_task_table(result, tmp_path / "out" / "table.json")
     data = json.loads(table.read_text())
     assert [c["cell"] for c in data["cells"]] == smoke.cell_names and data["task_set"] == smoke.to_dict()

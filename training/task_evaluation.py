@@ -71,7 +71,8 @@ def resolve_policy(policy: Any) -> tuple[Any, str, tuple[dict, str] | None]:
 
 def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
                    base_config: CascadeFormationConfig | None = None, episodes: int = 50, seed: int = 0,
-                   label: str | None = None, progress: bool = False) -> dict[str, Any]:
+                   label: str | None = None, progress: bool = False,
+                   expert_from: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Score ``policy`` and the expert on ``episodes`` seeded episodes of every cell of ``task_set``.
 
     Args:
@@ -90,6 +91,10 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
         label: the policy's name in the table (default: the strategy's name, the
             model's path, or ``model``).
         progress: print one line per cell as it is scored.
+        expert_from: a table of an earlier call on the same task set, base config,
+            episodes and seed, whose expert figures are taken instead of running the
+            expert again (they would be the same: every episode is seeded); another
+            table is refused, naming what differs.
 
     Returns ``{"task_set", "policy", "episodes", "seed", "base_config",
     "trained_on", "metrics", "summary_keys", "cells": [...], "overall"}``:
@@ -137,10 +142,12 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
             except ValueError as exc:
                 raise ValueError(f"cell {cell.name}: {exc}") from None
     keys = {m: key for m, (key, _) in METRICS.items()}
+    experts = None if expert_from is None else _reused_experts(expert_from, task_set, base, episodes, seed)
     cells = []
     for cell, config in zip(task_set.cells, configs):
         mine = evaluate_batched(config, policy, episodes, seed, label=label)["summary"]
-        expert = evaluate_batched(config, "expert", episodes, seed)["summary"]
+        expert = (evaluate_batched(config, "expert", episodes, seed)["summary"] if experts is None
+                  else experts[cell.name])
         row_policy = {m: _number(mine[k]) for m, k in keys.items()}
         row_expert = {m: _number(expert[k]) for m, k in keys.items()}
         cells.append({**{"cell": cell.name}, **cell.to_dict(), "policy": row_policy, "expert": row_expert,
@@ -155,6 +162,20 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
             "base_config": config_to_dict(base), "trained_on": None if trained_on is None else trained_on.to_dict(),
             "metrics": list(METRICS), "summary_keys": keys,
             "cells": cells, "overall": _overall(cells)}
+
+
+def _reused_experts(table: Mapping[str, Any], task_set: TaskSet, base: CascadeFormationConfig, episodes: int,
+                    seed: int) -> dict[str, dict]:
+    """The expert summaries of ``table`` by cell, where it scored the same episodes; ValueError otherwise."""
+    from .models import config_to_dict
+
+    wanted = {"task_set": task_set.to_dict(), "base_config": config_to_dict(base), "episodes": episodes, "seed": seed}
+    differ = [k for k, v in wanted.items() if table.get(k) != v]
+    if differ:
+        raise ValueError(f"expert_from: that table scored other episodes (its {', '.join(differ)} differ); "
+                         "the expert's figures can be reused only for the same task set, base config, episodes "
+                         "and seed")
+    return {c["cell"]: c["expert_summary"] for c in table["cells"]}
 
 
 def validation_summary(policy: Any, task_set: TaskSet, base_config: CascadeFormationConfig, episodes: int,
