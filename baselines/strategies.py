@@ -359,7 +359,7 @@ class FormationStrategy:
 
     def _yield(self, fleet: Fleet, pose: np.ndarray, rows: np.ndarray, scale: np.ndarray, limiter: np.ndarray,
                v: np.ndarray, w: np.ndarray, mode: np.ndarray, held: np.ndarray,
-               asked_by: np.ndarray | None = None) -> np.ndarray:
+               asked_by: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The deadlock breaker: a robot in the way of a higher-priority one gets out of its way.
 
         A follower yields when the brake has left a higher-priority follower i less than
@@ -447,6 +447,7 @@ class FormationStrategy:
         # zone and avoidance ends; at the paper's l* the robot can settle d inside it and
         # stay in avoidance for ever.
         l_star = 2.0 * cfg.clearance_radius_m + 2.0 * self.avoid_hysteresis_m + (self.l_phi.d_m if self.detour else 0.0)
+        squeezing = None
         if self.squeeze_after_steps is not None:
             # The squeeze: a follower held off for long (boxed in among robots that hold their
             # slots, their gaps narrower than 2 l*) holds them closer, down to the squeeze
@@ -455,7 +456,7 @@ class FormationStrategy:
             # Only between two robots: round a single one the robot keeps l*, which puts it
             # outside detection, so that its avoidance ends.
             share = np.clip(held_for / self.squeeze_ramp_steps, 0.0, 1.0) * (n_conflict >= 2)
-            l_nominal = l_star
+            squeezing = share > 0.0
             l_star = l_star - share * (l_star - self.squeeze_separation_m)
         p1, v1 = robots[env, first], vel[env, first]
         g = goal[rows]
@@ -489,11 +490,11 @@ class FormationStrategy:
                     step = phi + np.clip(to_goal, -0.5 * np.pi, 0.5 * np.pi)
                     v_new[at], w_new[at] = self.l_phi(me[at], p1[at], v1[at, 0], v1[at, 1], l_at, step)
                     use_ll &= ~across
-            if self.squeeze_after_steps is not None:
+            if squeezing is not None:
                 # A squeezing robot has waited on l-l's goal-free hold long enough: it steers
                 # round the nearer robot toward its goal (l-phi at the squeezed l*, the one
                 # computed first), the brake keeping it off the other.
-                use_ll &= ~(np.broadcast_to(l_star, rows.shape) < l_nominal)
+                use_ll &= ~squeezing
             v_new = np.where(use_ll, v_ll, v_new)
             w_new = np.where(use_ll, w_ll, w_new)
         v[rows], w[rows] = v_new, w_new
@@ -568,7 +569,8 @@ class CascadeStrategy(FormationStrategy):
     which leaves a policy imitating it 15 cm, not 5, between braking and a
     collision. Three deadlock breakers are on (docs/control.md): yielding
     (``yield_speed_m_s``, default half of ``v_max_m_s``: a robot that blocks a
-    higher-priority one for ``yield_after_s`` gets out of its way), the detour
+    higher-priority one for ``yield_after_s`` gets out of its way, and a yielder
+    wedged in asks the robot that holds its way out to make way too), the detour
     round a pair when l-l would hold the follower in front of them, and the
     squeeze (``squeeze_after_s``, default 5 s: a follower boxed in among robots
     that hold their slots slips through a gap at a smaller separation).
