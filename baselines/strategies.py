@@ -79,6 +79,11 @@ class FormationStrategy:
             distance to ``squeeze_separation_m``.
         squeeze_separation_m: the least centre distance a squeezing robot holds, in
             ``(2 body_radius_m + brake_margin_m, 2 clearance_radius_m)``.
+        approach_radius_m: a robot holding its slot that is farther than this from it, on a
+            slot whose VR lever is longer than this, tracks the slot with the short lever
+            ``approach_lever_m`` instead (see :meth:`_approach`); ``None`` (the base's and the
+            hybrid's default) keeps the paper's lever throughout.
+        approach_lever_m: the short lever ``l`` (``r = 0``) of that approach.
     """
 
     name = "strategy"
@@ -88,7 +93,8 @@ class FormationStrategy:
                  brake_margin_m: float = 0.05, yield_speed_m_s: float | None = None,
                  yield_below: float = 0.9, yield_after_s: float = 1.0, detour: bool = False,
                  turn_around: bool = False, squeeze_after_s: float | None = None, squeeze_ramp_s: float = 5.0,
-                 squeeze_separation_m: float | None = None) -> None:
+                 squeeze_separation_m: float | None = None, approach_radius_m: float | None = None,
+                 approach_lever_m: float = 0.3) -> None:
         if not avoid_hysteresis_m >= 0:
             raise ValueError(f"avoid_hysteresis_m must be >= 0, got {avoid_hysteresis_m!r}")
         if not 0.0 <= brake_margin_m < 2.0 * (config.clearance_radius_m - config.body_radius_m):
@@ -127,6 +133,12 @@ class FormationStrategy:
         self.squeeze_after_steps = None if squeeze_after_s is None else int(round(squeeze_after_s / config.dt_s))
         self.squeeze_ramp_steps = max(1, int(round(squeeze_ramp_s / config.dt_s)))
         self.squeeze_separation_m = float(squeeze_separation_m)
+        if approach_radius_m is not None and not approach_radius_m > 0.0:
+            raise ValueError(f"approach_radius_m must be > 0 or None (no approach law), got {approach_radius_m!r}")
+        if not approach_lever_m > 0.0:
+            raise ValueError(f"approach_lever_m must be > 0, got {approach_lever_m!r}")
+        self.approach_radius_m = None if approach_radius_m is None else float(approach_radius_m)
+        self.approach_lever_m = float(approach_lever_m)
         self.config = config
         self.avoidance = avoidance
         limits = dict(v_max_m_s=config.v_max_m_s, omega_max_rad_s=config.omega_max_rad_s)
@@ -143,6 +155,7 @@ class FormationStrategy:
         self._blocked_steps = np.zeros((0, n), dtype=np.int64)
         self._asked_by = np.zeros((0, n), dtype=np.int64)
         self._turning = np.zeros((0, n), dtype=bool)
+        self._approaching = np.zeros((0, n), dtype=bool)
         self._avoiding_steps = np.zeros((0, n), dtype=np.int64)
         # Floats in the core's dtype: a float32 fleet is then driven in float32.
         self.dtype = config.float_dtype
@@ -157,6 +170,7 @@ class FormationStrategy:
             self._blocked_steps = np.zeros((b, n), dtype=np.int64)
             self._asked_by = np.zeros((b, n), dtype=np.int64)
             self._turning = np.zeros((b, n), dtype=bool)
+            self._approaching = np.zeros((b, n), dtype=bool)
             self._avoiding_steps = np.zeros((b, n), dtype=np.int64)
         idx = slice(None) if env_mask is None else np.asarray(env_mask)
         self.phase[idx] = Mode.FOLLOW_LEADER
@@ -164,6 +178,7 @@ class FormationStrategy:
         self._blocked_steps[idx] = 0
         self._asked_by[idx] = -1
         self._turning[idx] = False
+        self._approaching[idx] = False
         self._avoiding_steps[idx] = 0
 
     # -- shared pieces --------------------------------------------------------------
@@ -222,20 +237,33 @@ class FormationStrategy:
         """
         l_m, r_m = vr_offset[:, 0], vr_offset[:, 1]
         reference = fleet.scenario.slot_reference
+        cl, sl = fleet.cos_rb[0].take(env), fleet.sin_rb[0].take(env)
+        ox, oy = anchor_offset[:, 0], anchor_offset[:, 1]
+        lead_x, lead_y = cl * ox - sl * oy, sl * ox + cl * oy  # R(theta_L) o: the slot, from the anchor
+        near_lever = None
+        if self.approach_radius_m is not None:
+            near_lever = self._approach(rows, pose, anchor_xy, lead_x, lead_y, l_m, r_m)
+            if near_lever is not None:
+                l_m, r_m = l_m.copy(), r_m.copy()
+                l_m[near_lever], r_m[near_lever] = self.approach_lever_m, 0.0
         if not reference.curved:
-            v, w = self.vr(pose, anchor_xy, anchor_vel, l_m, r_m)
+            target = anchor_xy
+            if near_lever is not None:  # anchor + R(theta_L) (o + (l, r)), which is the anchor itself elsewhere
+                target = anchor_xy.copy()
+                fx, fy = ox[near_lever] + l_m[near_lever], oy[near_lever] + r_m[near_lever]
+                c, s = cl[near_lever], sl[near_lever]
+                target[near_lever, 0] += c * fx - s * fy
+                target[near_lever, 1] += s * fx + c * fy
+            v, w = self.vr(pose, target, anchor_vel, l_m, r_m)
             if self.turn_around:
-                self._turn_around(rows, pose, anchor_xy, fleet.cos_rb[0].take(env), fleet.sin_rb[0].take(env), v, w)
+                self._turn_around(rows, pose, target, cl, sl, v, w)
             return v, w
         _, cos_a, sin_a, _, turn = reference.rows(self.dtype)
         at = reference.flat_index(slot_index, fleet.step_count.take(env))
         cos_a, sin_a, turn_s = cos_a.take(at), sin_a.take(at), turn.take(at)
-        cl, sl = fleet.cos_rb[0].take(env), fleet.sin_rb[0].take(env)
         cs, ss = cl * cos_a - sl * sin_a, sl * cos_a + cl * sin_a  # of theta_s = theta_L + alpha
         turn_l = vel[:, 0, 1].take(env)
-        ox, oy = anchor_offset[:, 0], anchor_offset[:, 1]
         # R(theta_L) o + R(theta_s) (l, r); its rate uses R J x = (-c x_y - s x_x, c x_x - s x_y).
-        lead_x, lead_y = cl * ox - sl * oy, sl * ox + cl * oy
         vr_x, vr_y = cs * l_m - ss * r_m, ss * l_m + cs * r_m
         target = np.stack((anchor_xy[:, 0] + lead_x + vr_x, anchor_xy[:, 1] + lead_y + vr_y), axis=-1)
         target_vel = np.stack((anchor_vel[:, 0] - turn_l * lead_y - turn_s * vr_y,
@@ -244,6 +272,27 @@ class FormationStrategy:
         if self.turn_around:
             self._turn_around(rows, pose, target, cs, ss, v, w)
         return v, w
+
+    def _approach(self, rows: np.ndarray, pose: np.ndarray, anchor_xy: np.ndarray, lead_x: np.ndarray,
+                  lead_y: np.ndarray, l_m: np.ndarray, r_m: np.ndarray) -> np.ndarray | None:
+        """Which of ``rows`` track their slot with the short lever ``(approach_lever_m, 0)`` (``None``: none).
+
+        Far from its slot, a long VR lever (a slot abreast of its anchor has ``|r|`` up
+        to half the formation's width) turns heading errors into large errors of the VR
+        point, and the law then drives the robot backwards or sideways away from its
+        slot. A robot more than ``approach_radius_m`` from its slot tracks the slot's
+        reference robot with a short lever instead (the VR point just ahead of it); it
+        goes back to the slot's own lever within half that radius (hysteresis), where
+        both laws hold the same equilibrium. Slots whose lever is no longer than the
+        radius keep it throughout.
+        """
+        approaching = self._approaching.reshape(-1)
+        dist = np.hypot(anchor_xy[:, 0] + lead_x - pose[:, 0], anchor_xy[:, 1] + lead_y - pose[:, 1])
+        long_lever = np.hypot(l_m, r_m) > self.approach_radius_m
+        was = approaching[rows]
+        now = long_lever & ((dist > self.approach_radius_m) | (was & (dist > 0.5 * self.approach_radius_m)))
+        approaching[rows] = now
+        return now if now.any() else None
 
     def _turn_around(self, rows: np.ndarray, pose: np.ndarray, target_xy: np.ndarray, cos_ref: np.ndarray,
                      sin_ref: np.ndarray, v: np.ndarray, w: np.ndarray) -> None:
@@ -561,7 +610,10 @@ class CascadeStrategy(FormationStrategy):
        switches to ``FOLLOW_PREDECESSOR``: VR tracking of its slot's reference robot
        from the robot ahead in its platoon (:meth:`_track_slot`);
     4. a sub-leader that reaches its P.O.P switches to ``FOLLOW_LEADER``: the same,
-       from the leader. Both hold the slot exactly on curved leader paths.
+       from the leader. Both hold the slot exactly on curved leader paths. A
+       follower more than ``approach_radius_m`` (default 1 m) from a slot with a
+       longer lever tracks it with a short one first (:meth:`_approach`): far from
+       its slot, the long lateral lever of a wide formation drives it backwards.
 
     The hybrid's detection and avoidance stay on underneath; a follower that
     avoided while on its way to the P.O.P turns toward it again afterwards. Its
@@ -583,11 +635,12 @@ class CascadeStrategy(FormationStrategy):
                  exempt_predecessor: bool = True, turn_tolerance_rad: float = 0.02, reference_lead_m: float = 1.0,
                  turn_drift_m: float = 0.1, brake_margin_m: float = 0.15, yield_speed_m_s: float | None = None,
                  detour: bool = True, turn_around: bool = True, squeeze_after_s: float | None = 5.0,
-                 **kwargs) -> None:
+                 approach_radius_m: float | None = 1.0, **kwargs) -> None:
         if yield_speed_m_s is None:
             yield_speed_m_s = 0.5 * config.v_max_m_s
         super().__init__(config, brake_margin_m=brake_margin_m, yield_speed_m_s=yield_speed_m_s, detour=detour,
-                         turn_around=turn_around, squeeze_after_s=squeeze_after_s, **kwargs)
+                         turn_around=turn_around, squeeze_after_s=squeeze_after_s,
+                         approach_radius_m=approach_radius_m, **kwargs)
         if not turn_drift_m > 0.0:
             raise ValueError(f"turn_drift_m must be > 0, got {turn_drift_m!r}")
         self.turn_drift_m = float(turn_drift_m)

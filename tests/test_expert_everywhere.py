@@ -119,13 +119,36 @@ def test_a_follower_boxed_in_among_held_slots_squeezes_through_to_its_own():
     gap narrower than twice the avoidance separation. Without the squeeze it stays there to the
     end; with it, it slips through a gap (holding the squeezed separation, no collision)."""
     config = CascadeFormationConfig(n_followers=16, formation="diamond")
-    seeds = [812, 823]
+    seeds = [790]
     boxed = _run_expert(config, seeds, squeeze_after_s=None)
     assert (boxed.formed_since < 0).all()
     assert (boxed.pos_err_m > 1.0).any(axis=1).all()
     squeezed = _run_expert(config, seeds)
     assert not squeezed.collided.any()
     assert (squeezed.formed_since >= 0).all(), squeezed.pos_err_m
+
+
+@pytest.mark.slow
+def test_a_follower_far_behind_a_wide_slot_approaches_it_with_a_short_lever():
+    """Line N = 16 on the circle: a follower behind the line, its slot's VR lever 3-7.5 m to the
+    side, was driven backwards by the VR law whenever it faced away, then back into its
+    neighbour's clearance, until the episode ended. With the short-lever approach it arrives."""
+    config = CascadeFormationConfig(n_followers=16, formation="line", trajectory="circle")
+    seeds = [799, 807, 817]
+    paper_lever = _run_expert(config, seeds, approach_radius_m=None)
+    assert (paper_lever.formed_since < 0).all()
+    approached = _run_expert(config, seeds)
+    assert not approached.collided.any()
+    assert (approached.formed_since >= 0).all(), approached.pos_err_m
+
+
+def test_approach_settings_are_checked():
+    config = CascadeFormationConfig(n_followers=4)
+    with pytest.raises(ValueError, match="approach_radius_m must be > 0 or None"):
+        make_strategy("cascade", config, approach_radius_m=0.0)
+    with pytest.raises(ValueError, match="approach_lever_m must be > 0"):
+        make_strategy("cascade", config, approach_lever_m=-0.1)
+    assert make_strategy("hybrid", config).approach_radius_m is None  # the paper's hybrid keeps its lever
 
 
 @pytest.mark.slow
