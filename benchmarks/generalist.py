@@ -2,7 +2,8 @@
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/generalist.py [--out runs/generalist]
         [--train train-grid] [--held-out held-out] [--iterations 8] [--episodes-per-iteration 64]
-        [--net-arch 128,128] [--finetune-timesteps 1000000] [--smoothness 0.5] [--eval-episodes 20]
+        [--epochs-per-iteration 4] [--beta-decay 0.8] [--net-arch 128,128] [--finetune-timesteps 1000000]
+        [--finetune-fleets 64] [--smoothness 0.5] [--eval-episodes 20]
         [--seed 0] [--skip dagger finetune]
 
 The whole pipeline, each stage timed:
@@ -67,10 +68,17 @@ def main() -> None:
     parser.add_argument("--train", default="train-grid", help="the training task set (preset or file)")
     parser.add_argument("--held-out", default="held-out", help="the held-out task set (preset or file)")
     parser.add_argument("--iterations", type=int, default=8)
-    parser.add_argument("--episodes-per-iteration", type=int, default=64)
+    parser.add_argument("--episodes-per-iteration", type=int, default=64,
+                        help="DAgger's fleets per iteration, spread over the training cells")
+    parser.add_argument("--epochs-per-iteration", type=int, default=4,
+                        help="DAgger's passes over all its data at each iteration")
+    parser.add_argument("--beta-decay", type=float, default=0.8,
+                        help="DAgger: the expert drives a fleet with probability beta_decay ** iteration")
     parser.add_argument("--net-arch", default="128,128")
     parser.add_argument("--finetune-timesteps", type=int, default=1_000_000)
     parser.add_argument("--finetune-lr", type=float, default=3e-5)
+    parser.add_argument("--finetune-fleets", type=int, default=64,
+                        help="the fine-tune's fleets, spread over the training cells")
     parser.add_argument("--smoothness", type=float, default=0.5,
                         help="reward_smoothness of the fine-tune's env (the env's default is 0.05)")
     parser.add_argument("--eval-episodes", type=int, default=20, help="episodes per cell of the table")
@@ -98,7 +106,8 @@ def main() -> None:
         t0 = time.perf_counter()
         dagger = train_dagger(config, out / "dagger", iterations=args.iterations, seed=args.seed,
                               eval_episodes=len(train), tasks=train, net_arch=net_arch,
-                              episodes_per_iteration=args.episodes_per_iteration)
+                              episodes_per_iteration=args.episodes_per_iteration,
+                              epochs_per_iteration=args.epochs_per_iteration, beta_decay=args.beta_decay)
         stage("dagger", time.perf_counter() - t0, {"samples": dagger["samples"],
                                                     "selected_iteration": dagger["selected_iteration"]})
     if "finetune" not in args.skip:
@@ -107,7 +116,7 @@ def main() -> None:
                           args.finetune_timesteps, seed=args.seed, init=str(out / "dagger" / "last.zip"),
                           progress_bar=False, eval_episodes=0, learning_rate=args.finetune_lr, tasks=train,
                           finetune_hard_start_probe_episodes=10 * len(train),
-                          finetune_imitation_steps=0)
+                          finetune_imitation_steps=0, n_fleets=args.finetune_fleets)
         stage("finetune", time.perf_counter() - t0, {"timesteps": tuned["timesteps"],
                                                       "hard_starts": tuned["hard_starts"],
                                                       "agent_steps_per_s": round(tuned["timesteps"]
