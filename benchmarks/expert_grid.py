@@ -87,7 +87,9 @@ def draw(rows: list[dict], policy: str, path: Path) -> None:
             text = "refused" if "refused" in row else f"{row[policy]['success_rate']:.2f}"
             ax.text(j, i, text, ha="center", va="center", fontsize=7)
         ax.set_xticks(range(len(sizes)), [str(n) for n in sizes])
-        ax.set_yticks(range(len(forms)), forms)
+        # Formation names on the first panel only: the panels share rows, and a name
+        # on every panel would be written over its left neighbour's last column.
+        ax.set_yticks(range(len(forms)), forms if ax is axes[0][0] else [])
         ax.set_title(trajectory)
         ax.set_xlabel("N followers")
     fig.colorbar(image, ax=axes[0].tolist(), label=f"{policy} success rate")

@@ -3,7 +3,7 @@
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/generalist.py [--out runs/generalist]
         [--train train-grid] [--held-out held-out] [--iterations 8] [--episodes-per-iteration 64]
         [--epochs-per-iteration 4] [--beta-decay 0.8] [--net-arch 128,128] [--finetune-timesteps 1000000]
-        [--finetune-fleets 64] [--smoothness 0.5] [--eval-episodes 20]
+        [--finetune-fleets 64] [--smoothness 0.5] [--finetune-env reward_NAME=VALUE ...] [--eval-episodes 20]
         [--seed 0] [--skip dagger finetune]
 
 The whole pipeline, each stage timed:
@@ -81,6 +81,9 @@ def main() -> None:
                         help="the fine-tune's fleets, spread over the training cells")
     parser.add_argument("--smoothness", type=float, default=0.5,
                         help="reward_smoothness of the fine-tune's env (the env's default is 0.05)")
+    parser.add_argument("--finetune-env", nargs="*", default=[], metavar="reward_NAME=VALUE",
+                        help="reward weights of the fine-tune's env besides --smoothness (for example "
+                             "reward_in_formation=2.0)")
     parser.add_argument("--eval-episodes", type=int, default=20, help="episodes per cell of the table")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip", nargs="*", default=[], choices=["dagger", "finetune"])
@@ -93,6 +96,15 @@ def main() -> None:
         raise SystemExit(f"the held-out set shares cells with the training set: {[c.name for c in shared]}")
     net_arch = [int(w) for w in args.net_arch.split(",")]
     config = CascadeFormationConfig(observe_plan=True, observe_last_action=False)
+    finetune_env = {"reward_smoothness": args.smoothness}
+    for item in args.finetune_env:
+        key, sep, value = item.partition("=")
+        if not sep or key not in CascadeFormationConfig.__dataclass_fields__ or not key.startswith("reward_"):
+            raise SystemExit(f"--finetune-env: expected reward_NAME=NUMBER with a config reward field, got {item!r}")
+        try:
+            finetune_env[key] = float(value)
+        except ValueError:
+            raise SystemExit(f"--finetune-env: {key} takes a number, got {value!r}") from None
     results: dict[str, Any] = {"train": train.to_dict(), "held_out": held.to_dict(), "args": vars(args),
                                "stages": {}, "tables": {}}
     t_start = time.perf_counter()
@@ -112,7 +124,7 @@ def main() -> None:
                                                     "selected_iteration": dagger["selected_iteration"]})
     if "finetune" not in args.skip:
         t0 = time.perf_counter()
-        tuned = train_ppo(config.replace(reward_smoothness=args.smoothness), out / "finetune",
+        tuned = train_ppo(config.replace(**finetune_env), out / "finetune",
                           args.finetune_timesteps, seed=args.seed, init=str(out / "dagger" / "last.zip"),
                           progress_bar=False, eval_episodes=0, learning_rate=args.finetune_lr, tasks=train,
                           finetune_hard_start_probe_episodes=10 * len(train),
