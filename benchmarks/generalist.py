@@ -1,9 +1,9 @@
 """Benchmark: one learned policy for every team size, formation and leader path.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/generalist.py [--out runs/generalist]
-        [--train train-grid] [--held-out held-out] [--iterations 8] [--episodes-per-iteration 64]
-        [--epochs-per-iteration 4] [--beta-decay 0.8] [--net-arch 128,128] [--finetune-timesteps 1000000]
-        [--finetune-fleets 64] [--smoothness 0.5] [--finetune-env reward_NAME=VALUE ...] [--eval-episodes 20]
+        [--train train-grid] [--held-out held-out] [--iterations 4] [--episodes-per-iteration 256]
+        [--epochs-per-iteration 2] [--beta-decay 0.5] [--net-arch 256,256] [--finetune-timesteps 6000000]
+        [--finetune-fleets 256] [--smoothness 0.5] [--finetune-env reward_NAME=VALUE ...] [--eval-episodes 20]
         [--seed 0] [--skip dagger finetune]
 
 The whole pipeline, each stage timed:
@@ -67,17 +67,17 @@ def main() -> None:
     parser.add_argument("--out", default="runs/generalist")
     parser.add_argument("--train", default="train-grid", help="the training task set (preset or file)")
     parser.add_argument("--held-out", default="held-out", help="the held-out task set (preset or file)")
-    parser.add_argument("--iterations", type=int, default=8)
-    parser.add_argument("--episodes-per-iteration", type=int, default=64,
+    parser.add_argument("--iterations", type=int, default=4)
+    parser.add_argument("--episodes-per-iteration", type=int, default=256,
                         help="DAgger's fleets per iteration, spread over the training cells")
-    parser.add_argument("--epochs-per-iteration", type=int, default=4,
+    parser.add_argument("--epochs-per-iteration", type=int, default=2,
                         help="DAgger's passes over all its data at each iteration")
-    parser.add_argument("--beta-decay", type=float, default=0.8,
+    parser.add_argument("--beta-decay", type=float, default=0.5,
                         help="DAgger: the expert drives a fleet with probability beta_decay ** iteration")
-    parser.add_argument("--net-arch", default="128,128")
-    parser.add_argument("--finetune-timesteps", type=int, default=1_000_000)
+    parser.add_argument("--net-arch", default="256,256")
+    parser.add_argument("--finetune-timesteps", type=int, default=6_000_000)
     parser.add_argument("--finetune-lr", type=float, default=3e-5)
-    parser.add_argument("--finetune-fleets", type=int, default=64,
+    parser.add_argument("--finetune-fleets", type=int, default=256,
                         help="the fine-tune's fleets, spread over the training cells")
     parser.add_argument("--smoothness", type=float, default=0.5,
                         help="reward_smoothness of the fine-tune's env (the env's default is 0.05)")
