@@ -34,6 +34,15 @@ def test_the_presets_are_the_issues_split_and_no_held_out_cell_is_trained_on():
     default = CascadeFormationConfig()
     assert load_task_set("default").cells == (TaskCell(default.n_followers, default.formation, default.trajectory),)
     assert len(load_task_set("smoke")) >= 2 and len({c.n_followers for c in load_task_set("smoke")}) >= 2
+    # held-out-factors: each cell changes exactly one factor of a training cell to a held-out value.
+    factors = load_task_set("held-out-factors")
+    assert overlap(train, factors) == [] and len(factors) == 7
+    for cell in factors:
+        new = [getattr(cell, k) not in {getattr(c, k) for c in train} for k in ("n_followers", "formation",
+                                                                                 "trajectory")]
+        assert sum(new) == 1, cell
+        assert all(getattr(cell, k) in {getattr(c, k) for c in held} for k, is_new in
+                   zip(("n_followers", "formation", "trajectory"), new) if is_new), cell
     # Every preset cell is a valid task of the default config.
     for task_set in PRESETS.values():
         assert len(configs_for(task_set)) == len(task_set)

@@ -13,6 +13,9 @@ Presets (:data:`PRESETS`, :func:`load_task_set` by name):
 ``train-grid``  N = 2, 4, 6, 8 x formations grid, wedge, column, line x paths straight, circle (32 cells)
 ``held-out``    N = 3, 5, 12 x formations echelon, diamond x paths lane_change, figure_eight (12 cells):
                 every factor is one ``train-grid`` never has, so no cell is in both
+``held-out-factors``  one held-out factor at a time, the others the default task's: N = 3, 5, 12 (grid,
+                straight), echelon and diamond (N = 4, straight), lane_change and figure_eight (N = 4,
+                grid) (7 cells, none in ``train-grid``): which factor a policy does not generalize to
 ``default``     the env's default task, N = 4, grid, straight (1 cell)
 ``smoke``       N = 2, 3, two formations, both training paths (2 cells): for tests and quick checks
 ==============  =======================================================================================
@@ -149,6 +152,10 @@ _DEFAULT = CascadeFormationConfig()
 PRESETS: dict[str, TaskSet] = {
     "train-grid": _product("train-grid", (2, 4, 6, 8), ("grid", "wedge", "column", "line"), ("straight", "circle")),
     "held-out": _product("held-out", (3, 5, 12), ("echelon", "diamond"), ("lane_change", "figure_eight")),
+    "held-out-factors": TaskSet("held-out-factors", tuple(
+        [TaskCell(n, "grid", "straight") for n in (3, 5, 12)]
+        + [TaskCell(4, f, "straight") for f in ("echelon", "diamond")]
+        + [TaskCell(4, "grid", t) for t in ("lane_change", "figure_eight")])),
     "default": TaskSet("default", (TaskCell(_DEFAULT.n_followers, _DEFAULT.formation, _DEFAULT.trajectory),)),
     "smoke": TaskSet("smoke", (TaskCell(2, "column", "straight"), TaskCell(3, "wedge", "circle"))),
 }
