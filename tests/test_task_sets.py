@@ -164,3 +164,10 @@ def test_evaluate_tasks_reports_every_cell_and_writes_the_table_and_heat_map(tmp
     with pytest.raises(ValueError, match="unknown task set"):
         evaluate_tasks("expert", "nope", base, episodes=1)
     assert np.isfinite(result["overall"]["mean_control_tv"])
+
+
+def test_the_command_line_help_names_every_preset():
+    from training.cli import TASK_PRESETS
+
+    assert set(TASK_PRESETS) == set(PRESETS)
+

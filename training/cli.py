@@ -78,7 +78,8 @@ _TRAIN_OWN = {"ppo": ("--timesteps", "--init", "--view", "--set", "--no-progress
               "rllib": ("--timesteps", "--env-runners", "--learners", "--address")}
 
 
-_TASKS_HELP = ("a task set: a preset (train-grid, held-out, default, smoke) or a JSON file of cells "
+TASK_PRESETS = ("train-grid", "held-out", "held-out-factors", "default", "smoke")  # training.tasks.PRESETS' names
+_TASKS_HELP = (f"a task set: a preset ({', '.join(TASK_PRESETS)}) or a JSON file of cells "
                "({'name': ..., 'cells': [{'n_followers': 4, 'formation': 'grid', 'trajectory': 'straight'}, ...]})")
 # The options a task set's cells set themselves, refused beside --tasks.
 _CELL_FLAGS = (("--n-followers", "n_followers"), ("--formation", "formation"), ("--trajectory", "trajectory"))
