@@ -24,7 +24,7 @@ from cascade_env.core.metrics import EpisodeTally, episode_rows, summarize
 from cascade_env.core.task import FormationTask
 from cascade_env.io import write_json_atomic
 from training.evaluation import evaluate_strategy_batched
-from training.models import PRETRAINED_PREFIX, ModelPolicy, config_from_dict, load_model, load_pretrained, model_record
+from training.models import ModelPolicy, config_from_dict, load_model, model_record
 from training.tasks import config_for, load_task_set
 
 
@@ -62,10 +62,7 @@ def main() -> None:
     if found is None:
         raise SystemExit(f"--policy {args.policy!r}: the model has no training record (its config and observations)")
     base = config_from_dict(found[0]["config"])
-    if args.policy.startswith(PRETRAINED_PREFIX):
-        model = load_pretrained(args.policy[len(PRETRAINED_PREFIX):])
-    else:
-        model = load_model(args.policy)
+    model = load_model(args.policy)  # a path or pretrained:NAME
     rows = []
     print(f"{'cell':<24} {'alpha':>5} {'success':>7} {'coll':>5} {'t_form':>6} {'TV':>7} {'TV/expert':>9}")
     for cell in load_task_set(args.tasks):
