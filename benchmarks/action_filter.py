@@ -4,9 +4,10 @@
         [--tasks train-grid] [--alphas 0,0.5,0.8] [--episodes 10] [--seed 50000] [--json FILE]
 
 Each follower applies ``u_t = alpha u_(t-1) + (1 - alpha) pi(o_t)`` (``u_(-1) = 0``,
-normalized actions), so ``alpha = 0`` is the policy as trained. The policy never
-sees the filter (it does not observe its own last action), so this measures what
-the filter costs and saves at deployment, without retraining. For every cell of
+normalized actions; :class:`training.models.ModelPolicy`), so ``alpha = 0`` is the
+policy as trained, whatever filter its record holds. The policy never sees the
+filter (it does not observe its own last action), so this measures what the
+filter costs and saves at deployment, without retraining. For every cell of
 the task set and every ``alpha``: success, collision, time to formation and the
 control total variation of the applied actions, with the TV's ratio to the
 expert's on the same seeded episodes (issue 17's target: <= 2x).
@@ -20,28 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
-from cascade_env.core.metrics import EpisodeTally, episode_rows, summarize
-from cascade_env.core.task import FormationTask
 from cascade_env.io import write_json_atomic
-from training.evaluation import evaluate_strategy_batched
-from training.models import ModelPolicy, config_from_dict, load_model, model_record
+from training.evaluation import evaluate_batched, evaluate_strategy_batched
+from training.models import config_from_dict, load_model, model_record
 from training.tasks import config_for, load_task_set
 
 
 def filtered_summary(model, config, alpha: float, episodes: int, seed: int) -> dict:
-    """The summary of ``episodes`` seeded episodes of ``config`` under the filtered policy."""
-    task = FormationTask(config, episodes)
-    task.reset(seeds=[seed + i for i in range(episodes)])
-    policy = ModelPolicy(model, config, task.obs_dim)
-    shape = (episodes, config.n_followers, 2)
-    applied = np.zeros(shape)
-    tally = EpisodeTally(task, modes=False)
-    while tally.live.any():
-        action = policy(task.observe().reshape(episodes, -1)).reshape(shape)
-        applied = alpha * applied + (1.0 - alpha) * action
-        reward, terminated, truncated = task.step(applied)
-        tally.step(reward.mean(axis=1), terminated | truncated, None)
-    return summarize(episode_rows(tally.metrics()))
+    """The summary of ``episodes`` seeded episodes of ``config`` under the policy low-passed at ``alpha``."""
+    return evaluate_batched(config, model, episodes, seed, action_filter_alpha=alpha)["summary"]
 
 
 def main() -> None:

@@ -1,14 +1,17 @@
 """Benchmark: the strategies on every cell of the env's task grid.
 
     .venv/bin/python benchmarks/expert_grid.py [--episodes 50] [--seed 777] [--policies expert,hybrid,vr]
-        [--paths ...] [--formations ...] [--sizes 2,4,6,8,12,16] [--json FILE] [--figure docs/expert_grid.png]
+        [--paths ...] [--formations ...] [--sizes 2,4,6,8,12,16] [--mirror] [--scale 1]
+        [--json FILE] [--figure docs/expert_grid.png]
 
 Cells: leader paths x formations (the paper's at N = 4) x team sizes. Each cell runs
 ``--episodes`` seeded episodes (episode i from ``reset(seed=seed + i)``) of each
 policy through ``training.evaluation.evaluate_strategy_batched`` and reports
 success, collision rate, mean time to formation and mean final error. A cell whose
 slots no unicycle can hold within the limits is refused by the config; it is listed
-as refused, with the limit it breaks. Target (issue 16): the expert's success
+as refused, with the limit it breaks. ``--mirror`` and ``--scale`` run every
+cell on the mirrored path (turning right) or the path's lengths times the scale
+(the config's ``mirror_trajectory`` and ``trajectory_scale``). Target (issue 16): the expert's success
 >= 0.98 with no collision in every cell that is not refused.
 """
 
@@ -39,10 +42,13 @@ def cells(paths, formations, sizes):
         yield path, formation, n
 
 
-def run_cell(path: str, formation: str, n: int, policies, episodes: int, seed: int) -> dict:
-    row = {"trajectory": path, "formation": formation, "n_followers": n}
+def run_cell(path: str, formation: str, n: int, policies, episodes: int, seed: int, mirrored: bool = False,
+             scale: float = 1.0) -> dict:
+    row = {"trajectory": path, "formation": formation, "n_followers": n, "mirror_trajectory": mirrored,
+           "trajectory_scale": scale}
     try:
-        config = CascadeFormationConfig(n_followers=n, formation=formation, trajectory=path)
+        config = CascadeFormationConfig(n_followers=n, formation=formation, trajectory=path,
+                                        mirror_trajectory=mirrored, trajectory_scale=scale)
     except ValueError as error:
         row["refused"] = str(error)
         return row
@@ -136,6 +142,8 @@ def main() -> None:
     parser.add_argument("--paths", default=",".join(TRAJECTORIES))
     parser.add_argument("--formations", default=",".join(FORMATIONS))
     parser.add_argument("--sizes", default=",".join(map(str, SIZES)))
+    parser.add_argument("--mirror", action="store_true", help="every cell's path mirrored (turning right)")
+    parser.add_argument("--scale", type=float, default=1.0, help="every cell's path lengths times this")
     parser.add_argument("--json", default=None)
     parser.add_argument("--figure", default=None, help="heat map of the first policy's success (.png)")
     parser.add_argument("--markdown", action="store_true",
@@ -154,7 +162,7 @@ def main() -> None:
     todo = [] if args.merge else cells(args.paths.split(","), args.formations.split(","),
                                        [int(x) for x in args.sizes.split(",")])
     for path, formation, n in todo:
-        rows.append(run_cell(path, formation, n, policies, args.episodes, args.seed))
+        rows.append(run_cell(path, formation, n, policies, args.episodes, args.seed, args.mirror, args.scale))
     for row in rows:
         path, formation, n = row["trajectory"], row["formation"], row["n_followers"]
         line = f"{path:<13} {formation:<9} {n:>3}"

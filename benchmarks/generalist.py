@@ -1,9 +1,10 @@
 """Benchmark: one learned policy for every team size, formation and leader path.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/generalist.py [--out runs/generalist]
-        [--train train-grid] [--held-out held-out] [--iterations 4] [--episodes-per-iteration 256]
+        [--train train-grid-all-turns] [--held-out held-out] [--iterations 4] [--episodes-per-iteration 256]
         [--epochs-per-iteration 2] [--beta-decay 0.5] [--net-arch 256,256] [--finetune-timesteps 6000000]
-        [--finetune-fleets 256] [--smoothness 0.5] [--finetune-env reward_NAME=VALUE ...] [--eval-episodes 20]
+        [--finetune-fleets 256] [--smoothness 0.5] [--finetune-env reward_NAME=VALUE ...] [--action-filter 0.8]
+        [--eval-episodes 20]
         [--seed 0] [--skip dagger finetune]
 
 The whole pipeline, each stage timed:
@@ -13,7 +14,10 @@ The whole pipeline, each stage timed:
    and not its own last action, as imitation needs;
 2. a PPO fine-tune of DAgger's last iterate on the same mixture, its reward's
    action-rate term (``reward_smoothness``) raised to ``--smoothness`` so that
-   PPO does not buy speed with jerky control;
+   PPO does not buy speed with jerky control; the fine-tuned model's record
+   then holds the deployment low-pass ``--action-filter`` (``u = alpha u_prev +
+   (1 - alpha) pi(o)``, :class:`training.models.ModelPolicy`), with which it is
+   scored and shipped;
 3. the per-cell table (:func:`training.task_evaluation.evaluate_tasks`) of both
    learners and the expert on the same seeded episodes (seeds 50000+) of every
    training and held-out cell, as JSON and heat maps.
@@ -38,6 +42,7 @@ import numpy as np
 from cascade_env import CascadeFormationConfig
 from cascade_env.io import write_json_atomic
 from training.imitation import train_dagger
+from training.models import check_action_filter_alpha, write_action_filter
 from training.ppo import train_ppo
 from training.task_evaluation import draw_task_heatmap, evaluate_tasks, format_task_table, write_task_table
 from training.tasks import load_task_set, overlap
@@ -65,7 +70,7 @@ def targets(table: dict, held_out: bool) -> dict[str, Any]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="runs/generalist")
-    parser.add_argument("--train", default="train-grid", help="the training task set (preset or file)")
+    parser.add_argument("--train", default="train-grid-all-turns", help="the training task set (preset or file)")
     parser.add_argument("--held-out", default="held-out", help="the held-out task set (preset or file)")
     parser.add_argument("--iterations", type=int, default=4)
     parser.add_argument("--episodes-per-iteration", type=int, default=256,
@@ -84,6 +89,8 @@ def main() -> None:
     parser.add_argument("--finetune-env", nargs="*", default=[], metavar="reward_NAME=VALUE",
                         help="reward weights of the fine-tune's env besides --smoothness (for example "
                              "reward_in_formation=2.0)")
+    parser.add_argument("--action-filter", type=float, default=0.8,
+                        help="the fine-tuned model's deployment low-pass coefficient in [0, 1) (0: none)")
     parser.add_argument("--eval-episodes", type=int, default=20, help="episodes per cell of the table")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip", nargs="*", default=[], choices=["dagger", "finetune"])
@@ -95,6 +102,10 @@ def main() -> None:
     if shared:
         raise SystemExit(f"the held-out set shares cells with the training set: {[c.name for c in shared]}")
     net_arch = [int(w) for w in args.net_arch.split(",")]
+    try:
+        check_action_filter_alpha(args.action_filter, "--action-filter")
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
     config = CascadeFormationConfig(observe_plan=True, observe_last_action=False)
     finetune_env = {"reward_smoothness": args.smoothness}
     for item in args.finetune_env:
@@ -129,6 +140,7 @@ def main() -> None:
                           progress_bar=False, eval_episodes=0, learning_rate=args.finetune_lr, tasks=train,
                           finetune_hard_start_probe_episodes=10 * len(train),
                           finetune_imitation_steps=0, n_fleets=args.finetune_fleets)
+        write_action_filter(out / "finetune" / "model.zip", args.action_filter)
         stage("finetune", time.perf_counter() - t0, {"timesteps": tuned["timesteps"],
                                                       "hard_starts": tuned["hard_starts"],
                                                       "agent_steps_per_s": round(tuned["timesteps"]

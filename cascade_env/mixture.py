@@ -48,11 +48,14 @@ MIXTURE_VIEWS = ("shared", "central")
 def task_name(config: CascadeFormationConfig) -> str:
     """A task's name from its config: ``N<followers>-<formation>-<trajectory>`` (``N4-grid-straight``).
 
-    Custom slots (a formation given as coordinates) are named ``custom``. Names
+    A mirrored path adds ``-mirrored`` (``N4-grid-circle-mirrored``), a scaled one
+    ``-x<scale>`` (``N4-grid-circle-x0.67``). Custom slots
+    (a formation given as coordinates) are named ``custom``. Names
     of formations and trajectories use underscores, so ``-`` separates the parts.
     """
     formation = config.formation if isinstance(config.formation, str) else "custom"
-    return f"N{config.n_followers}-{formation}-{config.trajectory}"
+    return (f"N{config.n_followers}-{formation}-{config.trajectory}" + ("-mirrored" if config.mirror_trajectory else "")
+            + (f"-x{config.trajectory_scale:g}" if config.trajectory_scale != 1.0 else ""))
 
 
 def _layout_difference(a: list[str], b: list[str]) -> str:

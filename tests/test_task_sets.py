@@ -48,6 +48,33 @@ def test_the_presets_are_the_issues_split_and_no_held_out_cell_is_trained_on():
         assert len(configs_for(task_set)) == len(task_set)
 
 
+def test_both_turns_adds_the_mirrored_circles_and_still_holds_nothing_out():
+    train, both = load_task_set("train-grid"), load_task_set("train-grid-both-turns")
+    assert len(both) == 48 and both.cells[:32] == train.cells
+    mirrored = both.cells[32:]
+    assert all(c.mirrored and c.trajectory == "circle" for c in mirrored)
+    assert {(c.n_followers, c.formation) for c in mirrored} == {(c.n_followers, c.formation) for c in train}
+    assert mirrored[0].name == "N2-grid-circle-mirrored"
+    for held in ("held-out", "held-out-factors"):
+        assert overlap(both, load_task_set(held)) == []
+    assert [config_for(c).mirror_trajectory for c in both.cells] == [False] * 32 + [True] * 16
+    # A mirrored cell of a held-out path is a held-out cell too: overlap compares whole cells.
+    assert overlap(TaskSet("t", (TaskCell(4, "grid", "lane_change", True),)),
+                   TaskSet("h", (TaskCell(4, "grid", "lane_change", True),))) == [TaskCell(4, "grid", "lane_change",
+                                                                                            True)]
+
+
+def test_all_turns_adds_the_sharper_circles_both_ways():
+    both, every = load_task_set("train-grid-both-turns"), load_task_set("train-grid-all-turns")
+    assert len(every) == 80 and every.cells[:48] == both.cells
+    sharp = every.cells[48:]
+    assert all(c.scale == 0.6 and c.trajectory == "circle" for c in sharp)
+    assert sum(c.mirrored for c in sharp) == 16 and sharp[-1].name == "N8-line-circle-mirrored-x0.6"
+    assert overlap(every, load_task_set("held-out")) == []
+    assert {(config_for(c).trajectory_scale, config_for(c).mirror_trajectory) for c in sharp} == {
+        (0.6, False), (0.6, True)}
+
+
 def test_overlap_finds_shared_cells():
     train = TaskSet("a", (TaskCell(2, "grid", "straight"), TaskCell(3, "line", "circle")))
     held = TaskSet("b", (TaskCell(3, "line", "circle"), TaskCell(4, "line", "circle")))
@@ -75,6 +102,11 @@ def test_cells_and_sets_refuse_bad_values():
                       ((4, "grid", "spiral"), r"trajectory must be one of \['circle'")):
         with pytest.raises(ValueError, match=why):
             TaskCell(*args)
+    with pytest.raises(ValueError, match="mirrored must be true or false, got 'yes'"):
+        TaskCell(4, "grid", "circle", "yes")
+    for bad in (0, 101.0, True, "0.6"):
+        with pytest.raises(ValueError, match=r"scale must be a number in \[0.01, 100\]"):
+            TaskCell(4, "grid", "circle", scale=bad)
     with pytest.raises(ValueError, match="has no cells"):
         TaskSet("empty", ())
     with pytest.raises(ValueError, match=r"cell\(s\) \['N2-grid-straight'\] more than once"):
@@ -96,6 +128,17 @@ def test_task_set_files_load_and_bad_ones_say_what_is_wrong(tmp_path):
     again = tmp_path / "again.json"
     again.write_text(json.dumps(mine.to_dict()))
     assert load_task_set(again) == mine
+    assert "mirrored" not in json.dumps(mine.to_dict())  # written as before where nothing is mirrored
+    # Mirrored cells: one by one, or a fourth list of the product; they load back the same.
+    path.write_text(json.dumps({"cells": [{"n_followers": 4, "formation": "grid", "trajectory": "circle",
+                                           "mirrored": True}],
+                                "product": {"n_followers": [2], "formation": ["wedge"], "trajectory": ["circle"],
+                                            "mirrored": [False, True], "scale": [1, 0.6]}}))
+    turns = load_task_set(str(path))
+    assert turns.cell_names == ["N4-grid-circle-mirrored", "N2-wedge-circle", "N2-wedge-circle-x0.6",
+                                "N2-wedge-circle-mirrored", "N2-wedge-circle-mirrored-x0.6"]
+    again.write_text(json.dumps(turns.to_dict()))
+    assert load_task_set(again) == turns
     with pytest.raises(ValueError, match=r"unknown task set 'trian-grid': the presets are \['default', 'held-out'"):
         load_task_set("trian-grid")
     cases = [
@@ -108,6 +151,10 @@ def test_task_set_files_load_and_bad_ones_say_what_is_wrong(tmp_path):
         ({"cells": [{"n_followers": 4, "formation": "grid", "trajectory": "straight", "speed": 1}]},
          r"unknown \['speed'\]"),
         ({"product": {"n_followers": [2], "formation": ["grid"]}}, "'product' must be an object of three lists"),
+        ({"cells": [{"n_followers": 4, "formation": "grid", "trajectory": "circle", "mirrored": "no"}]},
+         r"cells\[0\]: mirrored must be true or false, got 'no'"),
+        ({"product": {"n_followers": [2], "formation": ["grid"], "trajectory": ["circle"], "mirrored": [1]}},
+         "product: mirrored must be true or false, got 1"),
         ({"cells": [], "tasks": []}, r"unknown key\(s\) \['tasks'\]"),
         ([1, 2], "a task set is a JSON object"),
     ]

@@ -44,6 +44,10 @@ def _add_config_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n-followers", type=_positive_int, default=None, help="followers N (default: 4)")
     parser.add_argument("--formation", default=None, help="formation name (default: grid, the paper's for N = 4)")
     parser.add_argument("--trajectory", default=None, help="leader trajectory (default: straight)")
+    parser.add_argument("--mirror-trajectory", action="store_const", const=True, default=None,
+                        help="reflect the leader's path: it turns right where it would turn left")
+    parser.add_argument("--trajectory-scale", type=float, default=None, metavar="S",
+                        help="the leader path's lengths times S, turning 1/S times as sharply (default: 1)")
     parser.add_argument("--max-steps", type=_positive_int, default=None,
                         help="episode length in steps (default: the config's max_steps)")
     parser.add_argument("--observe-plan", action="store_true",
@@ -78,11 +82,30 @@ _TRAIN_OWN = {"ppo": ("--timesteps", "--init", "--view", "--set", "--no-progress
               "rllib": ("--timesteps", "--env-runners", "--learners", "--address")}
 
 
-TASK_PRESETS = ("train-grid", "held-out", "held-out-factors", "default", "smoke")  # training.tasks.PRESETS' names
+# training.tasks.PRESETS' names
+TASK_PRESETS = ("train-grid", "train-grid-both-turns", "train-grid-all-turns", "held-out", "held-out-factors",
+                "default", "smoke")
 _TASKS_HELP = (f"a task set: a preset ({', '.join(TASK_PRESETS)}) or a JSON file of cells "
                "({'name': ..., 'cells': [{'n_followers': 4, 'formation': 'grid', 'trajectory': 'straight'}, ...]})")
 # The options a task set's cells set themselves, refused beside --tasks.
-_CELL_FLAGS = (("--n-followers", "n_followers"), ("--formation", "formation"), ("--trajectory", "trajectory"))
+_CELL_FLAGS = (("--n-followers", "n_followers"), ("--formation", "formation"), ("--trajectory", "trajectory"),
+               ("--mirror-trajectory", "mirror_trajectory"), ("--trajectory-scale", "trajectory_scale"))
+
+
+_FILTER_HELP = ("a model's actions low-passed, u = ALPHA u_prev + (1 - ALPHA) pi(obs), ALPHA in [0, 1); "
+                "0: the policy's own actions. Default: the model's record's (the shipped generalist's is 0.8), "
+                "else 0")
+
+
+def _filter_alpha(text: str) -> float:
+    """``--action-filter``: a number in ``[0, 1)``."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number in [0, 1), got {text!r}") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be a number in [0, 1) (0: no filter), got {text!r}")
+    return value
 
 
 def _settings_item(text: str) -> tuple[str, object]:
@@ -176,6 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     roll.add_argument("--record", default=None, help="write the episodes to FILE.mp4 or FILE.gif, or to a FOLDER "
                                                      "(no suffix) as episode_0.mp4")
     roll.add_argument("--json", default=None, help="write {'episodes': [...], 'summary': {...}} to FILE")
+    roll.add_argument("--action-filter", type=_filter_alpha, default=None, metavar="ALPHA", help=_FILTER_HELP)
 
     train = sub.add_parser("train", help="train a policy: PPO, behaviour cloning or DAgger against the expert, or "
                                          "RLlib's PPO; each writes the config and its settings with the model")
@@ -203,6 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--figure", default=None, metavar="FILE",
                     help="with a task set: draw the per-cell table, ratios to the expert, as a heat map "
                          "(.png, .pdf or .svg)")
+    ev.add_argument("--action-filter", type=_filter_alpha, default=None, metavar="ALPHA", help=_FILTER_HELP)
     _add_config_options(ev)
 
     data = sub.add_parser("dataset", help="write a Minari dataset of expert (or hybrid, VR-only) episodes, for "
@@ -249,6 +274,8 @@ def config_from_args(args: argparse.Namespace):
     kwargs = {k: v for k, v in (("n_followers", getattr(args, "n_followers", None)),
                                 ("formation", getattr(args, "formation", None)),
                                 ("trajectory", getattr(args, "trajectory", None)),
+                                ("mirror_trajectory", getattr(args, "mirror_trajectory", None)),
+                                ("trajectory_scale", getattr(args, "trajectory_scale", None)),
                                 ("max_steps", getattr(args, "max_steps", None)),
                                 ("observe_plan", getattr(args, "observe_plan", None) or None),
                                 ("observe_last_action", False if getattr(args, "no_last_action", False) else None),
@@ -258,7 +285,7 @@ def config_from_args(args: argparse.Namespace):
         return CascadeFormationConfig(**kwargs)
     except ValueError as exc:
         text = str(exc)
-        named = [k for k in ("n_followers", "formation", "trajectory", "max_steps", "dtype")
+        named = [k for k in ("n_followers", "formation", "trajectory_scale", "trajectory", "max_steps", "dtype")
                  if k in kwargs and k in text]
         if named:  # the field the message names first
             first = min(named, key=text.index)
@@ -341,6 +368,7 @@ def _check_folder(flag: str, path: str | None) -> None:
 _OBSERVATION_FLAGS = (("--observe-plan", "observe_plan", "observe_plan", True),
                       ("--no-last-action", "no_last_action", "observe_last_action", False))
 _SCENARIO_FLAGS = (("--n-followers", "n_followers"), ("--formation", "formation"), ("--trajectory", "trajectory"),
+                   ("--mirror-trajectory", "mirror_trajectory"), ("--trajectory-scale", "trajectory_scale"),
                    ("--max-steps", "max_steps"), ("--dtype", "dtype"))
 
 
@@ -352,8 +380,8 @@ def merge_config(base, args: argparse.Namespace, where: str, what: str = "the mo
     trained without the plan (or ``--no-last-action`` for one trained with it) is
     refused, naming both sides; left out, they are ``base``'s. The scenario
     options (``--n-followers``, ``--formation``, ``--trajectory``,
-    ``--max-steps``, ``--dtype``) change ``base`` where given (evaluating a
-    model on another scenario), unless ``strict`` (a dataset: its episodes are
+    ``--mirror-trajectory``, ``--trajectory-scale``, ``--max-steps``, ``--dtype``)
+    change ``base`` where given (evaluating a model on another scenario), unless ``strict`` (a dataset: its episodes are
     what they are), where a value other than ``base``'s is refused too.
     """
     for flag, attr, field_name, flag_means in _OBSERVATION_FLAGS:
@@ -432,6 +460,9 @@ def _check_args(args: argparse.Namespace) -> None:
     args.task_set, args.task_set_source = None, None
     if command in ("rollout", "evaluate"):
         _check_model_path(args.policy, "--policy")
+        if args.action_filter is not None and (args.policy in BUILTIN_POLICIES or args.policy.startswith("rllib:")):
+            raise ValueError(f"argument --action-filter: filters a saved SB3 model's actions, and --policy is "
+                             f"{args.policy!r}; leave --action-filter out")
         args.config, args.config_source = _model_config(args, args.policy, "--policy")
     if command == "evaluate":
         _check_evaluate_tasks(args)
@@ -583,7 +614,8 @@ def _say_config(args: argparse.Namespace) -> None:
         what = "base config" if task_set is not None else "config"
         print(f"{what} from {args.config_source}: observe_plan={c.observe_plan}, observe_last_action="
               f"{c.observe_last_action}, n_followers={c.n_followers}, formation={c.formation!r}, "
-              f"trajectory={c.trajectory!r}, max_steps={c.max_steps}")
+              f"trajectory={c.trajectory!r}{' (mirrored)' if c.mirror_trajectory else ''}"
+              f"{f' x {c.trajectory_scale:g}' if c.trajectory_scale != 1.0 else ''}, max_steps={c.max_steps}")
 
 
 def _rollout(args: argparse.Namespace) -> int:
@@ -591,7 +623,7 @@ def _rollout(args: argparse.Namespace) -> int:
 
     _say_config(args)
     result = evaluate(args.config, args.policy, episodes=args.episodes, seed=args.seed,
-                      record=args.record, progress=False)
+                      record=args.record, progress=False, action_filter_alpha=args.action_filter)
     print(format_episodes(result))
     if args.json:
         print(f"wrote {write_json(result, args.json)}")
@@ -657,7 +689,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.task_set is not None:
         return _evaluate_tasks(args)
     record = None if args.record is None else Path(args.record)
-    result = evaluate(config, args.policy, episodes=args.episodes, seed=args.seed, record=record)
+    result = evaluate(config, args.policy, episodes=args.episodes, seed=args.seed, record=record,
+                      action_filter_alpha=args.action_filter)
     expert = evaluate_batched(config, "expert", args.episodes, args.seed)["summary"]
     random = evaluate_batched(config, "random", args.episodes, args.seed)["summary"]
     result["normalized"] = normalize_by_expert(result["summary"], expert, random)
@@ -680,7 +713,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _evaluate_tasks(args: argparse.Namespace) -> int:
     from .task_evaluation import draw_task_heatmap, evaluate_tasks, format_task_table, write_task_table
 
-    result = evaluate_tasks(args.policy, args.task_set, args.config, episodes=args.episodes, seed=args.seed)
+    result = evaluate_tasks(args.policy, args.task_set, args.config, episodes=args.episodes, seed=args.seed,
+                            action_filter_alpha=args.action_filter)
     print(format_task_table(result))
     if args.json:
         print(f"wrote {write_task_table(result, args.json)}")

@@ -36,15 +36,21 @@ def make_env(config: CascadeFormationConfig, render_mode: str | None = None) -> 
     return gym.make(cascade_env.ENV_ID, config=config, render_mode=render_mode, max_episode_steps=config.max_steps)
 
 
-def make_policy(spec: str, env: gym.Env, seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
+def make_policy(spec: str, env: gym.Env, seed: int = 0,
+                action_filter_alpha: float | None = None) -> Callable[[np.ndarray], np.ndarray]:
     """A function ``observation -> action`` for the gym env: a built-in name or a saved model's path.
 
     Built-ins: ``expert`` (cascade), ``hybrid``, ``vr`` (VR-only), ``random``
     (uniform actions from a seeded action space). ``pretrained:NAME`` is the
     model shipped in the package as ``training/pretrained/NAME.zip``. Anything
     else is loaded as a stable-baselines3 model (``PPO.load``), acting
-    deterministically.
+    deterministically. A model's actions are low-passed with
+    ``action_filter_alpha`` (:class:`~training.models.ModelPolicy`; ``None``: its
+    training record's, 0 without); for a built-in it must be ``None``.
     """
+    if action_filter_alpha is not None and (spec in _STRATEGY_OF or spec == "random"):
+        raise ValueError(f"action_filter_alpha applies to a learned model's actions, not to the built-in "
+                         f"policy {spec!r}; leave it None")
     if spec in _STRATEGY_OF:
         policy = StrategyPolicy(env, _STRATEGY_OF[spec])
         # The strategy's own float64 actions: the same trajectory as the batched evaluator's.
@@ -59,6 +65,8 @@ def make_policy(spec: str, env: gym.Env, seed: int = 0) -> Callable[[np.ndarray]
         from .rllib_ppo import load_rllib_policy
 
         task = env.unwrapped.task
+        if action_filter_alpha is not None:
+            raise ValueError("action_filter_alpha applies to an SB3 model's actions, not to an RLlib checkpoint's")
         return load_rllib_policy(spec[len("rllib:"):], task.config, task.obs_dim)
     from .models import PRETRAINED_PREFIX, ModelPolicy, load_model
 
@@ -67,14 +75,16 @@ def make_policy(spec: str, env: gym.Env, seed: int = 0) -> Callable[[np.ndarray]
         raise ValueError(f"policy must be one of {BUILTIN_POLICIES}, the path of a saved model or "
                          f"{PRETRAINED_PREFIX}NAME (a model shipped in the package), got {spec!r}")
     task = env.unwrapped.task
-    return ModelPolicy(load_model(spec if spec.startswith(PRETRAINED_PREFIX) else path), task.config, task.obs_dim)
+    return ModelPolicy(load_model(spec if spec.startswith(PRETRAINED_PREFIX) else path), task.config, task.obs_dim,
+                       fleet=task.fleet, action_filter_alpha=action_filter_alpha)
 
 
 def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, seed: int = 0,
              record: str | Path | None = None, record_episodes: list[int] | None = None,
-             progress: bool = False) -> dict[str, Any]:
+             progress: bool = False, action_filter_alpha: float | None = None) -> dict[str, Any]:
     """Run ``episodes`` seeded episodes of ``policy``; returns ``{"episodes": [...], "summary": {...}}``.
 
+    ``action_filter_alpha``: a model's deployment low-pass (:func:`make_policy`).
     ``record``: a .mp4/.gif path (all recorded episodes in one file) or a folder
     (one ``episode_<i>.mp4`` each). ``record_episodes`` picks which (default: all
     for a file, the first for a folder).
@@ -82,7 +92,7 @@ def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, se
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     env = make_env(config, render_mode="rgb_array" if record is not None else None)
-    act = make_policy(policy, env, seed)
+    act = make_policy(policy, env, seed, action_filter_alpha)
     task = env.unwrapped.task
     strategy = getattr(act, "strategy_policy", None)
     single_file = record is not None and Path(record).suffix.lower() in (".mp4", ".gif")
@@ -148,16 +158,21 @@ def evaluate_strategy_batched(config: CascadeFormationConfig, policy: str, episo
 
 
 def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int = 200, seed: int = 0,
-                     label: str | None = None) -> dict[str, Any]:
+                     label: str | None = None, action_filter_alpha: float | None = None) -> dict[str, Any]:
     """Score a strategy (``expert``/``hybrid``/``vr``), ``random`` or an SB3 model on a batch of seeded episodes.
 
     The same episodes and figures as :func:`evaluate`; a model acts on each
     fleet's centralized observation through :class:`~training.models.ModelPolicy`.
     ``random`` draws uniform actions from one generator seeded ``seed`` (not the
     per-env action spaces of :func:`evaluate`, so its actions differ from that one's).
+    ``action_filter_alpha``: a model's deployment low-pass
+    (:class:`~training.models.ModelPolicy`; ``None``: its training record's);
+    refused for a strategy or ``random``.
     """
     from cascade_env.core.task import FormationTask
 
+    if isinstance(policy, str) and action_filter_alpha is not None:
+        raise ValueError(f"action_filter_alpha applies to a learned model's actions, not to {policy!r}; leave it None")
     task = FormationTask(config, episodes)
     task.reset(seeds=[seed + i for i in range(episodes)])
     strategy = None
@@ -175,7 +190,8 @@ def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int 
     else:
         from .models import ModelPolicy
 
-        model_policy = ModelPolicy(policy, config, task.obs_dim)
+        model_policy = ModelPolicy(policy, config, task.obs_dim, fleet=task.fleet,
+                                   action_filter_alpha=action_filter_alpha)
         act_fn = lambda: model_policy(task.observe().reshape(episodes, -1)).reshape(  # noqa: E731
             episodes, config.n_followers, 2)
         label = label or "model"

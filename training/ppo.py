@@ -103,13 +103,13 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
         # The saved model decides the view (shared or central) by its observation shape.
         from cascade_env.core.task import observation_layout
 
-        from .models import ModelPolicy
+        from .models import model_view
 
         found = model_record(init)
         if found is not None:
             check_model_config(found[0], config, f"the model to fine-tune ({found[1]})")
         probe = load_model(init)
-        view = ModelPolicy(probe, configs[0], len(observation_layout(config))).view
+        view = model_view(probe, configs[0], len(observation_layout(config)))
         if "view" in overrides and overrides["view"] != view:
             raise ValueError(f"view={overrides['view']!r}, but the model to fine-tune ({init}) is a {view} policy: "
                              "a fine-tune keeps its model's view; leave view out")

@@ -72,7 +72,8 @@ def resolve_policy(policy: Any) -> tuple[Any, str, tuple[dict, str] | None]:
 def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
                    base_config: CascadeFormationConfig | None = None, episodes: int = 50, seed: int = 0,
                    label: str | None = None, progress: bool = False,
-                   expert_from: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                   expert_from: Mapping[str, Any] | None = None,
+                   action_filter_alpha: float | None = None) -> dict[str, Any]:
     """Score ``policy`` and the expert on ``episodes`` seeded episodes of every cell of ``task_set``.
 
     Args:
@@ -95,8 +96,12 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
             episodes and seed, whose expert figures are taken instead of running the
             expert again (they would be the same: every episode is seeded); another
             table is refused, naming what differs.
+        action_filter_alpha: a model's deployment low-pass on its actions
+            (:class:`~training.models.ModelPolicy`); ``None``: the model's
+            training record's (0 without one). Refused for a built-in policy.
 
-    Returns ``{"task_set", "policy", "episodes", "seed", "base_config",
+    Returns ``{"task_set", "policy", "action_filter_alpha" (the model's low-pass as
+    applied; ``None`` for a built-in), "episodes", "seed", "base_config",
     "trained_on", "metrics", "summary_keys", "cells": [...], "overall"}``:
     each cell ``{"cell", "n_followers", "formation", "trajectory", "policy":
     {metric: value}, "expert": {...}, "vs_expert": {metric: ratio},
@@ -107,7 +112,15 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
     model's record names (``None``: one config, or no record).
     """
     from .evaluation import evaluate_batched
-    from .models import ModelPolicy, check_model_config, config_from_dict, config_to_dict, record_task_set
+    from .models import (
+        check_action_filter_alpha,
+        check_model_config,
+        config_from_dict,
+        config_to_dict,
+        model_view,
+        record_action_filter_alpha,
+        record_task_set,
+    )
     from .tasks import TaskCell
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
@@ -116,6 +129,14 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     policy, default_label, found = resolve_policy(policy)
     label = default_label if label is None else label
+    if isinstance(policy, str):
+        if action_filter_alpha is not None:
+            raise ValueError(f"action_filter_alpha applies to a learned model's actions, not to {policy!r}; "
+                             "leave it None")
+        applied_alpha = None
+    else:
+        applied_alpha = (record_action_filter_alpha(policy) if action_filter_alpha is None
+                         else check_action_filter_alpha(action_filter_alpha))
     trained_on = None
     if found is not None:
         record, where = found
@@ -128,7 +149,8 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
         if trained_on is not None:
             task_set = trained_on
         elif isinstance(base.formation, str):
-            task_set = TaskSet("config", (TaskCell(base.n_followers, base.formation, base.trajectory),))
+            task_set = TaskSet("config", (TaskCell(base.n_followers, base.formation, base.trajectory,
+                                                  base.mirror_trajectory, base.trajectory_scale),))
         else:
             raise ValueError("the base config has custom formation slots, which no task cell names: give a task set")
     task_set = load_task_set(task_set)
@@ -138,14 +160,15 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
 
         for cell, config in zip(task_set.cells, configs):
             try:
-                ModelPolicy(policy, config, len(observation_layout(config)))
+                model_view(policy, config, len(observation_layout(config)))
             except ValueError as exc:
                 raise ValueError(f"cell {cell.name}: {exc}") from None
     keys = {m: key for m, (key, _) in METRICS.items()}
     experts = None if expert_from is None else _reused_experts(expert_from, task_set, base, episodes, seed)
     cells = []
     for cell, config in zip(task_set.cells, configs):
-        mine = evaluate_batched(config, policy, episodes, seed, label=label)["summary"]
+        mine = evaluate_batched(config, policy, episodes, seed, label=label,
+                                action_filter_alpha=applied_alpha)["summary"]
         expert = (evaluate_batched(config, "expert", episodes, seed)["summary"] if experts is None
                   else experts[cell.name])
         row_policy = {m: _number(mine[k]) for m, k in keys.items()}
@@ -158,8 +181,9 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
             fmt = lambda x: "-" if x is None else f"{x:.3f}"  # noqa: E731
             print(f"{cell.name}: success {fmt(row_policy['success'])} (expert {fmt(row_expert['success'])}), "
                   f"ratios " + ", ".join(f"{m} {fmt(r[m])}" for m in METRICS), flush=True)
-    return {"task_set": task_set.to_dict(), "policy": label, "episodes": episodes, "seed": seed,
-            "base_config": config_to_dict(base), "trained_on": None if trained_on is None else trained_on.to_dict(),
+    return {"task_set": task_set.to_dict(), "policy": label, "action_filter_alpha": applied_alpha,
+            "episodes": episodes, "seed": seed, "base_config": config_to_dict(base),
+            "trained_on": None if trained_on is None else trained_on.to_dict(),
             "metrics": list(METRICS), "summary_keys": keys,
             "cells": cells, "overall": _overall(cells)}
 

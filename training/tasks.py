@@ -9,16 +9,26 @@ rule). :func:`mixture_for` makes the SB3 task mixture of a set
 
 Presets (:data:`PRESETS`, :func:`load_task_set` by name):
 
-==============  =======================================================================================
-``train-grid``  N = 2, 4, 6, 8 x formations grid, wedge, column, line x paths straight, circle (32 cells)
-``held-out``    N = 3, 5, 12 x formations echelon, diamond x paths lane_change, figure_eight (12 cells):
-                every factor is one ``train-grid`` never has, so no cell is in both
-``held-out-factors``  one held-out factor at a time, the others the default task's: N = 3, 5, 12 (grid,
-                straight), echelon and diamond (N = 4, straight), lane_change and figure_eight (N = 4,
-                grid) (7 cells, none in ``train-grid``): which factor a policy does not generalize to
-``default``     the env's default task, N = 4, grid, straight (1 cell)
-``smoke``       N = 2, 3, two formations, both training paths (2 cells): for tests and quick checks
-==============  =======================================================================================
+=========================  ==========================================================================
+``train-grid``             N = 2, 4, 6, 8 x formations grid, wedge, column, line x paths straight,
+                           circle (32 cells)
+``train-grid-both-turns``  ``train-grid`` and its 16 circle cells mirrored (the circle turning right
+                           too: the same path family, so no held-out cell), 48 cells. A policy
+                           trained on circles that turn left only does not take a right turn
+``train-grid-all-turns``   ``train-grid-both-turns`` and its 32 circle cells at ``scale`` 0.6 (radius
+                           7.2 m, turning 0.056 rad/s at 0.4 m/s, both ways), 80 cells: the sharpest
+                           turn of the figure-eight is 0.052 rad/s
+``held-out``               N = 3, 5, 12 x formations echelon, diamond x paths lane_change,
+                           figure_eight (12 cells): every factor is one ``train-grid`` never has,
+                           so no cell is in both
+``held-out-factors``       one held-out factor at a time, the others the default task's: N = 3, 5,
+                           12 (grid, straight), echelon and diamond (N = 4, straight), lane_change
+                           and figure_eight (N = 4, grid) (7 cells, none in ``train-grid``): which
+                           factor a policy does not generalize to
+``default``                the env's default task, N = 4, grid, straight (1 cell)
+``smoke``                  N = 2, 3, two formations, both training paths (2 cells): for tests and
+                           quick checks
+=========================  ==========================================================================
 
 A task-set file is JSON::
 
@@ -27,15 +37,18 @@ A task-set file is JSON::
      "product": {"n_followers": [2, 4], "formation": ["wedge"], "trajectory": ["straight", "circle"]}}
 
 ``cells`` lists cells one by one, ``product`` gives every combination of its
-three lists (team size first, then formation, then path); either or both (the
-listed cells first), at least one cell in all, none twice. ``name`` is
-optional (default: the file's stem). A cell's formation is one of
+three lists (team size first, then formation, then path, then the optional
+fourth, ``"mirrored": [false, true]``); either or both (the listed cells
+first), at least one cell in all, none twice. A cell's optional
+``"mirrored": true`` reflects its path (turns right where the path turns left).
+``name`` is optional (default: the file's stem). A cell's formation is one of
 ``cascade_env.core.formations.FORMATIONS``, its path one of
 ``cascade_env.core.trajectories.TRAJECTORIES``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 from collections.abc import Iterable, Mapping, Sequence
@@ -43,7 +56,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cascade_env.core.config import N_FOLLOWERS_MAX, CascadeFormationConfig
+from cascade_env.core.config import (
+    N_FOLLOWERS_MAX,
+    TRAJECTORY_SCALE_MAX,
+    TRAJECTORY_SCALE_MIN,
+    CascadeFormationConfig,
+)
 from cascade_env.core.formations import FORMATIONS
 from cascade_env.core.trajectories import TRAJECTORIES
 
@@ -51,15 +69,22 @@ __all__ = ["TaskCell", "TaskSet", "PRESETS", "config_for", "configs_for", "mixtu
            "load_task_set", "task_set_from_dict", "overlap", "shared_factors"]
 
 _CELL_KEYS = ("n_followers", "formation", "trajectory")
+_PATH_KEYS = ("mirrored", "scale")  # optional: the path's variant within its family
 
 
 @dataclass(frozen=True, order=True)
 class TaskCell:
     """One task: ``n_followers`` followers in the named ``formation`` behind a leader on ``trajectory``.
 
-    Checked when built: ``n_followers`` an integer in ``[1, 4096]``, ``formation``
-    one of ``FORMATIONS``, ``trajectory`` one of ``TRAJECTORIES``; anything else
-    raises ``ValueError`` naming the field, what it accepts and what it got.
+    ``mirrored`` reflects the path (the config's ``mirror_trajectory``: turns
+    left become turns right) and ``scale`` multiplies its lengths (the config's
+    ``trajectory_scale``: 0.6 turns 1/0.6 times as sharply); either keeps the
+    path family, so a mirrored or tighter circle is a ``circle`` cell for the
+    split. Checked when built: ``n_followers`` an integer in ``[1, 4096]``,
+    ``formation`` one of ``FORMATIONS``, ``trajectory`` one of
+    ``TRAJECTORIES``, ``mirrored`` a bool, ``scale`` a number in ``[0.01,
+    100]``; anything else raises ``ValueError`` naming the field, what it
+    accepts and what it got.
     Whether the formation can be held on the path at the base config's speeds
     is the config's check (:func:`config_for`).
     """
@@ -67,6 +92,8 @@ class TaskCell:
     n_followers: int
     formation: str
     trajectory: str
+    mirrored: bool = False
+    scale: float = 1.0
 
     def __post_init__(self) -> None:
         n = self.n_followers
@@ -76,29 +103,45 @@ class TaskCell:
             raise ValueError(f"formation must be one of {list(FORMATIONS)}, got {self.formation!r}")
         if not isinstance(self.trajectory, str) or self.trajectory not in TRAJECTORIES:
             raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)}, got {self.trajectory!r}")
+        if not isinstance(self.mirrored, bool):
+            raise ValueError(f"mirrored must be true or false, got {self.mirrored!r}")
+        real = isinstance(self.scale, (int, float)) and not isinstance(self.scale, bool)
+        if not real or not TRAJECTORY_SCALE_MIN <= self.scale <= TRAJECTORY_SCALE_MAX:
+            raise ValueError(f"scale must be a number in [{TRAJECTORY_SCALE_MIN:g}, {TRAJECTORY_SCALE_MAX:g}], "
+                             f"got {self.scale!r}")
+        object.__setattr__(self, "scale", float(self.scale))
 
     @property
     def name(self) -> str:
-        """``N<followers>-<formation>-<trajectory>``, as :func:`cascade_env.mixture.task_name` names a config."""
-        return f"N{self.n_followers}-{self.formation}-{self.trajectory}"
+        """``N<followers>-<formation>-<trajectory>[-mirrored][-x<scale>]``, as :func:`cascade_env.mixture.task_name`."""
+        return (f"N{self.n_followers}-{self.formation}-{self.trajectory}" + ("-mirrored" if self.mirrored else "")
+                + (f"-x{self.scale:g}" if self.scale != 1.0 else ""))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"n_followers": self.n_followers, "formation": self.formation, "trajectory": self.trajectory}
+        """The cell as the file format writes it; ``mirrored`` and ``scale`` only where not the default's."""
+        out: dict[str, Any] = {"n_followers": self.n_followers, "formation": self.formation,
+                               "trajectory": self.trajectory}
+        if self.mirrored:
+            out["mirrored"] = True
+        if self.scale != 1.0:
+            out["scale"] = self.scale
+        return out
 
     @classmethod
     def from_dict(cls, data: Any, where: str = "") -> TaskCell:
-        """A cell from ``{"n_followers": ..., "formation": ..., "trajectory": ...}``; ValueError naming ``where``."""
+        """A cell from ``{"n_followers", "formation", "trajectory"[, "mirrored", "scale"]}``; errors name ``where``."""
         if not isinstance(data, Mapping):
-            raise ValueError(f"{where}a cell must be an object with keys {list(_CELL_KEYS)}, got {data!r}")
-        unknown = sorted(set(data) - set(_CELL_KEYS))
+            raise ValueError(f"{where}a cell must be an object with keys {list(_CELL_KEYS)} (and optionally "
+                             f"{list(_PATH_KEYS)}), got {data!r}")
+        unknown = sorted(set(data) - set(_CELL_KEYS) - set(_PATH_KEYS))
         missing = [k for k in _CELL_KEYS if k not in data]
         if unknown or missing:
-            raise ValueError(f"{where}a cell has the keys {list(_CELL_KEYS)}; "
+            raise ValueError(f"{where}a cell has the keys {list(_CELL_KEYS)} (and optionally {list(_PATH_KEYS)}); "
                              + ", ".join(p for p in (f"unknown {unknown}" if unknown else "",
                                                      f"missing {missing}" if missing else "") if p)
                              + f" in {dict(data)!r}")
         try:
-            return cls(**{k: data[k] for k in _CELL_KEYS})
+            return cls(**{k: data[k] for k in _CELL_KEYS}, **{k: data[k] for k in _PATH_KEYS if k in data})
         except ValueError as exc:
             raise ValueError(f"{where}{exc}") from None
 
@@ -148,9 +191,15 @@ def _product(name: str, n_followers: Sequence[int], formations: Sequence[str],
 
 
 _DEFAULT = CascadeFormationConfig()
+_TRAIN_GRID = _product("train-grid", (2, 4, 6, 8), ("grid", "wedge", "column", "line"), ("straight", "circle"))
 #: The preset task sets by name (see the module's docstring).
 PRESETS: dict[str, TaskSet] = {
-    "train-grid": _product("train-grid", (2, 4, 6, 8), ("grid", "wedge", "column", "line"), ("straight", "circle")),
+    "train-grid": _TRAIN_GRID,
+    "train-grid-both-turns": TaskSet("train-grid-both-turns", _TRAIN_GRID.cells + tuple(
+        dataclasses.replace(c, mirrored=True) for c in _TRAIN_GRID.cells if c.trajectory == "circle")),
+    "train-grid-all-turns": TaskSet("train-grid-all-turns", _TRAIN_GRID.cells + tuple(
+        dataclasses.replace(c, mirrored=mirrored, scale=scale) for scale in (1.0, 0.6) for mirrored in (False, True)
+        for c in _TRAIN_GRID.cells if c.trajectory == "circle" and (mirrored or scale != 1.0))),
     "held-out": _product("held-out", (3, 5, 12), ("echelon", "diamond"), ("lane_change", "figure_eight")),
     "held-out-factors": TaskSet("held-out-factors", tuple(
         [TaskCell(n, "grid", "straight") for n in (3, 5, 12)]
@@ -182,12 +231,13 @@ def task_set_from_dict(data: Any, default_name: str = "tasks", where: str = "") 
     cells += [TaskCell.from_dict(c, f"{where}cells[{i}]: ") for i, c in enumerate(listed)]
     if "product" in data:
         product = data["product"]
-        if not isinstance(product, Mapping) or sorted(product) != sorted(_CELL_KEYS) or not all(
+        keys = _CELL_KEYS + tuple(k for k in _PATH_KEYS if isinstance(product, Mapping) and k in product)
+        if not isinstance(product, Mapping) or sorted(product) != sorted(keys) or not all(
                 isinstance(v, list) for v in product.values()):
-            raise ValueError(f"{where}'product' must be an object of three lists, {list(_CELL_KEYS)}, got "
-                             f"{product!r}")
-        for combo in itertools.product(*(product[k] for k in _CELL_KEYS)):
-            cells.append(TaskCell.from_dict(dict(zip(_CELL_KEYS, combo)), f"{where}product: "))
+            raise ValueError(f"{where}'product' must be an object of three lists, {list(_CELL_KEYS)} (and optionally "
+                             f"'mirrored', a list of true/false, and 'scale', a list of numbers), got {product!r}")
+        for combo in itertools.product(*(product[k] for k in keys)):
+            cells.append(TaskCell.from_dict(dict(zip(keys, combo)), f"{where}product: "))
     name = data.get("name", default_name)
     try:
         return TaskSet(name, tuple(cells))
@@ -231,7 +281,8 @@ def config_for(cell: TaskCell, base: CascadeFormationConfig | None = None) -> Ca
     """
     base = CascadeFormationConfig() if base is None else base
     try:
-        return base.replace(n_followers=cell.n_followers, formation=cell.formation, trajectory=cell.trajectory)
+        return base.replace(n_followers=cell.n_followers, formation=cell.formation, trajectory=cell.trajectory,
+                            mirror_trajectory=cell.mirrored, trajectory_scale=cell.scale)
     except ValueError as exc:
         raise ValueError(f"cell {cell.name}: {exc}") from None
 

@@ -35,6 +35,7 @@ MAX_STEPS_MAX = 10**6
 #: robots, their VR offsets, the feasibility check) hold one entry per slot and step.
 SLOT_STEPS_MAX = 10**7
 N_FOLLOWERS_MAX = 4096
+TRAJECTORY_SCALE_MIN, TRAJECTORY_SCALE_MAX = 0.01, 100.0  # the leader path's lengths, times the default's
 RENDER_PX_PER_M_MIN, RENDER_PX_PER_M_MAX = 1e-3, 1e4
 
 
@@ -139,6 +140,13 @@ class CascadeFormationConfig:
         trajectory: leader trajectory name (``straight``, ``circle``, ``lane_change``, ``figure_eight``).
             Every slot must be holdable by a unicycle within ``v_max_m_s`` and
             ``omega_max_rad_s`` on it for the whole episode, or the config is refused.
+        mirror_trajectory: reflect the leader's path in the line of its start heading
+            (:class:`~cascade_env.core.trajectories.Mirrored`): every turn rate negated, so
+            the circle turns clockwise and the lane change and figure-eight go right first.
+            The straight line is its own mirror image.
+        trajectory_scale: the path's lengths (circle radius 12 m, lane change amplitude
+            3 m and wavelength 30 m, figure-eight size 25 m) times this, at the same speed:
+            every turn rate divided by it. In ``[0.01, 100]``; no effect on the straight line.
         leader_speed_m_s: leader cruise speed, in ``[1e-3, v_max_m_s]``.
         dt_s: control period, in ``[1e-4, 1]`` s; commands are held over it (zero-order hold).
         body_radius_m: physical radius, in ``[1e-6, 1e6]``; bodies overlapping is a collision (a failure).
@@ -203,6 +211,8 @@ class CascadeFormationConfig:
     formation: str | tuple = "grid"
     slot_spacing_m: float = 1.0
     trajectory: str = "straight"
+    mirror_trajectory: bool = False
+    trajectory_scale: float = 1.0
     leader_speed_m_s: float = 0.4
     dt_s: float = 0.05
     body_radius_m: float = 0.1
@@ -261,6 +271,7 @@ class CascadeFormationConfig:
         self._field("leader_speed_m_s", 0.0, self.v_max_m_s, floor=SPEED_MIN_M_S, high_name="v_max_m_s")
         if not isinstance(self.trajectory, str) or self.trajectory not in TRAJECTORIES:
             raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)}, got {_short(self.trajectory)}")
+        self._field("trajectory_scale", TRAJECTORY_SCALE_MIN, TRAJECTORY_SCALE_MAX, low_open=False)
         if self.max_steps is None:
             object.__setattr__(self, "_max_steps_by_rule", True)
             object.__setattr__(self, "max_steps", self.default_max_steps(self.n_followers, self.dt_s))
@@ -283,7 +294,8 @@ class CascadeFormationConfig:
         self._field("n_neighbours", 0, 64, low_open=False, integer=True)
         self._field("obs_distance_scale_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)
         self._field("obs_fine_scale_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)
-        for name in ("observe_plan", "observe_last_action", "terminate_on_collision", "team_reward"):
+        for name in ("mirror_trajectory", "observe_plan", "observe_last_action", "terminate_on_collision",
+                     "team_reward"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))
@@ -332,7 +344,8 @@ class CascadeFormationConfig:
     def _check_slots_holdable(self) -> None:
         # Every slot must be a reference robot a unicycle can track within the limits
         # over the whole episode (cascade_env.core.slot_reference).
-        trajectory = make_trajectory(self.trajectory, self.leader_speed_m_s)
+        trajectory = make_trajectory(self.trajectory, self.leader_speed_m_s, self.mirror_trajectory,
+                                     self.trajectory_scale)
         t = np.arange(self.max_steps + 1) * self.dt_s
         v, w = trajectory.velocity(t)
         why = slot_feasibility_error(self._slots, np.broadcast_to(v, t.shape),
@@ -341,7 +354,10 @@ class CascadeFormationConfig:
             formation = self.formation if isinstance(self.formation, str) else "custom slots"
             raise ValueError(
                 f"formation {formation!r} (n_followers={self.n_followers}, slot_spacing_m={self.slot_spacing_m:g}) "
-                f"cannot be held on trajectory {self.trajectory!r} (leader_speed_m_s={self.leader_speed_m_s:g}): {why}"
+                f"cannot be held on trajectory {self.trajectory!r}"
+                f"{' (mirrored)' if self.mirror_trajectory else ''}"
+                f"{f' at trajectory_scale={self.trajectory_scale:g}' if self.trajectory_scale != 1.0 else ''}"
+                f" (leader_speed_m_s={self.leader_speed_m_s:g}): {why}"
             )
 
     def _check_spawn_area(self) -> None:

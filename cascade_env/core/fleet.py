@@ -82,7 +82,8 @@ class Scenario:
         # optimal assignment re-orders at every reset.
         self.platoon_members = [(int(h), self.platoons.members(h)) for h in self.platoons.heads
                                 if len(self.platoons.members(h)) >= 2]
-        self.leader = LeaderPlan(make_trajectory(config.trajectory, config.leader_speed_m_s),
+        self.leader = LeaderPlan(make_trajectory(config.trajectory, config.leader_speed_m_s, config.mirror_trajectory,
+                                                 config.trajectory_scale),
                                  config.dt_s, config.max_steps)
         self.start_slot_xy = self.slot_positions(self.leader.pose[0])  # (N, 2) at t = 0
         self.slot_reference = SlotReference(self.leader, self.slots)

@@ -24,6 +24,7 @@ __all__ = [
     "LaneChange",
     "FigureEight",
     "FunctionTrajectory",
+    "Mirrored",
     "LeaderPlan",
     "integrate_arcs",
     "make_trajectory",
@@ -185,13 +186,44 @@ class FunctionTrajectory(LeaderTrajectory):
         return self._heading
 
 
+@dataclass(frozen=True)
+class Mirrored(LeaderTrajectory):
+    """``base`` reflected in the line of its start heading: the same speed, every turn rate negated.
+
+    A left turn becomes a right turn (a counter-clockwise circle a clockwise one);
+    the start heading is negated too, so the reflection is about the x axis of
+    the leader's initial frame. A straight line is its own mirror image.
+    """
+
+    base: LeaderTrajectory
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.base, LeaderTrajectory):
+            raise TypeError(f"Mirrored needs a LeaderTrajectory, got {type(self.base).__name__}")
+
+    @property
+    def name(self) -> str:  # type: ignore[override]
+        return f"{self.base.name} (mirrored)"
+
+    def velocity(self, t_s):
+        v, w = self.base.velocity(t_s)
+        return v, -np.asarray(w)
+
+    def initial_heading_rad(self) -> float:
+        return -self.base.initial_heading_rad()
+
+
 TRAJECTORIES = {"straight": Straight, "circle": Circle, "lane_change": LaneChange, "figure_eight": FigureEight}
 
 
-def make_trajectory(name: str, speed_m_s: float = 0.4) -> LeaderTrajectory:
-    """Build a named trajectory with its default shape at ``speed_m_s``.
+def make_trajectory(name: str, speed_m_s: float = 0.4, mirrored: bool = False, scale: float = 1.0
+                    ) -> LeaderTrajectory:
+    """Build a named trajectory with its default shape at ``speed_m_s``; ``mirrored``: its :class:`Mirrored` image.
 
-    For the figure-eight, whose speed varies, ``speed_m_s`` is its mean speed to
+    ``scale`` multiplies every length of the shape (the circle's radius, the lane
+    change's amplitude and wavelength, the figure-eight's size) at the same
+    speed, so it divides every turn rate: 0.5 turns twice as sharply. For the
+    figure-eight, whose speed varies, ``speed_m_s`` is its mean speed to
     within a few percent (the period is chosen from it).
 
     The default shapes (circle of radius 12 m, figure-eight of size 25 m) are wide
@@ -199,14 +231,21 @@ def make_trajectory(name: str, speed_m_s: float = 0.4) -> LeaderTrajectory:
     by a unicycle within the default limits (see
     :mod:`~cascade_env.core.slot_reference`); tighter curves refuse the wider formations.
     """
+    if not isinstance(mirrored, (bool, np.bool_)):
+        raise ValueError(f"mirrored must be True or False, got {mirrored!r}")
+    trajectory = _named_trajectory(name, speed_m_s, _positive("trajectory scale", scale))
+    return Mirrored(trajectory) if mirrored else trajectory
+
+
+def _named_trajectory(name: str, speed_m_s: float, scale: float) -> LeaderTrajectory:
     if name == "straight":
         return Straight(speed_m_s)
     if name == "circle":
-        return Circle(speed_m_s)
+        return Circle(speed_m_s, radius_m=12.0 * scale)
     if name == "lane_change":
-        return LaneChange(speed_m_s)
+        return LaneChange(speed_m_s, amplitude_m=3.0 * scale, wavelength_m=30.0 * scale)
     if name == "figure_eight":
-        size = 25.0
+        size = 25.0 * scale
         _positive("leader_speed_m_s", speed_m_s)
         # Gerono's lemniscate of size a has length about 6.1 a.
         return FigureEight(size_m=size, period_s=6.1 * size / speed_m_s)
