@@ -635,9 +635,10 @@ class ModelPolicy:
     first-order filter with time constant ``dt / (1 - alpha)``, so a deployed
     policy commands smoothly (the robot's actuators would see the filtered
     command). ``action_filter_alpha=None`` takes the model's training record's
-    (:data:`ACTION_FILTER_KEY`; 0 without one). The policy never sees the filter
-    (a model observes its own last *policy* action only where it was trained
-    so), so SB3's ``model.predict`` gives the unfiltered actions. A filter needs
+    (:data:`ACTION_FILTER_KEY`; 0 without one). The filter is not part of the
+    SB3 model: ``model.predict`` gives the unfiltered actions, and a model that
+    observes its own last action (``observe_last_action``) sees the filtered one
+    the env applied. A filter needs
     ``fleet`` (the :class:`~cascade_env.core.fleet.Fleet` acted on) to restart at
     each new episode (its ``episode_id``).
     """
