@@ -95,6 +95,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip", nargs="*", default=[], choices=["dagger", "finetune"])
     args = parser.parse_args()
+    try:
+        check_action_filter_alpha(args.action_filter, "--action-filter")
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     train, held = load_task_set(args.train), load_task_set(args.held_out)
@@ -102,10 +106,6 @@ def main() -> None:
     if shared:
         raise SystemExit(f"the held-out set shares cells with the training set: {[c.name for c in shared]}")
     net_arch = [int(w) for w in args.net_arch.split(",")]
-    try:
-        check_action_filter_alpha(args.action_filter, "--action-filter")
-    except ValueError as exc:
-        raise SystemExit(str(exc)) from None
     config = CascadeFormationConfig(observe_plan=True, observe_last_action=False)
     finetune_env = {"reward_smoothness": args.smoothness}
     for item in args.finetune_env:

@@ -1,0 +1,47 @@
+"""The generalist and action-filter benchmarks run end to end at toy sizes and record what they promise."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, *argv], cwd=ROOT, capture_output=True, text=True, timeout=600,
+                          env={"OMP_NUM_THREADS": "1", "PATH": "", "SDL_VIDEODRIVER": "dummy"})
+
+
+@pytest.mark.slow
+def test_the_pipeline_records_its_stages_and_ships_the_filter_with_the_fine_tune(tmp_path):
+    out = tmp_path / "gen"
+    done = _run("benchmarks/generalist.py", "--out", str(out), "--train", "smoke", "--held-out", "default",
+                "--iterations", "1", "--episodes-per-iteration", "2", "--finetune-timesteps", "4096",
+                "--finetune-fleets", "2", "--eval-episodes", "1", "--net-arch", "8", "--action-filter", "0.3")
+    assert done.returncode == 0, done.stderr[-2000:]
+    results = json.loads((out / "results.json").read_text())
+    assert {"dagger", "finetune", "evaluate finetune_train", "evaluate finetune_held_out"} <= set(results["stages"])
+    assert results["total_wall_s"] > 0 and "total wall" in done.stdout
+    assert json.loads((out / "finetune" / "training.json").read_text())["action_filter_alpha"] == 0.3
+    assert json.loads((out / "finetune_train.json").read_text())["action_filter_alpha"] == 0.3
+    assert json.loads((out / "dagger_train.json").read_text())["action_filter_alpha"] == 0.0
+    # The filter benchmark on that model: every cell at every alpha, against the expert's TV.
+    table = tmp_path / "filter.json"
+    done = _run("benchmarks/action_filter.py", "--policy", str(out / "finetune" / "model.zip"), "--tasks", "smoke",
+                "--alphas", "0,0.5", "--episodes", "1", "--json", str(table))
+    assert done.returncode == 0, done.stderr[-2000:]
+    rows = json.loads(table.read_text())["rows"]
+    assert [(r["cell"], r["alpha"]) for r in rows] == [(c, a) for c in ("N2-column-straight", "N3-wedge-circle")
+                                                        for a in (0.0, 0.5)]
+    assert all(r["control_tv_vs_expert"] > 0 for r in rows)
+
+
+def test_a_bad_filter_is_refused_before_any_work(tmp_path):
+    done = _run("benchmarks/generalist.py", "--out", str(tmp_path / "g"), "--action-filter", "1")
+    assert done.returncode != 0 and "--action-filter must be a number in [0, 1)" in done.stderr
+    assert not (tmp_path / "g").exists()
