@@ -2,12 +2,35 @@
 
 from __future__ import annotations
 
+import signal
+import threading
 from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
 
 from .io import AtomicFile
+
+_INTERRUPTS = {signal.SIGINT, signal.SIGTERM}
+
+
+def _append_whole(writer, frame: np.ndarray) -> None:
+    """``writer.append_data(frame)`` with SIGINT and SIGTERM held back until the frame is in ffmpeg's pipe.
+
+    An interrupt then lands between frames, never inside the pipe write: one raised
+    there left ffmpeg a partial frame (an error on stderr) or the pipe mid-write
+    (the process could hang on its way out). Where signals cannot be masked (not
+    POSIX, or not the main thread, which alone runs Python's handlers) the frame
+    is written as it is.
+    """
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        writer.append_data(frame)
+        return
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, _INTERRUPTS)
+    try:
+        writer.append_data(frame)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
 
 __all__ = ["VideoWriter", "VIDEO_SUFFIXES", "GifStream"]
 
@@ -132,7 +155,7 @@ class VideoWriter:
                     self._writer = imageio.get_writer(self._target.tmp, format="FFMPEG", fps=self.fps,
                                                       codec="libx264", quality=7, macro_block_size=16,
                                                       ffmpeg_log_level="error")
-                self._writer.append_data(frame)
+                _append_whole(self._writer, frame)
             else:
                 if self._gif is None:
                     self._gif_file = open(self._target.tmp, "wb")
