@@ -11,11 +11,12 @@ import numpy as np
 
 from .io import AtomicFile
 
-_INTERRUPTS = {signal.SIGINT, signal.SIGTERM}
+# SIGALRM too: the command line raises an interrupt again with it (training/cli.py).
+_INTERRUPTS = {signal.SIGINT, signal.SIGTERM} | ({signal.SIGALRM} if hasattr(signal, "SIGALRM") else set())
 
 
 def _append_whole(writer, frame: np.ndarray) -> None:
-    """``writer.append_data(frame)`` with SIGINT and SIGTERM held back until the frame is in ffmpeg's pipe.
+    """``writer.append_data(frame)`` with SIGINT, SIGTERM and SIGALRM held back until the frame is in ffmpeg's pipe.
 
     An interrupt then lands between frames, never inside the pipe write: one raised
     there left ffmpeg a partial frame (an error on stderr) or the pipe mid-write

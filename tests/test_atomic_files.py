@@ -263,3 +263,19 @@ def test_ppo_checkpoints_are_saved_whole(tmp_path):
     saved = sorted((tmp_path / "checkpoints").iterdir())
     assert saved and all(p.name.startswith("ppo_") and p.suffix == ".zip" for p in saved)  # no temporaries left
     assert isinstance(PPO.load(saved[-1], device="cpu"), PPO)
+
+
+def test_an_interrupt_that_c_code_swallowed_is_raised_again_but_never_during_the_clean_up():
+    from training import cli
+
+    cli._pending[:] = [cli._Terminated]
+    try:
+        with pytest.raises(cli._Terminated):  # no interrupt being handled: it was lost, raise it again
+            cli._on_retry(signal.SIGALRM, None)
+        try:
+            raise cli._Terminated()
+        except cli._Terminated:
+            cli._on_retry(signal.SIGALRM, None)  # on the way out: nothing raised
+    finally:
+        cli._pending.clear()
+    cli._on_retry(signal.SIGALRM, None)  # none asked for: nothing raised

@@ -739,8 +739,39 @@ class _Terminated(BaseException):
     """SIGTERM, raised in the main thread so that partly written outputs are removed on the way out."""
 
 
+# The interrupt asked for (KeyboardInterrupt or _Terminated) until main has handled it. C code can
+# clear an exception raised in a Python callback it runs (numpy's probing of an operand's attributes
+# does), and a signal's handler runs in whatever Python code is next; so the interrupt is raised
+# again every _RETRY_S (SIGALRM) while no interrupt is being handled (sys.exc_info(): the clean-up
+# on the way out, in except and finally blocks, is never cut short).
+_pending: list[type[BaseException]] = []
+_RETRY_S = 0.5
+
+
+def _interrupt(kind: type[BaseException]) -> None:
+    if not _pending:
+        _pending.append(kind)
+        if _CAN_RETRY:
+            signal.setitimer(signal.ITIMER_REAL, _RETRY_S, _RETRY_S)
+    raise kind()
+
+
 def _on_sigterm(signum, frame):
-    raise _Terminated()
+    _interrupt(_Terminated)
+
+
+def _on_sigint(signum, frame):
+    _interrupt(KeyboardInterrupt)
+
+
+def _on_retry(signum, frame):
+    if _pending and not isinstance(sys.exc_info()[1], (KeyboardInterrupt, _Terminated)):
+        raise _pending[0]()
+
+
+_CAN_RETRY = hasattr(signal, "setitimer") and hasattr(signal, "SIGALRM")  # POSIX
+_HANDLERS = {signal.SIGTERM: _on_sigterm, signal.SIGINT: _on_sigint,
+             **({signal.SIGALRM: _on_retry} if _CAN_RETRY else {})}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -756,7 +787,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "evaluate": _evaluate, "dataset": _dataset}
     prog = " ".join(["cascade-formation", args.command] + ([args.algo] if getattr(args, "algo", None) else []))
     try:
-        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        previous = {sig: signal.signal(sig, handler) for sig, handler in _HANDLERS.items()}
     except ValueError:  # not the main thread: signals stay as they are
         previous = None
     try:
@@ -776,7 +807,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 143
     finally:
         if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+            if _CAN_RETRY:
+                signal.setitimer(signal.ITIMER_REAL, 0.0)
+            _pending.clear()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
 
 
 if __name__ == "__main__":
