@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from .core.config import CascadeFormationConfig
+from .core.config import CascadeFormationConfig, cell_name
 from .core.task import observation_layout
 from .sb3 import EpisodeHooks, FollowerVecEnv, FormationVecEnv
 from .single import check_seed
@@ -54,8 +54,8 @@ def task_name(config: CascadeFormationConfig) -> str:
     of formations and trajectories use underscores, so ``-`` separates the parts.
     """
     formation = config.formation if isinstance(config.formation, str) else "custom"
-    return (f"N{config.n_followers}-{formation}-{config.trajectory}" + ("-mirrored" if config.mirror_trajectory else "")
-            + (f"-x{config.trajectory_scale:g}" if config.trajectory_scale != 1.0 else ""))
+    return cell_name(config.n_followers, formation, config.trajectory, config.mirror_trajectory,
+                     config.trajectory_scale)
 
 
 def _layout_difference(a: list[str], b: list[str]) -> str:

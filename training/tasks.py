@@ -38,9 +38,10 @@ A task-set file is JSON::
 
 ``cells`` lists cells one by one, ``product`` gives every combination of its
 three lists (team size first, then formation, then path, then the optional
-fourth, ``"mirrored": [false, true]``); either or both (the listed cells
-first), at least one cell in all, none twice. A cell's optional
-``"mirrored": true`` reflects its path (turns right where the path turns left).
+``"mirrored": [false, true]`` and ``"scale": [1, 0.6]``); either or both (the
+listed cells first), at least one cell in all, none twice. A cell's optional
+``"mirrored": true`` reflects its path (turns right where the path turns left)
+and ``"scale": S`` multiplies its lengths (turns 1/S times as sharply).
 ``name`` is optional (default: the file's stem). A cell's formation is one of
 ``cascade_env.core.formations.FORMATIONS``, its path one of
 ``cascade_env.core.trajectories.TRAJECTORIES``.
@@ -61,6 +62,7 @@ from cascade_env.core.config import (
     TRAJECTORY_SCALE_MAX,
     TRAJECTORY_SCALE_MIN,
     CascadeFormationConfig,
+    cell_name,
 )
 from cascade_env.core.formations import FORMATIONS
 from cascade_env.core.trajectories import TRAJECTORIES
@@ -114,8 +116,7 @@ class TaskCell:
     @property
     def name(self) -> str:
         """``N<followers>-<formation>-<trajectory>[-mirrored][-x<scale>]``, as :func:`cascade_env.mixture.task_name`."""
-        return (f"N{self.n_followers}-{self.formation}-{self.trajectory}" + ("-mirrored" if self.mirrored else "")
-                + (f"-x{self.scale:g}" if self.scale != 1.0 else ""))
+        return cell_name(self.n_followers, self.formation, self.trajectory, self.mirrored, self.scale)
 
     def to_dict(self) -> dict[str, Any]:
         """The cell as the file format writes it; ``mirrored`` and ``scale`` only where not the default's."""

@@ -17,7 +17,7 @@ from .formations import FORMATIONS, formation_slots, validate_slots
 from .slot_reference import slot_feasibility_error
 from .trajectories import TRAJECTORIES, make_trajectory
 
-__all__ = ["CascadeFormationConfig"]
+__all__ = ["CascadeFormationConfig", "cell_name"]
 
 
 #: Bounds of the physical quantities (documented in the config's docstring). They are
@@ -49,6 +49,15 @@ def _is_real(value: Any, integer: bool = False) -> bool:
 def _finite(value: Any) -> bool:
     # Python ints of any size are finite (np.isfinite refuses those past int64).
     return isinstance(value, (int, np.integer)) or math.isfinite(value)
+
+
+def cell_name(n_followers: int, formation: str, trajectory: str, mirrored: bool = False, scale: float = 1.0) -> str:
+    """A task's name from its parts: ``N4-grid-circle``, ``-mirrored`` and ``-x<scale>`` where they apply.
+
+    ``cascade_env.mixture.task_name`` names a config by it, ``training.tasks.TaskCell`` a cell.
+    """
+    return (f"N{n_followers}-{formation}-{trajectory}" + ("-mirrored" if mirrored else "")
+            + (f"-x{scale:g}" if scale != 1.0 else ""))
 
 
 def _check(name: str, value: Any, low: float, high: float = math.inf, *, low_open: bool = True,
