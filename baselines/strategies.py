@@ -190,7 +190,9 @@ class FormationStrategy:
         command for the step about to be taken.
         """
         vel = fleet.command.copy()
-        vel[:, 0] = fleet.scenario.leader.command[fleet.step_count]
+        paths = fleet.scenario.paths
+        paths.ensure(int(fleet.step_count.max()))
+        vel[:, 0] = paths.rows(np.dtype(np.float64))[1].T[paths.flat_index(fleet.path_of, fleet.step_count)]
         return vel
 
     def follow_leader(self, fleet: Fleet, vel: np.ndarray, rows: np.ndarray | None = None,
@@ -207,19 +209,19 @@ class FormationStrategy:
         else:
             pose = pose.take(rows, axis=0)
         env = rows // n
-        slot_index = fleet.slot_of.reshape(-1).take(rows)
-        slot = fleet.scenario.slots.take(slot_index, axis=0).astype(self.dtype, copy=False)
+        slot_key = fleet.slot_key.reshape(-1).take(rows)  # the slot's row of the scenario's tables
+        slot = fleet.scenario.slot_table.take(slot_key, axis=0).astype(self.dtype, copy=False)
         leader = fleet.leader_pose.take(env, axis=0)
         # The leader's heading cos/sin are the fleet's, from its table: np.cos of the same
         # headings, so the same numbers as taking them here, without the trigonometry.
         cos, sin = fleet.cos_rb[0].take(env), fleet.sin_rb[0].take(env)
         speed = vel[:, 0, 0].take(env)
         target_vel = np.stack((speed * cos, speed * sin), axis=-1)
-        vr_offset = fleet.scenario.leader_vr_offset.take(slot_index, axis=0).astype(self.dtype, copy=False)
-        v, w = self._track_slot(fleet, vel, env, slot_index, pose, leader[:, :2], target_vel, slot, vr_offset, rows)
+        vr_offset = fleet.scenario.leader_vr_offset.take(slot_key, axis=0).astype(self.dtype, copy=False)
+        v, w = self._track_slot(fleet, vel, env, slot_key, pose, leader[:, :2], target_vel, slot, vr_offset, rows)
         return v, w, compose(leader, slot, cos, sin)
 
-    def _track_slot(self, fleet: Fleet, vel: np.ndarray, env: np.ndarray, slot_index: np.ndarray, pose: np.ndarray,
+    def _track_slot(self, fleet: Fleet, vel: np.ndarray, env: np.ndarray, slot_key: np.ndarray, pose: np.ndarray,
                     anchor_xy: np.ndarray, anchor_vel: np.ndarray, anchor_offset: np.ndarray,
                     vr_offset: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """VR tracking of each slot's reference robot from an anchor robot (docs/control.md).
@@ -259,7 +261,7 @@ class FormationStrategy:
                 self._turn_around(rows, pose, target, cl, sl, v, w)
             return v, w
         _, cos_a, sin_a, _, turn = reference.rows(self.dtype)
-        at = reference.flat_index(slot_index, fleet.step_count.take(env))
+        at = reference.flat_index(slot_key, fleet.step_count.take(env))
         cos_a, sin_a, turn_s = cos_a.take(at), sin_a.take(at), turn.take(at)
         cs, ss = cl * cos_a - sl * sin_a, sl * cos_a + cl * sin_a  # of theta_s = theta_L + alpha
         turn_l = vel[:, 0, 1].take(env)
@@ -698,7 +700,8 @@ class CascadeStrategy(FormationStrategy):
         self._pred_offset[idx] = rel
         self._join_radius[idx] = np.linalg.norm(rel, axis=-1) + self.config.clearance_radius_m
         self._is_head[idx] = fleet.is_head[idx]
-        self.pop_xy[idx] = self._pop_plan(fleet.follower_pose[idx], fleet.slot_of[idx]) if pop_xy is None else pop_xy
+        self.pop_xy[idx] = (self._pop_plan(fleet.follower_pose[idx], fleet.slot_of[idx], fleet.variant[idx])
+                            if pop_xy is None else pop_xy)
         self.phase[idx] = Mode.TURN_TO_POP
         self.mode[idx] = Mode.TURN_TO_POP
         self.turn_origin[idx] = fleet.follower_pose[idx, :, :2]
@@ -788,9 +791,9 @@ class CascadeStrategy(FormationStrategy):
         p_speed = vel[:, 1:, 0].reshape(-1).take(pred)
         p_vel = np.stack((p_speed * p_cos, p_speed * p_sin), axis=-1)
         rel = self._pred_offset.reshape(-1, 2).take(rows, axis=0)
-        slot_index = fleet.slot_of.reshape(-1).take(rows)
-        vr_offset = fleet.scenario.platoon_vr_offset.take(slot_index, axis=0).astype(self.dtype, copy=False)
-        v, w = self._track_slot(fleet, vel, env, slot_index, pose.take(rows, axis=0), p_pose[:, :2], p_vel, rel,
+        slot_key = fleet.slot_key.reshape(-1).take(rows)
+        vr_offset = fleet.scenario.platoon_vr_offset.take(slot_key, axis=0).astype(self.dtype, copy=False)
+        v, w = self._track_slot(fleet, vel, env, slot_key, pose.take(rows, axis=0), p_pose[:, :2], p_vel, rel,
                                 vr_offset, rows)
         return v, w, compose(p_pose, rel, p_cos, p_sin)
 

@@ -4,14 +4,17 @@
         [--train train-grid-all-turns] [--held-out held-out] [--iterations 4] [--episodes-per-iteration 256]
         [--epochs-per-iteration 2] [--beta-decay 0.5] [--net-arch 256,256] [--finetune-timesteps 6000000]
         [--finetune-fleets 256] [--smoothness 0.5] [--finetune-env reward_NAME=VALUE ...] [--action-filter 0.8]
-        [--eval-episodes 20]
+        [--eval-episodes 20] [--no-redraw] [--observe-slot-motion]
         [--seed 0] [--skip dagger finetune]
 
 The whole pipeline, each stage timed:
 
-1. DAgger on the training task set (one task mixture per iteration, each cell's
+1. DAgger on the training task set (one task mixture per iteration, each
    sub-batch labelled by its own vectorized expert), observing the cascade plan
-   and not its own last action, as imitation needs;
+   and not its own last action, as imitation needs. With ``--redraw`` (the
+   default) the set's cells of one team size are one sub-batch whose episodes
+   re-draw their formation and path (the task set's ``redraw``: 4 sub-batches
+   for ``train-grid-all-turns`` rather than 80); ``--no-redraw``: one per cell;
 2. a PPO fine-tune of DAgger's last iterate on the same mixture, its reward's
    action-rate term (``reward_smoothness``) raised to ``--smoothness`` so that
    PPO does not buy speed with jerky control; the fine-tuned model's record
@@ -32,6 +35,7 @@ Prints each stage's wall time and samples and the targets met or short.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -93,6 +97,12 @@ def main() -> None:
                         help="the fine-tuned model's deployment low-pass coefficient in [0, 1) (0: none)")
     parser.add_argument("--eval-episodes", type=int, default=20, help="episodes per cell of the table")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--redraw", action=argparse.BooleanOptionalAction, default=True,
+                        help="batch the training cells of one team size together, each episode re-drawing its "
+                             "formation and path (the task set's redraw); --no-redraw: one sub-batch per cell")
+    parser.add_argument("--observe-slot-motion", action="store_true",
+                        help="the policy also observes its slot reference's speed and turn rate (the config's "
+                             "observe_slot_motion)")
     parser.add_argument("--skip", nargs="*", default=[], choices=["dagger", "finetune"])
     args = parser.parse_args()
     try:
@@ -102,11 +112,13 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     train, held = load_task_set(args.train), load_task_set(args.held_out)
+    train = dataclasses.replace(train, redraw=args.redraw)
     shared = overlap(train, held)
     if shared:
         raise SystemExit(f"the held-out set shares cells with the training set: {[c.name for c in shared]}")
     net_arch = [int(w) for w in args.net_arch.split(",")]
-    config = CascadeFormationConfig(observe_plan=True, observe_last_action=False)
+    config = CascadeFormationConfig(observe_plan=True, observe_last_action=False,
+                                    observe_slot_motion=args.observe_slot_motion)
     finetune_env = {"reward_smoothness": args.smoothness}
     for item in args.finetune_env:
         key, sep, value = item.partition("=")

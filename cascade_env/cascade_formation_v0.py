@@ -71,9 +71,11 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
     |                  | heading, its velocity in one's frame ``/ v_max``; the slot offset to  |
     |                  | it (in its frame) ``/ s``; the VR error, predecessor minus one's      |
     |                  | virtual point (paper eq. 6), fine: ``tanh(. / f)``                    |
+    | +2               | with ``observe_slot_motion``, last: the own slot's reference robot's  |
+    |                  | speed ``/ v_max`` and turn rate ``/ omega_max`` this step             |
 
-    ``D = 10 + 10 n_neighbours (+ 13 with observe_plan)``, 2 fewer without
-    ``observe_last_action`` (the neighbours start at 8 then). :meth:`state` gives
+    ``D = 10 + 10 n_neighbours (+ 13 with observe_plan, + 2 with observe_slot_motion)``,
+    2 fewer without ``observe_last_action`` (the neighbours start at 8 then). :meth:`state` gives
     the global state ``(6 (N + 1) + 3,)`` for centralized critics.
 
     ## Rewards
@@ -107,7 +109,10 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
     ``spawn_x_range_m x spawn_y_range_m`` of the leader's frame, at least
     ``min_spawn_separation_m`` apart (leader included), headings uniform; slots
     assigned by ``slot_assignment``. ``reset(options={"initial_poses": (N, 3)})``
-    sets them instead.
+    sets them instead. A config with ``formation_variants`` or ``path_variants``
+    first draws the episode's formation and path (its *variant*) from the seeded
+    generator; ``reset(options={"variant": v})`` picks it, and every step's infos
+    report it (``variant``).
 
     ## Episode End
 

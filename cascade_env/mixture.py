@@ -23,7 +23,9 @@ observations, rewards, dones and infos, through every autoreset), and fleet
 ``b`` of it starts as ``CascadeFormation-v0`` ``reset(seed=s + o_k + b)``. At an
 episode's end each of its slots' infos holds, beside the view's own
 (``terminal_observation``, ``TimeLimit.truncated``, the episode's figures),
-``task_index`` (``k``) and ``task`` (the task's name).
+``task_index`` (``k``) and ``task`` (the task's name; for a config with
+formation or path variants, the name of the cell the episode drew, and the
+view's ``variant``).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from .core.config import CascadeFormationConfig, cell_name
+from .core.config import CascadeFormationConfig, cell_name, variants_name
 from .core.task import observation_layout
 from .sb3 import EpisodeHooks, FollowerVecEnv, FormationVecEnv
 from .single import check_seed
@@ -52,7 +54,11 @@ def task_name(config: CascadeFormationConfig) -> str:
     ``-x<scale>`` (``N4-grid-circle-x0.67``). Custom slots
     (a formation given as coordinates) are named ``custom``. Names
     of formations and trajectories use underscores, so ``-`` separates the parts.
+    A config with formation or path variants is named by all of them, ``/`` between
+    (``N4-grid/wedge-straight/circle-mirrored``).
     """
+    if config.n_variants > 1:
+        return variants_name(config.n_followers, config.formation_names, config.paths)
     formation = config.formation if isinstance(config.formation, str) else "custom"
     return cell_name(config.n_followers, formation, config.trajectory, config.mirror_trajectory,
                      config.trajectory_scale)
@@ -223,9 +229,11 @@ class TaskMixtureVecEnv(VecEnv):
         dones = np.concatenate([r[2] for r in results])
         infos: list[dict] = []
         for k, (_, _, done, task_infos) in enumerate(results):
+            config = self.configs[k]
             for i in np.flatnonzero(done):  # only the slots whose episode ended this step
                 task_infos[i]["task_index"] = k
-                task_infos[i]["task"] = self.task_names[k]
+                variant = task_infos[i].get("variant")
+                task_infos[i]["task"] = self.task_names[k] if variant is None else config.variant_name(int(variant))
             infos.extend(task_infos)
         return obs, rewards, dones, infos
 

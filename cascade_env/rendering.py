@@ -71,7 +71,7 @@ class FleetRenderer:
             pts = self._to_px(trail, centre)  # (T, R, 2)
             for r in range(pts.shape[1]):
                 pygame.draw.lines(surf, (200, 200, 200) if r else (90, 90, 90), False, pts[:, r].tolist(), 1)
-        for sx, sy in self._to_px(fleet.scenario.slot_positions(pose[0]), centre):
+        for sx, sy in self._to_px(fleet.scenario.slot_positions(pose[0], variant=fleet.variant[b]), centre):
             pygame.draw.rect(surf, (180, 180, 220), pygame.Rect(int(sx) - 3, int(sy) - 3, 7, 7), 1)
         if np.any(task.display_mode[b] >= 0) and np.any(task.pop_xy[b] != 0):
             for px, py in self._to_px(task.pop_xy[b], centre):

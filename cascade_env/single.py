@@ -13,7 +13,7 @@ from .core.task import FormationTask
 
 TRAIL_STEPS = 400
 RENDER_MODES = ("human", "rgb_array")
-RESET_OPTIONS = ("initial_poses",)
+RESET_OPTIONS = ("initial_poses", "variant")
 
 
 class ResetNeeded(gymnasium.error.ResetNeeded, RuntimeError):
@@ -75,14 +75,24 @@ def check_options(options: Any, accepted: tuple[str, ...] = RESET_OPTIONS) -> di
     return options
 
 
-def reset_task(task: FormationTask, ids: Any, seeds: list, poses: Any) -> None:
+def reset_task(task: FormationTask, ids: Any, seeds: list, poses: Any, variants: Any = None) -> None:
     """``task.reset``, a refused ``initial_poses`` reported under that name (the option's key)."""
     try:
-        task.reset(ids, seeds=seeds, initial_poses=poses)
+        task.reset(ids, seeds=seeds, initial_poses=poses, variants=variants)
     except ValueError as exc:
-        if poses is None or "initial_poses" in str(exc):
+        if poses is None or "initial_poses" in str(exc) or "variant" in str(exc):
             raise
         raise ValueError(f"initial_poses: {exc}") from None
+
+
+def check_variant_option(value: Any, n_variants: int) -> list[int] | None:
+    """``reset(options={"variant": v})``: ``None``, or an int in ``[0, n_variants)``, as a one-element list."""
+    if value is None:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or not 0 <= value < n_variants:
+        raise ValueError(f"variant: the reset option 'variant' must be an integer in [0, {n_variants - 1}] (the "
+                         f"config's formation-and-path variants), got {value!r}")
+    return [int(value)]
 
 
 def real_array(value: Any, what: str, shape: tuple[int, ...]) -> np.ndarray:
@@ -165,7 +175,8 @@ class SingleFleetView(CopiesWithoutRenderer):
             poses = real_array(poses, "initial_poses", (self.config.n_followers, 3)).astype(np.float64)
             if poses.ndim == 2:
                 poses = poses[None]
-        reset_task(self.task, [0], [seed], poses)
+        variants = check_variant_option(options.get("variant"), self.task.scenario.n_variants)
+        reset_task(self.task, [0], [seed], poses, variants)
         self._has_reset = True
         self._trail_buffer = np.repeat(self.task.fleet.pose[:, :, :2], TRAIL_STEPS, axis=0)
         self._trail_len = 1

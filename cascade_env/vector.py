@@ -113,8 +113,9 @@ class CascadeFormationVectorEnv(CopiesWithoutRenderer, VectorEnv):
     ``max_episode_steps`` (an integer >= 1) where that is smaller.
     ``reset(options={"reset_mask": m})`` resets only the envs where the bool
     array ``m`` of shape ``(num_envs,)`` is ``True`` (``initial_poses`` then holds
-    one fleet of poses per such env); stepping or rendering before every env
-    was reset once raises ``ResetNeeded``.
+    one fleet of poses per such env, and ``variant``, for a config with formation
+    or path variants, one variant index per such env); stepping or rendering before
+    every env was reset once raises ``ResetNeeded``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20, "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -167,7 +168,10 @@ class CascadeFormationVectorEnv(CopiesWithoutRenderer, VectorEnv):
         poses = options.get("initial_poses")
         if poses is not None:
             poses = real_array(poses, "initial_poses", (len(ids), self.config.n_followers, 3)).astype(np.float64)
-        reset_task(self.task, ids, seeds, poses)
+        variants = options.get("variant")
+        if variants is not None:  # one per env reset; the task names the accepted range
+            variants = np.asarray(variants).reshape(-1) if np.ndim(variants) <= 1 else np.asarray(variants)
+        reset_task(self.task, ids, seeds, poses, variants)
         self._needs_reset[ids] = False
         self._has_reset[ids] = True
         return self._obs(), self._infos()

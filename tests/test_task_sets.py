@@ -218,3 +218,46 @@ def test_the_command_line_help_names_every_preset():
 
     assert set(TASK_PRESETS) == set(PRESETS)
 
+
+
+def test_redraw_groups_every_formation_path_combination_of_one_team_size():
+    from training.tasks import group_config, variant_groups
+
+    all_turns = load_task_set("train-grid-all-turns")
+    groups = variant_groups(all_turns)
+    assert [len(g) for g in groups] == [20, 20, 20, 20]  # one per team size: 4 formations x 5 paths
+    assert sorted(i for g in groups for i in g) == list(range(len(all_turns)))
+    for group in groups:
+        cells = [all_turns.cells[i] for i in group]
+        config = group_config(cells, CascadeFormationConfig())
+        assert config.n_variants == len(cells)
+        # Every variant is one of the group's cells, and every cell one variant.
+        assert sorted(config.variant_name(v) for v in range(config.n_variants)) == sorted(c.name for c in cells)
+    # Not a full product: one group per formation where its paths are, else one per cell.
+    uneven = TaskSet("uneven", (TaskCell(4, "grid", "straight"), TaskCell(4, "grid", "circle"),
+                                TaskCell(4, "wedge", "straight"), TaskCell(2, "line", "circle"),
+                                TaskCell(4, "column", "straight", mirrored=True), TaskCell(4, "column", "straight")))
+    assert variant_groups(uneven) == [[0, 1], [2], [3], [4], [5]]
+    with pytest.raises(ValueError, match=r"not every combination .*: \['N4-wedge-circle'\] missing"):
+        group_config([uneven.cells[i] for i in (0, 1, 2)])
+
+
+def test_a_redraw_task_set_round_trips_and_its_mixture_batches_each_team_size_once():
+    pytest.importorskip("stable_baselines3")
+    import dataclasses
+
+    from training.tasks import mixture_for, task_set_from_dict
+
+    redraw = dataclasses.replace(load_task_set("train-grid-all-turns"), redraw=True)
+    assert task_set_from_dict(json.loads(json.dumps(redraw.to_dict()))) == redraw
+    assert "redraw" not in load_task_set("train-grid-all-turns").to_dict()  # older files read the same
+    base = CascadeFormationConfig(observe_plan=True, observe_last_action=False)
+    mixture = mixture_for(redraw, base, [2] * len(redraw))
+    assert len(mixture.envs) == 4 and mixture.fleets_per_task == (40, 40, 40, 40)
+    assert [c.n_followers for c in mixture.configs] == [2, 4, 6, 8]
+    assert mixture.task_names[0].startswith("N2-grid/wedge/column/line-straight/circle/")
+    with pytest.raises(ValueError, match="'redraw' must be true or false"):
+        task_set_from_dict({"cells": [{"n_followers": 2, "formation": "grid", "trajectory": "straight"}],
+                            "redraw": "yes"})
+    with pytest.raises(ValueError, match="redraw must be true or false"):
+        TaskSet("x", redraw.cells, redraw=1)

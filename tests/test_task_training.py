@@ -186,3 +186,39 @@ def test_shipped_models_are_package_data():
     assert all(any(fnmatch.fnmatch(name, pattern) for pattern in patterns) for name in shipped), shipped
     assert any(fnmatch.fnmatch("pretrained/generalist.zip", p) for p in patterns)
     assert any(fnmatch.fnmatch("pretrained/generalist.json", p) for p in patterns)
+
+
+def test_learners_train_on_a_redraw_task_set_and_record_it(tmp_path):
+    import dataclasses
+
+    # Two team sizes, each every combination of two formations and two paths: two sub-batches.
+    cells = tuple(TaskCell(n, f, t) for n in (2, 3) for f in ("column", "wedge") for t in ("straight", "circle"))
+    redraw = TaskSet("redraw-small", cells, redraw=True)
+    result = train_dagger(BASE, tmp_path / "dagger", iterations=1, seed=0, eval_episodes=8, tasks=redraw,
+                          epochs_per_iteration=1, net_arch=[16], episodes_per_iteration=8)
+    # 8 fleets over 8 cells: 4 in each team size's sub-batch, 40 steps each.
+    assert result["curve"][0]["samples"] == (4 * 2 + 4 * 3) * 40
+    assert record_task_set(read_training_record(result["model"])[0]) == redraw
+    tuned = train_ppo(BASE, tmp_path / "tuned", 200, init=result["model"], n_fleets=8, n_steps=16, batch_size=80,
+                      progress_bar=False, eval_episodes=0, finetune_hard_start_probe_episodes=8, tasks=redraw)
+    assert record_task_set(read_training_record(tuned["model"])[0]) == redraw
+    # The same learner on the same cells without redraw: one sub-batch per cell.
+    plain = dataclasses.replace(redraw, redraw=False)
+    again = train_dagger(BASE, tmp_path / "plain", iterations=1, seed=0, eval_episodes=0, tasks=plain,
+                         epochs_per_iteration=1, net_arch=[16], episodes_per_iteration=8)
+    assert again["curve"][0]["samples"] == result["curve"][0]["samples"]
+
+
+def test_train_redraw_on_the_command_line(run_cli, tmp_path):
+    cells = {"name": "two-by-two", "product": {"n_followers": [2], "formation": ["column", "wedge"],
+                                               "trajectory": ["straight", "circle"]}}
+    path = tmp_path / "cells.json"
+    path.write_text(json.dumps(cells))
+    status, _, err = run_cli(["train", "dagger", "--tasks", str(path), "--redraw", "--iterations", "1",
+                              "--set", "episodes_per_iteration=4", "--set", "epochs_per_iteration=1",
+                              "--set", "net_arch=[8]", "--observe-plan", "--no-last-action", "--max-steps", "20",
+                              "--out", str(tmp_path / "d")])
+    assert status == 0, err
+    assert record_task_set(read_training_record(tmp_path / "d" / "model.zip")[0]).redraw is True
+    status, _, err = run_cli(["train", "dagger", "--redraw", "--iterations", "1", "--out", str(tmp_path / "e")])
+    assert status == 2 and "argument --redraw: it batches a task set's cells; give --tasks" in err[-1]

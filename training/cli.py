@@ -39,6 +39,14 @@ _positive_int = _int_at_least(1)
 _non_negative_int = _int_at_least(0)
 
 
+def _names(text: str) -> tuple[str, ...]:
+    """A comma-separated list of names (``wedge,line``); empty items are refused."""
+    names = tuple(item.strip() for item in text.split(","))
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"expected names separated by commas, got {text!r}")
+    return names
+
+
 def _add_config_options(parser: argparse.ArgumentParser) -> None:
     """The scenario options every env-driving command takes (see :func:`config_from_args`)."""
     parser.add_argument("--n-followers", type=_positive_int, default=None, help="followers N (default: 4)")
@@ -48,10 +56,17 @@ def _add_config_options(parser: argparse.ArgumentParser) -> None:
                         help="reflect the leader's path: it turns right where it would turn left")
     parser.add_argument("--trajectory-scale", type=float, default=None, metavar="S",
                         help="the leader path's lengths times S, turning 1/S times as sharply (default: 1)")
+    parser.add_argument("--formation-variants", type=_names, default=None, metavar="NAME,...",
+                        help="further formations each episode may draw (with the --formation; default: none)")
+    parser.add_argument("--path-variants", type=_names, default=None, metavar="PATH,...",
+                        help="further leader paths each episode may draw, named TRAJECTORY[-mirrored][-xSCALE] "
+                             "(circle-mirrored-x0.6; default: none)")
     parser.add_argument("--max-steps", type=_positive_int, default=None,
                         help="episode length in steps (default: the config's max_steps)")
     parser.add_argument("--observe-plan", action="store_true",
                         help="add the cascade plan (P.O.P, role, predecessor) to observations")
+    parser.add_argument("--observe-slot-motion", action="store_true",
+                        help="add the own slot's reference speed and turn rate to observations")
     parser.add_argument("--no-last-action", action="store_true",
                         help="leave the agent's own last action out of its observation (better for imitation)")
     parser.add_argument("--dtype", choices=["float64", "float32"], default=None,
@@ -89,7 +104,8 @@ _TASKS_HELP = (f"a task set: a preset ({', '.join(TASK_PRESETS)}) or a JSON file
                "({'name': ..., 'cells': [{'n_followers': 4, 'formation': 'grid', 'trajectory': 'straight'}, ...]})")
 # The options a task set's cells set themselves, refused beside --tasks.
 _CELL_FLAGS = (("--n-followers", "n_followers"), ("--formation", "formation"), ("--trajectory", "trajectory"),
-               ("--mirror-trajectory", "mirror_trajectory"), ("--trajectory-scale", "trajectory_scale"))
+               ("--mirror-trajectory", "mirror_trajectory"), ("--trajectory-scale", "trajectory_scale"),
+               ("--formation-variants", "formation_variants"), ("--path-variants", "path_variants"))
 
 
 _FILTER_HELP = ("a model's actions low-passed, u = ALPHA u_prev + (1 - ALPHA) pi(obs), ALPHA in [0, 1); "
@@ -152,6 +168,9 @@ def _add_train_parser(algos, algo: str, help_text: str) -> argparse.ArgumentPars
         p.add_argument("--tasks", default=None, metavar="SET", help=_TASKS_HELP + "; train one policy on all its "
                        "cells (the budget's episodes or fleets spread over them; the config options are the cells' "
                        "base). Default: the task set of --init's model where it has one")
+        p.add_argument("--redraw", action="store_true",
+                       help="batch the task set's cells of one team size together, each episode re-drawing its "
+                            "formation and path (the task set's 'redraw'), rather than one sub-batch per cell")
     p.add_argument("--out", default=None, help=f"output folder (default: runs/{algo})")
     p.add_argument("--seed", type=_non_negative_int, default=0)
     _add_config_options(p)
@@ -276,16 +295,20 @@ def config_from_args(args: argparse.Namespace):
                                 ("trajectory", getattr(args, "trajectory", None)),
                                 ("mirror_trajectory", getattr(args, "mirror_trajectory", None)),
                                 ("trajectory_scale", getattr(args, "trajectory_scale", None)),
+                                ("formation_variants", getattr(args, "formation_variants", None)),
+                                ("path_variants", getattr(args, "path_variants", None)),
                                 ("max_steps", getattr(args, "max_steps", None)),
                                 ("observe_plan", getattr(args, "observe_plan", None) or None),
                                 ("observe_last_action", False if getattr(args, "no_last_action", False) else None),
+                                ("observe_slot_motion", getattr(args, "observe_slot_motion", None) or None),
                                 ("dtype", getattr(args, "dtype", None)))
               if v is not None}
     try:
         return CascadeFormationConfig(**kwargs)
     except ValueError as exc:
         text = str(exc)
-        named = [k for k in ("n_followers", "formation", "trajectory_scale", "trajectory", "max_steps", "dtype")
+        named = [k for k in ("n_followers", "formation_variants", "path_variants", "formation", "trajectory_scale",
+                             "trajectory", "max_steps", "dtype")
                  if k in kwargs and k in text]
         if named:  # the field the message names first
             first = min(named, key=text.index)
@@ -366,9 +389,11 @@ def _check_folder(flag: str, path: str | None) -> None:
 
 
 _OBSERVATION_FLAGS = (("--observe-plan", "observe_plan", "observe_plan", True),
-                      ("--no-last-action", "no_last_action", "observe_last_action", False))
+                      ("--no-last-action", "no_last_action", "observe_last_action", False),
+                      ("--observe-slot-motion", "observe_slot_motion", "observe_slot_motion", True))
 _SCENARIO_FLAGS = (("--n-followers", "n_followers"), ("--formation", "formation"), ("--trajectory", "trajectory"),
                    ("--mirror-trajectory", "mirror_trajectory"), ("--trajectory-scale", "trajectory_scale"),
+                   ("--formation-variants", "formation_variants"), ("--path-variants", "path_variants"),
                    ("--max-steps", "max_steps"), ("--dtype", "dtype"))
 
 
@@ -574,6 +599,13 @@ def _check_train_tasks(args: argparse.Namespace) -> None:
         args.task_set, args.task_set_source = _load_tasks_arg(args, view), "--tasks"
     elif getattr(args, "init", None) is not None and not _given_cell_flags(args):
         args.task_set, args.task_set_source = _recorded_tasks(args, "--init")
+    if getattr(args, "redraw", False):
+        if getattr(args, "task_set", None) is None:
+            raise ValueError("argument --redraw: it batches a task set's cells; give --tasks (or an --init model "
+                             "trained on a task set)")
+        import dataclasses
+
+        args.task_set = dataclasses.replace(args.task_set, redraw=True)
 
 
 def _check_evaluate_tasks(args: argparse.Namespace) -> None:

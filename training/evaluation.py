@@ -116,6 +116,7 @@ def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, se
         done = False
         if i == 0:
             trajectory.append(task.fleet.pose[0].copy())
+            variant0 = int(task.fleet.variant[0])
         while not done:
             action = act(obs)
             mode = None if strategy is None else strategy.mode.copy()  # this step's, decided with the action
@@ -132,7 +133,7 @@ def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, se
     if shared_writer is not None:
         shared_writer.close()
     env.close()
-    slots = task.scenario.slot_positions(trajectory[-1][0])
+    slots = task.scenario.slot_positions(trajectory[-1][0], variant=variant0)
     return {"policy": policy, "episodes": rows, "summary": summarize(rows),
             "trajectory_episode0": np.array(trajectory), "slots_end_episode0": slots}
 

@@ -331,8 +331,8 @@ def config_from_dict(data: Mapping[str, Any], where: str = "") -> CascadeFormati
 # The config fields that make a model's observations and actions what they are: a model acts
 # correctly only on the values it was trained with. The rest (the scenario: team size, formation,
 # trajectory, episode length, float type, rewards) a model can be evaluated on as it is asked.
-OBSERVATION_FIELDS = ("observe_plan", "observe_last_action", "n_neighbours", "obs_distance_scale_m",
-                      "obs_fine_scale_m", "v_max_m_s", "omega_max_rad_s", "dt_s")
+OBSERVATION_FIELDS = ("observe_plan", "observe_last_action", "observe_slot_motion", "n_neighbours",
+                      "obs_distance_scale_m", "obs_fine_scale_m", "v_max_m_s", "omega_max_rad_s", "dt_s")
 
 
 def observation_options(config: CascadeFormationConfig) -> dict[str, Any]:

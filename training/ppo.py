@@ -30,7 +30,7 @@ from .models import (
     training_record,
     write_training_record,
 )
-from .tasks import TaskSet, configs_for, mixture_for, split_count
+from .tasks import TaskSet, configs_for, mixture_for, split_count, variant_groups
 
 __all__ = ["train_ppo", "fit_critic", "hard_starts"]
 
@@ -124,6 +124,8 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
             counts = [probe_episodes] if tasks is None else split_count(probe_episodes, len(tasks))
             pools = [hard_starts(probe, c, n) for c, n in zip(configs, counts)]
             hard = sum(len(p) for p in pools)
+            if tasks is not None and tasks.redraw:  # one pool per sub-batch: its cells' starts
+                pools = [np.concatenate([pools[i] for i in group]) for group in variant_groups(tasks)]
         venv = VecMonitor(_training_view(train_config, view, hp, tasks, pools, hard_fraction))
         # PPO.load applies these over the saved settings before building the model.
         model = load_model(init, venv, **ppo_kwargs)

@@ -57,17 +57,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from cascade_env.core.config import (
     N_FOLLOWERS_MAX,
     TRAJECTORY_SCALE_MAX,
     TRAJECTORY_SCALE_MIN,
     CascadeFormationConfig,
     cell_name,
+    path_name,
+    variants_name,
 )
 from cascade_env.core.formations import FORMATIONS
 from cascade_env.core.trajectories import TRAJECTORIES
 
 __all__ = ["TaskCell", "TaskSet", "PRESETS", "config_for", "configs_for", "mixture_for", "split_count",
+           "variant_groups", "group_config", "group_name",
            "load_task_set", "task_set_from_dict", "overlap", "shared_factors"]
 
 _CELL_KEYS = ("n_followers", "formation", "trajectory")
@@ -149,12 +154,24 @@ class TaskCell:
 
 @dataclass(frozen=True)
 class TaskSet:
-    """A named, ordered, non-empty set of distinct :class:`TaskCell`; frozen and checked when built."""
+    """A named, ordered, non-empty set of distinct :class:`TaskCell`; frozen and checked when built.
+
+    ``redraw``: a task mixture of the set (:func:`mixture_for`) batches the cells of one
+    team size together where they are every combination of their formations and paths
+    (:func:`variant_groups`), one sub-batch each whose episodes re-draw their formation and
+    path at every reset (the config's ``formation_variants`` and ``path_variants``),
+    rather than one sub-batch per cell: the same cells, drawn uniformly, in fewer and
+    larger arrays. Scores (:mod:`training.task_evaluation`) stay per cell either way.
+    """
 
     name: str
     cells: tuple[TaskCell, ...]
+    redraw: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.redraw, (bool, np.bool_)):
+            raise ValueError(f"task set {self.name!r}: redraw must be true or false, got {self.redraw!r}")
+        object.__setattr__(self, "redraw", bool(self.redraw))
         if not isinstance(self.name, str) or not self.name.strip():
             raise ValueError(f"a task set's name must be a non-empty string, got {self.name!r}")
         if isinstance(self.cells, (str, bytes, Mapping)) or not isinstance(self.cells, Iterable):
@@ -181,8 +198,11 @@ class TaskSet:
         return [c.name for c in self.cells]
 
     def to_dict(self) -> dict[str, Any]:
-        """``{"name": ..., "cells": [cell, ...]}``, JSON-ready (the file format's ``cells`` form)."""
-        return {"name": self.name, "cells": [c.to_dict() for c in self.cells]}
+        """``{"name": ..., "cells": [cell, ...]}``, JSON-ready (the file format's), ``"redraw"`` if set."""
+        out: dict[str, Any] = {"name": self.name, "cells": [c.to_dict() for c in self.cells]}
+        if self.redraw:
+            out["redraw"] = True
+        return out
 
 
 def _product(name: str, n_followers: Sequence[int], formations: Sequence[str],
@@ -219,9 +239,13 @@ def task_set_from_dict(data: Any, default_name: str = "tasks", where: str = "") 
     if not isinstance(data, Mapping):
         raise ValueError(f"{where}a task set is a JSON object with 'cells' and/or 'product', got "
                          f"{type(data).__name__}")
-    unknown = sorted(set(data) - {"name", "cells", "product"})
+    unknown = sorted(set(data) - {"name", "cells", "product", "redraw"})
     if unknown:
-        raise ValueError(f"{where}unknown key(s) {unknown}; a task set has 'name', 'cells' and 'product'")
+        raise ValueError(f"{where}unknown key(s) {unknown}; a task set has 'name', 'cells', 'product' and "
+                         "'redraw'")
+    redraw = data.get("redraw", False)
+    if not isinstance(redraw, bool):
+        raise ValueError(f"{where}'redraw' must be true or false, got {redraw!r}")
     if "cells" not in data and "product" not in data:
         raise ValueError(f"{where}a task set needs 'cells' (a list of cells) or 'product' (lists of n_followers, "
                          "formation and trajectory)")
@@ -241,7 +265,7 @@ def task_set_from_dict(data: Any, default_name: str = "tasks", where: str = "") 
             cells.append(TaskCell.from_dict(dict(zip(keys, combo)), f"{where}product: "))
     name = data.get("name", default_name)
     try:
-        return TaskSet(name, tuple(cells))
+        return TaskSet(name, tuple(cells), redraw)
     except ValueError as exc:
         raise ValueError(f"{where}{exc}") from None
 
@@ -315,17 +339,97 @@ def split_count(total: int, n_cells: int) -> list[int]:
     return [total // n_cells + (k < total % n_cells) for k in range(n_cells)]
 
 
+def variant_groups(task_set: TaskSet) -> list[list[int]]:
+    """The cells (indices, in the set's order) that :func:`mixture_for` batches together when ``redraw`` is set.
+
+    The cells of one team size form one group where they are every combination of
+    their formations and paths; otherwise those of one team size and formation form
+    one (their paths); a group is at least one cell. Groups come in the order of their
+    first cells.
+    """
+    def path(cell: TaskCell) -> tuple[str, bool, float]:
+        # The straight line is its own mirror image at any scale: such cells are one path.
+        return ("straight", False, 1.0) if cell.trajectory == "straight" else (cell.trajectory, cell.mirrored,
+                                                                                cell.scale)
+
+    def every_combination(members: list[int]) -> bool:
+        cells = [task_set.cells[i] for i in members]
+        pairs = {(c.formation, path(c)) for c in cells}
+        formations, paths = {c.formation for c in cells}, {path(c) for c in cells}
+        return len(pairs) == len(cells) == len(formations) * len(paths)
+
+    groups: list[list[int]] = []
+    by_size: dict[int, list[int]] = {}
+    for i, cell in enumerate(task_set.cells):
+        by_size.setdefault(cell.n_followers, []).append(i)
+    for members in by_size.values():
+        if every_combination(members):
+            groups.append(members)
+            continue
+        by_formation: dict[str, list[int]] = {}
+        for i in members:
+            by_formation.setdefault(task_set.cells[i].formation, []).append(i)
+        for part in by_formation.values():
+            groups.extend([part] if every_combination(part) else [[i] for i in part])
+    return sorted(groups, key=lambda g: g[0])
+
+
+def group_config(cells: Sequence[TaskCell], base: CascadeFormationConfig | None = None) -> CascadeFormationConfig:
+    """One config whose episodes draw every cell of ``cells`` (one team size, all their formation-path pairs).
+
+    The first cell's formation and path are the config's own, the others its
+    ``formation_variants`` and ``path_variants`` (in the cells' order). Variant ``v``
+    is the cell of formation ``v // P`` and path ``v % P``; a pair that is not among
+    ``cells`` raises ``ValueError``, as does a cell the base cannot hold.
+    """
+    first = cells[0]
+    formations = list(dict.fromkeys(c.formation for c in cells))
+    paths = list(dict.fromkeys((c.trajectory, c.mirrored, c.scale) for c in cells))
+    have = {(c.n_followers, c.formation, c.trajectory, c.mirrored, c.scale) for c in cells}
+    missing = [cell_name(first.n_followers, f, *p) for f in formations for p in paths
+               if (first.n_followers, f, *p) not in have]
+    if missing or len({c.n_followers for c in cells}) != 1:
+        raise ValueError(f"cells {[c.name for c in cells]} are not every combination of their formations and paths "
+                         f"for one team size" + (f": {missing} missing" if missing else ""))
+    config = config_for(first, base)
+    try:
+        return config.replace(formation_variants=tuple(formations[1:]),
+                              path_variants=tuple(path_name(*p) for p in paths[1:]))
+    except ValueError as exc:
+        raise ValueError(f"cells {[c.name for c in cells]}: {exc}") from None
+
+
 def mixture_for(task_set: TaskSet, base: CascadeFormationConfig | None, fleets_per_task: int | Sequence[int],
                 view: str = "shared", episode_hooks=None):
     """The SB3 task mixture of ``task_set`` on ``base``: one sub-batch of ``fleets_per_task`` fleets per cell.
 
     Its tasks are named after the cells (:attr:`TaskCell.name`); ``episode_hooks``
-    is :class:`~cascade_env.mixture.TaskMixtureVecEnv`'s.
+    is :class:`~cascade_env.mixture.TaskMixtureVecEnv`'s. With the set's ``redraw``
+    the sub-batches are :func:`variant_groups`' instead (configs of
+    :func:`group_config`), each with its cells' fleets summed, named by their team
+    size, formations and paths; ``episode_hooks(k, config)`` is then asked for group
+    ``k``.
     """
     from cascade_env.mixture import TaskMixtureVecEnv
 
-    return TaskMixtureVecEnv(configs_for(task_set, base), fleets_per_task, view=view, names=task_set.cell_names,
+    if not task_set.redraw:
+        return TaskMixtureVecEnv(configs_for(task_set, base), fleets_per_task, view=view, names=task_set.cell_names,
+                                 episode_hooks=episode_hooks)
+    groups = variant_groups(task_set)
+    counts = (list(fleets_per_task) if isinstance(fleets_per_task, Sequence)
+              else [fleets_per_task] * len(task_set))
+    if len(counts) != len(task_set):
+        raise ValueError(f"fleets_per_task must hold one count per cell ({len(task_set)}), got {len(counts)}")
+    configs = [group_config([task_set.cells[i] for i in g], base) for g in groups]
+    names = [group_name([task_set.cells[i] for i in g]) for g in groups]
+    return TaskMixtureVecEnv(configs, [sum(counts[i] for i in g) for g in groups], view=view, names=names,
                              episode_hooks=episode_hooks)
+
+
+def group_name(cells: Sequence[TaskCell]) -> str:
+    """``N<n>-<formation>/<formation>...-<path>/<path>...``: a redraw group's name (one cell: the cell's)."""
+    return variants_name(cells[0].n_followers, list(dict.fromkeys(c.formation for c in cells)),
+                         list(dict.fromkeys((c.trajectory, c.mirrored, c.scale) for c in cells)))
 
 
 def overlap(train: TaskSet, held_out: TaskSet) -> list[TaskCell]:

@@ -8,6 +8,7 @@ value never reaches the simulation.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -17,7 +18,7 @@ from .formations import FORMATIONS, formation_slots, validate_slots
 from .slot_reference import slot_feasibility_error
 from .trajectories import TRAJECTORIES, make_trajectory
 
-__all__ = ["CascadeFormationConfig", "cell_name"]
+__all__ = ["CascadeFormationConfig", "cell_name", "path_name", "parse_path_name", "variants_name"]
 
 
 #: Bounds of the physical quantities (documented in the config's docstring). They are
@@ -51,13 +52,51 @@ def _finite(value: Any) -> bool:
     return isinstance(value, (int, np.integer)) or math.isfinite(value)
 
 
+def path_name(trajectory: str, mirrored: bool = False, scale: float = 1.0) -> str:
+    """A leader path's name: the trajectory's, then ``-mirrored`` and ``-x<scale>`` where they apply.
+
+    ``circle-mirrored-x0.6``; :func:`parse_path_name` reads it back.
+    """
+    return trajectory + ("-mirrored" if mirrored else "") + (f"-x{scale:g}" if scale != 1.0 else "")
+
+
+def parse_path_name(name: Any, field_name: str = "path_variants") -> tuple[str, bool, float]:
+    """``(trajectory, mirrored, scale)`` of a :func:`path_name`; ``ValueError`` naming ``field_name`` otherwise."""
+    what = (f"{field_name}: a path is named <trajectory>[-mirrored][-x<scale>], the trajectory one of "
+            f"{sorted(TRAJECTORIES)}, the scale in [{TRAJECTORY_SCALE_MIN:g}, {TRAJECTORY_SCALE_MAX:g}] "
+            f"(circle-mirrored-x0.6)")
+    parts = name.split("-") if isinstance(name, str) else []
+    if not parts or parts[0] not in TRAJECTORIES:
+        raise ValueError(f"{what}; got {_short(name)}")
+    trajectory, rest = parts[0], parts[1:]
+    mirrored = bool(rest) and rest[0] == "mirrored"
+    rest = rest[1:] if mirrored else rest
+    scale = 1.0
+    if rest:
+        try:
+            scale = float(rest[0][1:]) if len(rest) == 1 and rest[0].startswith("x") else math.nan
+        except ValueError:
+            scale = math.nan
+        if not TRAJECTORY_SCALE_MIN <= scale <= TRAJECTORY_SCALE_MAX:
+            raise ValueError(f"{what}; got {_short(name)}")
+    return trajectory, mirrored, scale
+
+
 def cell_name(n_followers: int, formation: str, trajectory: str, mirrored: bool = False, scale: float = 1.0) -> str:
     """A task's name from its parts: ``N4-grid-circle``, ``-mirrored`` and ``-x<scale>`` where they apply.
 
     ``cascade_env.mixture.task_name`` names a config by it, ``training.tasks.TaskCell`` a cell.
     """
-    return (f"N{n_followers}-{formation}-{trajectory}" + ("-mirrored" if mirrored else "")
-            + (f"-x{scale:g}" if scale != 1.0 else ""))
+    return f"N{n_followers}-{formation}-{path_name(trajectory, mirrored, scale)}"
+
+
+def variants_name(n_followers: int, formations: Sequence[str], paths: Sequence[tuple[str, bool, float]]) -> str:
+    """The name of a batch that draws every formation with every path: ``N4-grid/wedge-straight/circle``.
+
+    One formation and one path give :func:`cell_name`'s.
+    """
+    return (f"N{n_followers}-{'/'.join(formations)}-"
+            + "/".join(path_name(*p) for p in paths))
 
 
 def _check(name: str, value: Any, low: float, high: float = math.inf, *, low_open: bool = True,
@@ -156,6 +195,19 @@ class CascadeFormationConfig:
         trajectory_scale: the path's lengths (circle radius 12 m, lane change amplitude
             3 m and wavelength 30 m, figure-eight size 25 m) times this, at the same speed:
             every turn rate divided by it. In ``[0.01, 100]``; no effect on the straight line.
+        formation_variants: further named formations an episode may take (distinct, none
+            the ``formation`` itself). With any, or with ``path_variants``, every reset draws
+            the episode's *variant*, a (formation, path) pair, uniformly from ``(formation,
+            *formation_variants)`` times ``(the config's path, *path_variants)``, from the
+            env's own generator: one batch of one team size holds episodes of several
+            formations and paths, stepped whole-array. Variant ``v`` is formation
+            ``v // P`` and path ``v % P`` (``P`` paths); variant 0 is the config's own.
+            Every pair must be holdable, and ``variants * n_followers * max_steps`` at most
+            ``10**7``. Empty (the default): every episode is the config's own task, drawn
+            as before.
+        path_variants: further leader paths an episode may take, each named
+            ``<trajectory>[-mirrored][-x<scale>]`` (``"circle-mirrored-x0.6"``: the circle
+            mirrored at ``trajectory_scale`` 0.6), distinct, none the config's own.
         leader_speed_m_s: leader cruise speed, in ``[1e-3, v_max_m_s]``.
         dt_s: control period, in ``[1e-4, 1]`` s; commands are held over it (zero-order hold).
         body_radius_m: physical radius, in ``[1e-6, 1e6]``; bodies overlapping is a collision (a failure).
@@ -194,6 +246,11 @@ class CascadeFormationConfig:
         observe_last_action: observe one's own last action. A policy that sees it can
             copy it (behaviour cloning's "copycat" shortcut), so imitation is better off
             without; the smoothness reward term depends on it.
+        observe_slot_motion: add the own slot's reference motion (its reference robot's
+            speed over ``v_max_m_s`` and turn rate over ``omega_max_rad_s``, this step; see
+            :mod:`~cascade_env.core.slot_reference`): the feed-forward the expert holds its
+            slot with. Without it a policy learns of a change in the leader's turn only from
+            the slot error it leaves.
         terminate_on_collision: end the episode when two bodies overlap.
         team_reward: every agent gets the mean of the agents' rewards.
         reward_*: weights of the reward terms (see the env's docstring), each in ``[0, 1e6]``.
@@ -222,6 +279,8 @@ class CascadeFormationConfig:
     trajectory: str = "straight"
     mirror_trajectory: bool = False
     trajectory_scale: float = 1.0
+    formation_variants: tuple[str, ...] = ()
+    path_variants: tuple[str, ...] = ()
     leader_speed_m_s: float = 0.4
     dt_s: float = 0.05
     body_radius_m: float = 0.1
@@ -240,6 +299,7 @@ class CascadeFormationConfig:
     obs_fine_scale_m: float = 0.25
     observe_plan: bool = False
     observe_last_action: bool = True
+    observe_slot_motion: bool = False
     terminate_on_collision: bool = True
     team_reward: bool = False
     reward_progress: float = 1.0
@@ -258,6 +318,8 @@ class CascadeFormationConfig:
     dtype: str = "float64"
     _slots: np.ndarray = field(init=False, repr=False, compare=False)
     _max_steps_by_rule: bool = field(init=False, repr=False, compare=False, default=False)
+    _formation_slots: np.ndarray = field(init=False, repr=False, compare=False)
+    _paths: tuple = field(init=False, repr=False, compare=False)
 
     def _field(self, name: str, low: float, high: float = math.inf, **kwargs: Any) -> None:
         # Checked (see _check), then kept as a Python int or float: a numpy scalar would carry
@@ -303,7 +365,8 @@ class CascadeFormationConfig:
         self._field("n_neighbours", 0, 64, low_open=False, integer=True)
         self._field("obs_distance_scale_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)
         self._field("obs_fine_scale_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)
-        for name in ("mirror_trajectory", "observe_plan", "observe_last_action", "terminate_on_collision",
+        for name in ("mirror_trajectory", "observe_plan", "observe_last_action", "observe_slot_motion",
+                     "terminate_on_collision",
                      "team_reward"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
@@ -347,27 +410,72 @@ class CascadeFormationConfig:
             object.__setattr__(self, "formation", tuple(map(tuple, slots.tolist())))
         slots.setflags(write=False)
         object.__setattr__(self, "_slots", slots)
+        self._check_variants()
         self._check_spawn_area()
         self._check_slots_holdable()
 
-    def _check_slots_holdable(self) -> None:
-        # Every slot must be a reference robot a unicycle can track within the limits
-        # over the whole episode (cascade_env.core.slot_reference).
-        trajectory = make_trajectory(self.trajectory, self.leader_speed_m_s, self.mirror_trajectory,
-                                     self.trajectory_scale)
-        t = np.arange(self.max_steps + 1) * self.dt_s
-        v, w = trajectory.velocity(t)
-        why = slot_feasibility_error(self._slots, np.broadcast_to(v, t.shape),
-                                     np.broadcast_to(w, t.shape), self.dt_s, self.v_max_m_s, self.omega_max_rad_s)
-        if why is not None:
-            formation = self.formation if isinstance(self.formation, str) else "custom slots"
+    def _check_variants(self) -> None:
+        # The formations and paths an episode may draw (formation_variants, path_variants).
+        own_path = (self.trajectory, self.mirror_trajectory, self.trajectory_scale)
+        for name in ("formation_variants", "path_variants"):
+            value = getattr(self, name)
+            if isinstance(value, (str, bytes)) or not isinstance(value, (tuple, list)):
+                raise ValueError(f"{name} must be a sequence of names (empty for none), got {_short(value)}")
+            object.__setattr__(self, name, tuple(value))
+        formations = [self.formation if isinstance(self.formation, str) else None]
+        for name in self.formation_variants:
+            if not isinstance(name, str) or name not in FORMATIONS:
+                raise ValueError(f"formation_variants must name formations of {list(FORMATIONS)}, got "
+                                 f"{_short(name)}")
+            if name in formations:
+                raise ValueError(f"formation_variants must be distinct and not the config's formation "
+                                 f"{self.formation!r}: {name!r} repeats one")
+            formations.append(name)
+        def same_as(path: tuple[str, bool, float]) -> tuple[str, bool, float]:
+            # The straight line is its own mirror image, at any scale.
+            return ("straight", False, 1.0) if path[0] == "straight" else path
+
+        paths, seen = [own_path], [same_as(own_path)]
+        for name in self.path_variants:
+            path = parse_path_name(name)
+            if same_as(path) in seen:
+                raise ValueError(f"path_variants must be distinct paths, none the config's own "
+                                 f"{path_name(*own_path)!r}: {name!r} repeats one")
+            paths.append(path)
+            seen.append(same_as(path))
+        n_variants = len(formations) * len(paths)
+        if n_variants * self.n_followers * self.max_steps > SLOT_STEPS_MAX:
             raise ValueError(
-                f"formation {formation!r} (n_followers={self.n_followers}, slot_spacing_m={self.slot_spacing_m:g}) "
-                f"cannot be held on trajectory {self.trajectory!r}"
-                f"{' (mirrored)' if self.mirror_trajectory else ''}"
-                f"{f' at trajectory_scale={self.trajectory_scale:g}' if self.trajectory_scale != 1.0 else ''}"
-                f" (leader_speed_m_s={self.leader_speed_m_s:g}): {why}"
-            )
+                f"variants * n_followers * max_steps must be <= {SLOT_STEPS_MAX} (the scenario keeps tables of "
+                f"every slot of every variant at every step), got {n_variants} variants ({len(formations)} "
+                f"formations x {len(paths)} paths) * n_followers={self.n_followers} * max_steps={self.max_steps}; "
+                "draw fewer formation_variants or path_variants")
+        every = [self._slots] + [validate_slots(formation_slots(name, self.n_followers, self.slot_spacing_m),
+                                                self.clearance_radius_m) for name in self.formation_variants]
+        formation_slots_all = np.stack(every)
+        formation_slots_all.setflags(write=False)
+        object.__setattr__(self, "_formation_slots", formation_slots_all)
+        object.__setattr__(self, "_paths", tuple(paths))
+
+    def _check_slots_holdable(self) -> None:
+        # Every slot of every variant must be a reference robot a unicycle can track within
+        # the limits over the whole episode (cascade_env.core.slot_reference).
+        t = np.arange(self.max_steps + 1) * self.dt_s
+        for trajectory_name, mirrored, scale in self._paths:
+            trajectory = make_trajectory(trajectory_name, self.leader_speed_m_s, mirrored, scale)
+            v, w = trajectory.velocity(t)
+            for formation, slots in zip(self.formation_names, self._formation_slots):
+                why = slot_feasibility_error(slots, np.broadcast_to(v, t.shape), np.broadcast_to(w, t.shape),
+                                             self.dt_s, self.v_max_m_s, self.omega_max_rad_s)
+                if why is not None:
+                    formation = "custom slots" if formation == "custom" else formation
+                    raise ValueError(
+                        f"formation {formation!r} (n_followers={self.n_followers}, slot_spacing_m="
+                        f"{self.slot_spacing_m:g}) cannot be held on trajectory {trajectory_name!r}"
+                        f"{' (mirrored)' if mirrored else ''}"
+                        f"{f' at trajectory_scale={scale:g}' if scale != 1.0 else ''}"
+                        f" (leader_speed_m_s={self.leader_speed_m_s:g}): {why}"
+                    )
 
     def _check_spawn_area(self) -> None:
         # Random sequential placement jams near a packing density of ~0.5; refuse
@@ -393,6 +501,39 @@ class CascadeFormationConfig:
     def slots(self) -> np.ndarray:
         """Slot offsets ``(N, 2)`` in the leader frame (read-only)."""
         return self._slots
+
+    @property
+    def formation_names(self) -> tuple[str, ...]:
+        """The formations episodes draw from: ``formation`` (``"custom"`` for custom slots), then the variants."""
+        return ((self.formation if isinstance(self.formation, str) else "custom"),) + self.formation_variants
+
+    @property
+    def formation_slots(self) -> np.ndarray:
+        """Slot offsets ``(F, N, 2)`` of each of :attr:`formation_names` (read-only; ``[0]`` is :attr:`slots`)."""
+        return self._formation_slots
+
+    @property
+    def paths(self) -> tuple[tuple[str, bool, float], ...]:
+        """The leader paths episodes draw from, ``(trajectory, mirrored, scale)``, the config's own first."""
+        return self._paths
+
+    @property
+    def n_variants(self) -> int:
+        """(formation, path) pairs an episode draws from; 1 without variants."""
+        return len(self._formation_slots) * len(self._paths)
+
+    def variant(self, index: int) -> tuple[str, tuple[str, bool, float]]:
+        """Formation name and path of variant ``index`` (formation ``index // P``, path ``index % P``)."""
+        if isinstance(index, (bool, np.bool_)) or not isinstance(index, (int, np.integer)) \
+                or not 0 <= index < self.n_variants:
+            raise ValueError(f"variant must be an integer in [0, {self.n_variants - 1}], got {index!r}")
+        f, p = divmod(int(index), len(self._paths))
+        return self.formation_names[f], self._paths[p]
+
+    def variant_name(self, index: int) -> str:
+        """Variant ``index``'s task name, as :func:`cell_name` (``N4-wedge-circle-mirrored``)."""
+        formation, path = self.variant(index)
+        return cell_name(self.n_followers, formation, *path)
 
     @property
     def float_dtype(self) -> np.dtype:

@@ -19,27 +19,29 @@ from .formations import Platoons, decompose_platoons
 from .geometry import pairwise_distances
 from .kinematics import compose, unicycle_arc, wrap_angle
 from .slot_reference import SlotReference, vr_offsets
-from .trajectories import LeaderPlan, make_trajectory
+from .trajectories import LeaderPaths, LeaderPlan, make_trajectory
 
 __all__ = ["Scenario", "Fleet", "assign_slots"]
 
 
-def assign_slots(scenario: Scenario, follower_pose: np.ndarray, rule: str) -> np.ndarray:
+def assign_slots(scenario: Scenario, follower_pose: np.ndarray, rule: str,
+                 variant: np.ndarray | None = None) -> np.ndarray:
     """Slot held by each follower, ``(B, N)`` ints, for initial poses ``(B, N, 3)``.
 
     ``"index"``: follower j holds slot j. ``"optimal"``: the assignment of least
     total squared distance from the initial positions to the slots at ``t = 0``
     (``scipy.optimize.linear_sum_assignment``), then within each platoon the
     followers are re-ordered so that priority (lower index) goes with the front:
-    the paper's sub-leader is its platoon's highest-priority member.
+    the paper's sub-leader is its platoon's highest-priority member. ``variant``
+    ``(B,)``: each fleet's variant (formation and path; all 0 when ``None``).
     """
     b, n = follower_pose.shape[:2]
     if rule == "index":
         return np.broadcast_to(np.arange(n), (b, n)).copy()
-    slot_xy = scenario.start_slot_xy
-    diff = follower_pose[:, :, None, :2] - slot_xy[None, None]
+    variant = np.zeros(b, dtype=np.int64) if variant is None else np.asarray(variant, dtype=np.int64)
+    slot_xy = scenario.start_slot_xy[variant]  # (B, N, 2)
+    diff = follower_pose[:, :, None, :2] - slot_xy[:, None]
     cost = diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]
-    platoons = scenario.platoons
     perms = scenario.slot_permutations
     if perms is not None:
         # Every assignment at once for small fleets: the same optimum as
@@ -53,46 +55,85 @@ def assign_slots(scenario: Scenario, follower_pose: np.ndarray, rule: str) -> np
         for e in range(b):  # past 5 followers the (B, n!, n) costs outgrow the per-env solver
             _, cols = linear_sum_assignment(cost[e])
             slot_of[e] = cols
-    for head, members in scenario.platoon_members:
-        holds = platoons.head[slot_of] == head  # (B, N): followers in this platoon
-        # Followers in the platoon, in index order, take its slots front to back.
-        ranks = np.cumsum(holds, axis=1) - 1
-        slot_of = np.where(holds, members[clip(ranks, 0, len(members) - 1)], slot_of)
+    formation = scenario.variant_formation[variant]
+    for f, platoons in enumerate(scenario.formation_platoons):  # a few formations, at reset
+        mine = formation == f
+        if not mine.any():
+            continue
+        part = slot_of[mine]
+        for head, members in scenario.platoon_members[f]:
+            holds = platoons.head[part] == head  # (k, N): followers in this platoon
+            # Followers in the platoon, in index order, take its slots front to back.
+            ranks = np.cumsum(holds, axis=1) - 1
+            part = np.where(holds, members[clip(ranks, 0, len(members) - 1)], part)
+        slot_of[mine] = part
     return slot_of
 
 
 class Scenario:
     """What every episode of a config shares: slots, platoons, the leader's motion and the slots' references.
 
+    A config with ``formation_variants`` or ``path_variants`` has several *variants*
+    (formation ``v // P``, path ``v % P``; see the config), each fleet of a batch one
+    of them (:attr:`Fleet.variant`). Per-slot tables have one row per slot of every
+    variant, row ``variant * N + slot`` (a fleet's :attr:`Fleet.slot_key`); with one
+    variant that is the slot.
+
     Attributes:
+        slots: ``(N, 2)`` the config's own formation's slots (variant 0's).
+        leader: the config's own path's :class:`~cascade_env.core.trajectories.LeaderPlan`.
+        paths: every path's plan as one set of tables (:class:`~cascade_env.core.trajectories.LeaderPaths`).
+        variant_formation, variant_path: ``(V,)`` each variant's formation and path index.
+        slot_table: ``(V N, 2)`` every variant's slot offsets, by slot key.
+        formation_platoons: each formation's :class:`~cascade_env.core.formations.Platoons`
+            (``platoons``: the config's own formation's).
+        slot_parent: ``(V N,)`` each slot's platoon predecessor slot (``-1`` for a head), by slot key.
+        start_slot_xy: ``(V, N, 2)`` every variant's slot positions at ``t = 0``.
         slot_reference: each slot's reference robot by step
-            (:class:`~cascade_env.core.slot_reference.SlotReference`).
-        anchor_offset: ``(N, 2)`` each slot's offset from its platoon predecessor's slot
+            (:class:`~cascade_env.core.slot_reference.SlotReference`), by slot key.
+        anchor_offset: ``(V N, 2)`` each slot's offset from its platoon predecessor's slot
             (from the leader, ``(0, 0)``, for a platoon head), in the leader's frame.
-        leader_vr_offset, platoon_vr_offset: ``(N, 2)`` the VR offsets ``(l, r)`` with which
+        leader_vr_offset, platoon_vr_offset: ``(V N, 2)`` the VR offsets ``(l, r)`` with which
             each slot's reference is tracked from the leader, or from its platoon anchor
             (:func:`~cascade_env.core.slot_reference.vr_offsets`).
     """
 
     def __init__(self, config: CascadeFormationConfig) -> None:
         self.config = config
-        self.slots = config.slots
-        self.platoons: Platoons = decompose_platoons(self.slots)
-        # (head slot, its slots front to back) of each platoon of two or more: what the
-        # optimal assignment re-orders at every reset.
-        self.platoon_members = [(int(h), self.platoons.members(h)) for h in self.platoons.heads
-                                if len(self.platoons.members(h)) >= 2]
-        self.leader = LeaderPlan(make_trajectory(config.trajectory, config.leader_speed_m_s, config.mirror_trajectory,
-                                                 config.trajectory_scale),
-                                 config.dt_s, config.max_steps)
-        self.start_slot_xy = self.slot_positions(self.leader.pose[0])  # (N, 2) at t = 0
-        self.slot_reference = SlotReference(self.leader, self.slots)
-        parent = self.platoons.parent
-        self.anchor_offset = self.slots - np.where(parent[:, None] < 0, 0.0, self.slots[np.maximum(parent, 0)])
-        command = self.leader.command[: config.max_steps + 1]
-        self.leader_vr_offset = vr_offsets(self.slots, self.slots, command[:, 0], command[:, 1], config.dt_s)
-        self.platoon_vr_offset = vr_offsets(self.slots, self.anchor_offset, command[:, 0], command[:, 1], config.dt_s)
         n = config.n_followers
+        self.slots = config.slots
+        self.n_variants = v_count = config.n_variants
+        n_paths = len(config.paths)
+        self.variant_formation = np.arange(v_count) // n_paths
+        self.variant_path = np.arange(v_count) % n_paths
+        self.formation_platoons: tuple[Platoons, ...] = tuple(decompose_platoons(s) for s in config.formation_slots)
+        self.platoons: Platoons = self.formation_platoons[0]
+        # (head slot, its slots front to back) of each platoon of two or more, per formation:
+        # what the optimal assignment re-orders at every reset.
+        self.platoon_members = [[(int(h), p.members(h)) for h in p.heads if len(p.members(h)) >= 2]
+                                for p in self.formation_platoons]
+        self.paths = LeaderPaths(tuple(LeaderPlan(make_trajectory(name, config.leader_speed_m_s, mirrored, scale),
+                                                  config.dt_s, config.max_steps)
+                                       for name, mirrored, scale in config.paths))
+        self.leader = self.paths.plans[0]
+        variant_slots = config.formation_slots[self.variant_formation]  # (V, N, 2)
+        self.slot_table = variant_slots.reshape(-1, 2)
+        self.start_slot_xy = compose(self.paths.start_pose[self.variant_path][:, None], variant_slots)  # t = 0
+        row_path = np.repeat(self.variant_path, n)
+        self.slot_reference = SlotReference(self.paths, self.slot_table, row_path)
+        parent = np.stack([self.formation_platoons[f].parent for f in self.variant_formation])  # (V, N)
+        parent_slots = np.take_along_axis(variant_slots, np.maximum(parent, 0)[..., None], axis=1)
+        self.slot_parent = parent.reshape(-1)
+        self.anchor_offset = (variant_slots - np.where(parent[..., None] < 0, 0.0, parent_slots)).reshape(-1, 2)
+        self.leader_vr_offset = np.empty((v_count * n, 2))
+        self.platoon_vr_offset = np.empty((v_count * n, 2))
+        for p, plan in enumerate(self.paths.plans):  # per path: its commands over the episode
+            command = plan.command[: config.max_steps + 1]
+            rows = np.flatnonzero(row_path == p)
+            slots = self.slot_table[rows]
+            self.leader_vr_offset[rows] = vr_offsets(slots, slots, command[:, 0], command[:, 1], config.dt_s)
+            self.platoon_vr_offset[rows] = vr_offsets(slots, self.anchor_offset[rows], command[:, 0], command[:, 1],
+                                                      config.dt_s)
         self._earlier = np.tril(np.ones((n + 1, n + 1), dtype=bool), k=-1)
         self._spawn_lo = np.array([config.spawn_x_range_m[0], config.spawn_y_range_m[0]])
         self._spawn_hi = np.array([config.spawn_x_range_m[1], config.spawn_y_range_m[1]])
@@ -104,16 +145,20 @@ class Scenario:
     def n_followers(self) -> int:
         return self.config.n_followers
 
-    def slot_positions(self, leader_pose: np.ndarray, slot_of: np.ndarray | None = None) -> np.ndarray:
+    def slot_positions(self, leader_pose: np.ndarray, slot_of: np.ndarray | None = None,
+                       variant: np.ndarray | int | None = None) -> np.ndarray:
         """World positions ``(..., N, 2)`` of the slots, for leader poses ``(..., 3)``.
 
         With ``slot_of`` ``(..., N)`` (the slot each follower holds), entry ``j`` is follower ``j``'s slot.
+        ``variant`` (an int, or ``(...)`` broadcast with the leader poses; 0 when ``None``): whose slots.
         """
-        offsets = self.slots if slot_of is None else self.slots[slot_of]
+        n = self.n_followers
+        base = 0 if variant is None else np.asarray(variant, dtype=np.int64)[..., None] * n
+        offsets = self.slot_table[base + (np.arange(n) if slot_of is None else slot_of)]
         return compose(leader_pose[..., None, :], offsets)
 
     def sample_initial_poses(self, rng: np.random.Generator | Sequence[np.random.Generator],
-                             batch_size: int | None = None) -> np.ndarray:
+                             batch_size: int | None = None, variant: np.ndarray | None = None) -> np.ndarray:
         """Follower poses ``(batch, N, 3)`` drawn from the config's initial distribution.
 
         Positions are uniform in the spawn rectangle of the leader's initial frame,
@@ -125,6 +170,8 @@ class Scenario:
         generators, one fleet each (``batch_size`` is then their number): fleet
         ``i`` is then what ``sample_initial_poses(rng[i], 1)`` draws, so envs with
         their own generators reset together, the rejection checks whole-batch.
+        ``variant`` ``(batch,)``: each fleet's variant, whose path's start frame the
+        spawn rectangle is in (0 when ``None``).
         """
         cfg = self.config
         n = cfg.n_followers
@@ -172,14 +219,21 @@ class Scenario:
         else:
             heading = rng.uniform(-np.pi, np.pi, size=(batch_size, n))
         local = np.concatenate((pts[:, 1:], heading[..., None]), axis=-1)
-        return self.to_world(local)
+        return self.to_world(local, variant)
 
-    def to_world(self, local_pose: np.ndarray) -> np.ndarray:
-        """Poses given in the leader's initial frame, in the world frame."""
-        start = self.leader.pose[0]
+    def to_world(self, local_pose: np.ndarray, variant: np.ndarray | int | None = None) -> np.ndarray:
+        """Poses ``(..., 3)`` given in the leader's initial frame, in the world frame.
+
+        ``variant``: whose path's start (an int, or ``(k,)`` for poses ``(k, N, 3)``; 0 when ``None``).
+        """
+        if variant is None:
+            start = self.leader.pose[0]
+        else:
+            start = self.paths.start_pose[self.variant_path[np.asarray(variant, dtype=np.int64)]]
+            start = start.reshape(start.shape[:1] + (1,) * (local_pose.ndim - 2) + (3,)) if start.ndim == 2 else start
         out = np.empty_like(local_pose, dtype=float)
         out[..., :2] = compose(np.broadcast_to(start, local_pose.shape), local_pose[..., :2])
-        out[..., 2] = wrap_angle(local_pose[..., 2] + start[2])
+        out[..., 2] = wrap_angle(local_pose[..., 2] + np.broadcast_to(start, local_pose.shape)[..., 2])
         return out
 
     def check_initial_poses(self, follower_pose: np.ndarray) -> np.ndarray:
@@ -242,7 +296,10 @@ class Fleet:
     * ``pose (B, R, 3)`` of ``pose_rb (3, R, B)`` (x_m, y_m, theta_rad rows);
       ``command (B, R, 2)`` of ``command_rb (2, R, B)``: the last applied
       ``(v_m_s, omega_rad_s)``; robot 0 is the leader;
-    * ``step_count (B,)``, ``episode_id (B,)``, ``slot_of (B, N)``.
+    * ``step_count (B,)``, ``episode_id (B,)``, ``slot_of (B, N)``;
+    * ``variant (B,)``: each env's variant this episode (formation and path; 0 for a config
+      without variants), ``path_of (B,)`` its path, and ``slot_key (B, N)`` = ``variant N +
+      slot_of``, each follower's row of the scenario's per-slot tables.
 
     Floating-point arrays are of the config's ``dtype`` (:attr:`dtype`).
 
@@ -276,6 +333,11 @@ class Fleet:
         # (the cascade expert) re-plans where it changed.
         self.episode_id = np.zeros(b, dtype=np.int64)
         self.slot_of = np.broadcast_to(np.arange(n), (b, n)).copy()
+        # Each env's variant (formation and path, Scenario) this episode, its path, and each
+        # follower's row in the scenario's per-slot tables (variant * N + slot).
+        self.variant = np.zeros(b, dtype=np.int64)
+        self.path_of = np.zeros(b, dtype=np.int64)
+        self.slot_key = self.slot_of.copy()
         self.slot_x_nb = np.repeat(scenario.slots[:, :1].astype(f), b, axis=1)
         self.slot_y_nb = np.repeat(scenario.slots[:, 1:].astype(f), b, axis=1)
         self.pred_robot = np.zeros((b, n), dtype=np.int64)
@@ -302,37 +364,48 @@ class Fleet:
         return self.step_count * self.scenario.config.dt_s
 
     def reset(self, follower_pose: np.ndarray, env_mask: np.ndarray | None = None,
-              slot_of: np.ndarray | None = None) -> None:
+              slot_of: np.ndarray | None = None, variant: np.ndarray | None = None) -> None:
         """Start episodes: leader at its trajectory's start, followers at ``follower_pose``.
 
         ``follower_pose`` is ``(k, N, 3)`` for the ``k`` envs selected by ``env_mask``
         (indices or a boolean mask; all envs when ``None``). Headings are wrapped to
         ``(-pi, pi]``. Slots are assigned by the config's ``slot_assignment`` unless
-        ``slot_of`` ``(k, N)`` is given.
+        ``slot_of`` ``(k, N)`` is given. ``variant`` ``(k,)``: each env's variant this
+        episode (0 when ``None``).
         """
+        scenario = self.scenario
         idx = np.arange(self.batch_size) if env_mask is None else np.asarray(env_mask)
         if idx.dtype == bool:
             idx = np.flatnonzero(idx)
+        n = scenario.n_followers
+        variant = np.zeros(len(idx), dtype=np.int64) if variant is None else np.asarray(variant, dtype=np.int64)
         follower_pose = np.asarray(follower_pose, dtype=float)
         if slot_of is None:
-            slot_of = assign_slots(self.scenario, follower_pose, self.scenario.config.slot_assignment)
+            slot_of = assign_slots(scenario, follower_pose, scenario.config.slot_assignment, variant)
         self.slot_of[idx] = slot_of
-        slots, held = self.scenario.slots, self.slot_of[idx]
-        offset = slots[held]  # (k, N, 2)
+        self.variant[idx] = variant
+        path = scenario.variant_path[variant]
+        self.path_of[idx] = path
+        held = self.slot_of[idx]
+        key = variant[:, None] * n + held
+        self.slot_key[idx] = key
+        table = scenario.slot_table
+        offset = table[key]  # (k, N, 2)
         self.slot_x_nb[:, idx], self.slot_y_nb[:, idx] = offset[..., 0].T, offset[..., 1].T
-        parent = self.scenario.platoons.parent[held]
+        parent = scenario.slot_parent[key]
         head = parent < 0
         follower_of_slot = np.argsort(held, axis=1)
         self.pred_robot[idx] = np.where(head, 0, np.take_along_axis(follower_of_slot, np.maximum(parent, 0), 1) + 1)
-        self.pred_offset[idx] = offset - np.where(head[..., None], 0.0, slots[np.maximum(parent, 0)])
+        parent_offset = table[variant[:, None] * n + np.maximum(parent, 0)]
+        self.pred_offset[idx] = offset - np.where(head[..., None], 0.0, parent_offset)
         self.is_head[idx] = head
-        leader_pose, leader_cmd = self.scenario.leader.at(np.zeros((), dtype=int))
+        leader_pose, leader_cmd = scenario.paths.at(path, np.zeros(len(idx), dtype=int))
         x, y, theta = self.pose_rb
-        x[0, idx], y[0, idx], theta[0, idx] = leader_pose
+        x[0, idx], y[0, idx], theta[0, idx] = leader_pose.T
         x[1:, idx], y[1:, idx] = follower_pose[..., 0].T, follower_pose[..., 1].T
         theta[1:, idx] = wrap_angle(follower_pose[..., 2]).T
         v, omega = self.command_rb
-        v[0, idx], omega[0, idx] = leader_cmd
+        v[0, idx], omega[0, idx] = leader_cmd.T
         v[1:, idx], omega[1:, idx] = 0.0, 0.0
         self.step_count[idx] = 0
         self.episode_id[idx] += 1
@@ -347,7 +420,7 @@ class Fleet:
         Returns the applied follower commands, a ``(B, N, 2)`` view of ``command``.
         """
         cfg = self.scenario.config
-        leader = self.scenario.leader
+        leader = self.scenario.paths
         leader.ensure(int(self.step_count.max()) + 1)
         command, pose = self.command_rb, self.pose_rb
         v, omega = command[0, 1:], command[1, 1:]
@@ -356,8 +429,9 @@ class Fleet:
         # The leader's rows of B, each one 1-D take from its table (mode="clip": the steps
         # are in the table, ensured above, and "raise" would buffer the output).
         pose_rows, command_rows, cos_rows, sin_rows = leader.rows(self.dtype)
+        at = leader.flat_index(self.path_of, self.step_count)
         for table, row in ((command_rows[0], command[0, 0]), (command_rows[1], command[1, 0])):
-            table.take(self.step_count, out=row, mode="clip")
+            table.take(at, out=row, mode="clip")
         # The headings' cosines and sines are carried by rotation (see unicycle_arc):
         # trigonometry of whole angles would cost more than the rest of the step.
         x, y, theta, cos, sin = unicycle_arc(pose[0, 1:], pose[1, 1:], pose[2, 1:], v, omega, cfg.dt_s,
@@ -365,6 +439,7 @@ class Fleet:
         pose[0, 1:], pose[1, 1:], pose[2, 1:] = x, y, theta
         self.cos_rb[1:], self.sin_rb[1:] = cos, sin
         self.step_count += 1
+        at = leader.flat_index(self.path_of, self.step_count)
         if self.dtype == np.float32:
             # In float32 the rotations' rounding walks the carried cosine and sine off the
             # unit circle (and off the heading) over long episodes, so every
@@ -378,7 +453,7 @@ class Fleet:
         # The leader comes from its table, integrated once with the same arc step.
         for table, row in ((pose_rows[0], pose[0, 0]), (pose_rows[1], pose[1, 0]), (pose_rows[2], pose[2, 0]),
                            (cos_rows, self.cos_rb[0]), (sin_rows, self.sin_rb[0])):
-            table.take(self.step_count, out=row, mode="clip")
+            table.take(at, out=row, mode="clip")
         self._pair_geometry(pose[0], pose[1], out=(self.rel_x_rnb, self.rel_y_rnb, self.dist_rnb))
         return self.command[:, 1:]
 

@@ -85,13 +85,15 @@ def _entries(active: np.ndarray) -> np.ndarray:
 def formation_errors(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
     """Position error ``(T+1, B, N)`` in metres and heading error in radians of each follower to its slot."""
     leader = rec.pose[:, :, 0]
-    slot_xy = compose(leader[:, :, None, :], rec.config.slots[rec.slot_of][None])
+    scenario = Scenario(rec.config)
+    key = rec.variant[:, None] * rec.config.n_followers + rec.slot_of  # rows of the scenario's slot tables
+    slot_xy = compose(leader[:, :, None, :], scenario.slot_table[key][None])
     follower = rec.pose[:, :, 1:]
     pos_err = np.linalg.norm(follower[..., :2] - slot_xy, axis=-1)
     # Against each slot reference's heading (core.slot_reference), the leader's on a straight path.
-    reference = Scenario(rec.config).slot_reference
+    reference = scenario.slot_reference
     steps = np.arange(rec.pose.shape[0])[:, None, None]
-    alpha = reference.rows(np.dtype(float))[0].take(reference.flat_index(rec.slot_of[None], steps))
+    alpha = reference.rows(np.dtype(float))[0].take(reference.flat_index(key[None], steps))
     head_err = np.abs(wrap_angle(follower[..., 2] - leader[:, :, None, 2] - alpha))
     return pos_err, head_err
 

@@ -34,6 +34,8 @@ class Recording:
             policy has none).
         slot_of: ``(B, N)`` the slot each follower holds.
         plan: arrays the policy exposes (e.g. the cascade's ``pop_xy``), taken at the start.
+        variant: ``(B,)`` each episode's variant (formation and path; all 0 for a config
+            without variants).
     """
 
     config: CascadeFormationConfig
@@ -42,6 +44,11 @@ class Recording:
     mode: np.ndarray
     slot_of: np.ndarray
     plan: dict
+    variant: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.variant is None:
+            self.variant = np.zeros(self.pose.shape[1], dtype=np.int64)
 
     @property
     def n_steps(self) -> int:
@@ -54,17 +61,25 @@ class Recording:
 
 def simulate(config: CascadeFormationConfig, policy: FleetPolicy, follower_pose: np.ndarray,
              n_steps: int | None = None, *, slot_of: np.ndarray | None = None,
-             scenario: Scenario | None = None, progress: Callable[[int], None] | None = None) -> Recording:
+             scenario: Scenario | None = None, progress: Callable[[int], None] | None = None,
+             variant: np.ndarray | None = None) -> Recording:
     """Run ``policy`` from initial follower poses ``(B, N, 3)`` for ``n_steps`` (default ``max_steps``).
 
     Bodies may touch during the run; the run goes on (collisions are counted by
-    :mod:`~cascade_env.core.metrics`), as in the paper's simulations.
+    :mod:`~cascade_env.core.metrics`), as in the paper's simulations. ``variant``
+    ``(B,)``: each episode's variant of a config with variants (0 when ``None``).
     """
     scenario = scenario or Scenario(config)
     follower_pose = scenario.check_initial_poses(follower_pose)
     n_steps = config.max_steps if n_steps is None else int(n_steps)
     fleet = Fleet(scenario, len(follower_pose))
-    fleet.reset(follower_pose, slot_of=slot_of)
+    if variant is not None:
+        variant = np.asarray(variant)
+        if variant.shape != (len(follower_pose),) or variant.dtype.kind not in "iu" \
+                or not np.all((variant >= 0) & (variant < scenario.n_variants)):
+            raise ValueError(f"variant: expected {len(follower_pose)} integer(s) in [0, {scenario.n_variants - 1}], "
+                             f"got {variant!r}")
+    fleet.reset(follower_pose, slot_of=slot_of, variant=variant)
     policy.reset(fleet)
     b, r = fleet.batch_size, config.n_robots
     pose = np.empty((n_steps + 1, b, r, 3))
@@ -79,4 +94,5 @@ def simulate(config: CascadeFormationConfig, policy: FleetPolicy, follower_pose:
         pose[t + 1] = fleet.pose
         if progress is not None:
             progress(t)
-    return Recording(config=config, pose=pose, command=command, mode=mode, slot_of=fleet.slot_of.copy(), plan=plan)
+    return Recording(config=config, pose=pose, command=command, mode=mode, slot_of=fleet.slot_of.copy(), plan=plan,
+                     variant=fleet.variant.copy())

@@ -20,7 +20,8 @@ and ``v_s`` are constant over the step, and ``omega_s`` is ``omega_L`` plus the
 step-to-step change of ``alpha`` over ``dt``.
 
 The tables here are per slot and step, ``(S, T)``, shared by every env of a
-batch (the leader's motion is), and grow with the leader's table.
+batch that drives the same variant (formation and path), and grow with the
+leader's table.
 """
 
 from __future__ import annotations
@@ -54,26 +55,42 @@ def slot_motion(leader_v_m_s: np.ndarray, leader_omega_rad_s: np.ndarray, slots:
 class SlotReference:
     """Per-slot reference robots of a scenario, as tables by step (see the module docstring).
 
+    Args:
+        paths: the leader's paths (:class:`~cascade_env.core.trajectories.LeaderPaths`).
+        slots: ``(K, 2)`` the table rows' slot offsets: every slot of every variant of the
+            scenario, ``variant * N + slot`` (:attr:`~cascade_env.core.fleet.Fleet.slot_key`).
+        row_path: ``(K,)`` the path each row's slot moves with (all 0 for one path).
+
     Attributes:
-        curved: whether the leader ever turns; if not, every reference heading is the
+        curved: whether any row's leader ever turns; if not, every reference heading is the
             leader's and consumers may skip the tables.
     """
 
-    def __init__(self, leader, slots: np.ndarray) -> None:
-        self.leader = leader
+    def __init__(self, paths, slots: np.ndarray, row_path: np.ndarray | None = None) -> None:
+        self.paths = paths
         self.slots = np.asarray(slots, dtype=float)
+        self.row_path = np.zeros(len(self.slots), dtype=np.int64) if row_path is None else np.asarray(row_path)
         self._length = -1
         self._rows: dict[np.dtype, tuple[np.ndarray, ...]] = {}
         self._refresh()
 
     def _refresh(self) -> None:
-        command = self.leader.command
-        if len(command) == self._length:
+        length = self.paths.n_steps
+        if length == self._length:
             return
-        alpha, speed, turn = slot_motion(command[:, 0], command[:, 1], self.slots, self.leader.dt_s)
+        shape = (len(self.slots), length)
+        alpha, speed, turn = np.empty(shape), np.empty(shape), np.empty(shape)
+        curved = False
+        for p, plan in enumerate(self.paths.plans):
+            rows = np.flatnonzero(self.row_path == p)
+            if len(rows):
+                command = plan.command
+                alpha[rows], speed[rows], turn[rows] = slot_motion(command[:, 0], command[:, 1], self.slots[rows],
+                                                                   self.paths.dt_s)
+                curved = curved or bool(np.any(command[:, 1] != 0.0))
         self.alpha_rad, self.speed_m_s, self.turn_rate_rad_s = alpha, speed, turn
-        self.curved = bool(np.any(command[:, 1] != 0.0))
-        self._length = len(command)
+        self.curved = curved
+        self._length = length
         self._rows = {}
 
     @property
@@ -83,9 +100,9 @@ class SlotReference:
         return self._length
 
     def rows(self, dtype: np.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(alpha_rad, cos alpha, sin alpha, speed_m_s, turn_rate_rad_s)`` as flat ``(S T,)`` arrays of ``dtype``.
+        """``(alpha_rad, cos alpha, sin alpha, speed_m_s, turn_rate_rad_s)`` as flat ``(K T,)`` arrays of ``dtype``.
 
-        Entry ``slot * T + step`` (``T`` = :attr:`n_steps`) is slot ``slot`` at ``step``:
+        Entry ``row * T + step`` (``T`` = :attr:`n_steps`) is table row ``row`` at ``step``:
         one 1-D ``take`` gathers a batch's rows.
         """
         self._refresh()
@@ -97,11 +114,11 @@ class SlotReference:
             self._rows[dtype] = rows
         return rows
 
-    def flat_index(self, slot: np.ndarray, step: np.ndarray) -> np.ndarray:
-        """Flat table indices of slots ``slot`` at steps ``step`` (broadcast together)."""
-        self.leader.ensure(int(np.max(step, initial=0)))
+    def flat_index(self, row: np.ndarray, step: np.ndarray) -> np.ndarray:
+        """Flat table indices of rows ``row`` (slot keys) at steps ``step`` (broadcast together)."""
+        self.paths.ensure(int(np.max(step, initial=0)))
         self._refresh()
-        return slot * self._length + np.minimum(step, self._length - 1)
+        return row * self._length + np.minimum(step, self._length - 1)
 
 
 def vr_offsets(slots: np.ndarray, anchor_offset: np.ndarray, leader_v_m_s: np.ndarray,

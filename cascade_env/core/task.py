@@ -18,12 +18,14 @@ from .fleet import Fleet, Scenario
 from .kinematics import heading_difference, into_frame, to_local, wrap_angle
 from .planning import PopPlan
 
-__all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "observation_layout"]
+__all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "SLOT_MOTION_FEATURES",
+           "observation_layout"]
 
 OBS_CLIP = 10.0
 NEIGHBOUR_FEATURES = ("present", "dx", "dy", "sin_dtheta", "cos_dtheta", "vx", "vy", "omega", "contact",
                       "gap_ahead")
 _NEIGHBOUR_FEATURE = {name: i for i, name in enumerate(NEIGHBOUR_FEATURES)}
+SLOT_MOTION_FEATURES = ("slot_v", "slot_omega")
 PLAN_FEATURES = ("pop_dx", "pop_dy", "is_sub_leader", "pred_dx", "pred_dy", "pred_sin_dtheta", "pred_cos_dtheta",
                  "pred_vx", "pred_vy", "pred_slot_dx", "pred_slot_dy", "vr_x_fine", "vr_y_fine")
 
@@ -39,6 +41,8 @@ def observation_layout(config: CascadeFormationConfig) -> list[str]:
         names += [f"neighbour{k}_{f}" for f in NEIGHBOUR_FEATURES]
     if config.observe_plan:
         names += list(PLAN_FEATURES)
+    if config.observe_slot_motion:
+        names += list(SLOT_MOTION_FEATURES)
     return names
 
 
@@ -141,39 +145,60 @@ class FormationTask:
 
     # -- episodes -------------------------------------------------------------------
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None, seeds: Sequence[int | None] | None = None,
-              initial_poses: np.ndarray | None = None) -> None:
+              initial_poses: np.ndarray | None = None, variants: Sequence[int] | np.ndarray | None = None) -> None:
         """Start new episodes in ``env_ids`` (all when ``None``).
 
         ``seeds[i]`` re-seeds env ``env_ids[i]``'s generator (``None`` keeps it going).
-        ``initial_poses`` ``(k, N, 3)`` world poses replace the random draw.
+        ``initial_poses`` ``(k, N, 3)`` world poses replace the random draw. With variants
+        (the config's ``formation_variants``, ``path_variants``) each env draws its
+        episode's variant first, from its generator, unless ``variants`` ``(k,)`` gives them.
         """
         ids = np.arange(self.batch_size) if env_ids is None else np.asarray(env_ids, dtype=np.int64).reshape(-1)
         if len(ids) == 0:
             return
-        if initial_poses is None:
+        n_variants = self.scenario.n_variants
+        if variants is not None:
+            variants = self._check_variants(variants, len(ids))
+        if initial_poses is None or (variants is None and n_variants > 1):
             for i, e in enumerate(ids):  # per env: each has its own seeded generator
                 seed = None if seeds is None else seeds[i]
                 if seed is not None or self._rngs[e] is None:
                     self._rngs[e] = np.random.default_rng(seed)
-            poses = self.scenario.sample_initial_poses([self._rngs[e] for e in ids])
+        if variants is None:
+            variants = (np.array([self._rngs[e].integers(n_variants) for e in ids], dtype=np.int64)
+                        if n_variants > 1 else np.zeros(len(ids), dtype=np.int64))
+        if initial_poses is None:
+            poses = self.scenario.sample_initial_poses([self._rngs[e] for e in ids], variant=variants)
         else:
             poses = self.scenario.check_initial_poses(initial_poses)
             if len(poses) != len(ids):
                 raise ValueError(f"initial_poses: expected {len(ids)} fleets of poses, got {len(poses)}")
-        self.fleet.reset(poses, ids)
+        self.fleet.reset(poses, ids, variant=variants)
         self.last_action[ids] = 0.0
         self.collided[ids] = False
         self.formed_since[ids] = -1
         self.display_mode[ids] = -1
         if self.plans_pops:
-            self.pop_xy[ids] = self._pop_plan(poses, self.fleet.slot_of[ids])
+            self.pop_xy[ids] = self._pop_plan(poses, self.fleet.slot_of[ids], variants)
         self._update_status(ids)
+
+    def _check_variants(self, variants, count: int) -> np.ndarray:
+        n_variants = self.scenario.n_variants
+        try:
+            values = np.asarray(variants)
+        except (TypeError, ValueError):
+            values = None
+        if (values is None or values.dtype.kind not in "iu" or values.shape != (count,)
+                or not np.all((values >= 0) & (values < n_variants))):
+            raise ValueError(f"variants: expected {count} integer(s) in [0, {n_variants - 1}] (the config's "
+                             f"{n_variants} formation-and-path variants), got {variants!r}")
+        return values.astype(np.int64)
 
     def enable_plan(self) -> None:
         """Plan the P.O.P's (:attr:`pop_xy`) at every reset from now on, and now from where the fleets stand."""
         if not self.plans_pops:
             self.plans_pops = True
-            self.pop_xy[:] = self._pop_plan(self.fleet.follower_pose, self.fleet.slot_of)
+            self.pop_xy[:] = self._pop_plan(self.fleet.follower_pose, self.fleet.slot_of, self.fleet.variant)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Apply normalized actions ``(B, N, 2)`` (clipped to ``[-1, 1]``).
@@ -240,7 +265,7 @@ class FormationTask:
         if reference.curved:
             # The slot's reference heading theta_L + alpha (core.slot_reference), not the leader's.
             alpha, cos_a, sin_a = reference.rows(self.dtype)[:3]
-            at = reference.flat_index(fleet.slot_of[sel].T, fleet.step_count[sel])
+            at = reference.flat_index(fleet.slot_key[sel].T, fleet.step_count[sel])
             cos_a, sin_a = cos_a.take(at), sin_a.take(at)
             head = wrap_angle(theta[0] + alpha.take(at) - theta[1:])
             cl, sl = cl * cos_a - sl * sin_a, sl * cos_a + cl * sin_a
@@ -327,10 +352,11 @@ class FormationTask:
         np.tanh(self.slot_error_nb * (1.0 / cfg.obs_fine_scale_m), out=cols[x_fine:x_fine + 2])
         cols[at["slot_sin_theta_e"]] = self.sin_head_nb
         cols[at["slot_cos_theta_e"]] = self.cos_head_nb
-        leader_v, leader_omega = self.scenario.leader.rows(fleet.dtype)[1]
-        np.multiply(leader_v.take(fleet.step_count, mode="clip"), 1.0 / cfg.v_max_m_s, out=cols[at["leader_v"]])
-        np.multiply(leader_omega.take(fleet.step_count, mode="clip"), 1.0 / cfg.omega_max_rad_s,
-                    out=cols[at["leader_omega"]])
+        paths = self.scenario.paths
+        leader_v, leader_omega = paths.rows(fleet.dtype)[1]
+        now = paths.flat_index(fleet.path_of, fleet.step_count)
+        np.multiply(leader_v.take(now, mode="clip"), 1.0 / cfg.v_max_m_s, out=cols[at["leader_v"]])
+        np.multiply(leader_omega.take(now, mode="clip"), 1.0 / cfg.omega_max_rad_s, out=cols[at["leader_omega"]])
         if cfg.observe_last_action:
             cols[at["last_action_v"]] = self.last_action[..., 0].T
             cols[at["last_action_omega"]] = self.last_action[..., 1].T
@@ -440,6 +466,14 @@ class FormationTask:
             rel_y *= 1.0 / cfg.obs_fine_scale_m
             np.tanh(rel_x, out=cols[at["vr_x_fine"]])
             np.tanh(rel_y, out=cols[at["vr_y_fine"]])
+        if cfg.observe_slot_motion:
+            # The held slot's reference robot's command this step (core.slot_reference): its
+            # speed and turn rate, the leader's own on a straight path.
+            reference = self.scenario.slot_reference
+            speed, turn = reference.rows(self.dtype)[3:]
+            now = reference.flat_index(fleet.slot_key.T, fleet.step_count)
+            np.multiply(speed.take(now), 1.0 / cfg.v_max_m_s, out=cols[at["slot_v"]])
+            clip(turn.take(now) * (1.0 / cfg.omega_max_rad_s), -OBS_CLIP, OBS_CLIP, out=cols[at["slot_omega"]])
         return np.ascontiguousarray(cols.transpose(2, 1, 0))
 
     def state(self) -> np.ndarray:
@@ -455,7 +489,10 @@ class FormationTask:
         dth = fleet.pose[..., 2] - leader[:, None, 2]
         per_robot = np.concatenate((rel, np.sin(dth)[..., None], np.cos(dth)[..., None], fleet.command / self._limit),
                                    axis=-1)
-        leader_cmd = self.scenario.leader.command[fleet.step_count] / self._limit
+        paths = self.scenario.paths
+        paths.ensure(int(fleet.step_count.max()))
+        leader_cmd = paths.rows(np.dtype(np.float64))[1].T[paths.flat_index(fleet.path_of, fleet.step_count)]
+        leader_cmd = leader_cmd / self._limit
         frac = (fleet.step_count / cfg.max_steps)[:, None]
         out = np.concatenate((per_robot.reshape(self.batch_size, -1), leader_cmd, frac), axis=-1)
         return np.clip(out, -OBS_CLIP, OBS_CLIP).astype(np.float32)
@@ -485,7 +522,9 @@ class FormationTask:
         follower is in formation, as it has been without a break since
         ``time_to_formation_s``; until then ``time_to_formation_s`` is ``-1.0``,
         a finite sentinel (not ``None`` or NaN, which buffers and datasets
-        refuse). ``success`` is meaningful at the episode's end. One code path
+        refuse). ``success`` is meaningful at the episode's end. A config with
+        variants adds ``variant`` (``int64``): the episode's formation-and-path
+        variant (``config.variant_name(v)`` names its cell). One code path
         for one env and for many, so a vector env's figures are the single env's.
         """
         one = isinstance(b, (int, np.integer))
@@ -503,4 +542,6 @@ class FormationTask:
             "formation_reached": reached,
             "time_to_formation_s": np.where(reached, since * dt, -1.0),
         }
+        if self.scenario.n_variants > 1:
+            info["variant"] = self.fleet.variant[sel].copy()
         return {k: v[0] for k, v in info.items()} if one else info

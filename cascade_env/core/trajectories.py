@@ -26,6 +26,7 @@ __all__ = [
     "FunctionTrajectory",
     "Mirrored",
     "LeaderPlan",
+    "LeaderPaths",
     "integrate_arcs",
     "make_trajectory",
     "TRAJECTORIES",
@@ -426,3 +427,93 @@ class LeaderPlan:
             _, p, r = self._integrate(poses[-1], runs[-1], last, more)
             self._far = first, np.concatenate((poses, p)), np.concatenate((runs, r))
         return self._far
+
+
+class LeaderPaths:
+    """The leader plans of a batch whose episodes drive different paths, as one set of tables.
+
+    Path ``p`` of env ``e`` is ``plans[p]``; every plan keeps the same number of steps
+    ``T`` (:attr:`n_steps`, they grow together), so a batch's per-step look-up is one
+    1-D ``take`` at :meth:`flat_index` ``p T + step`` of the stacked :meth:`rows`. With
+    one plan the rows are the plan's own and the index is the step: a batch of one path
+    runs exactly as on its :class:`LeaderPlan`.
+    """
+
+    def __init__(self, plans: tuple[LeaderPlan, ...]) -> None:
+        if not plans or not all(isinstance(p, LeaderPlan) for p in plans):
+            raise TypeError("plans must be a non-empty sequence of LeaderPlan")
+        self.plans = tuple(plans)
+        self.dt_s = self.plans[0].dt_s
+        self._rows: dict[np.dtype, tuple[int, tuple[np.ndarray, ...]]] = {}
+        self.ensure(max(len(p.command) for p in self.plans) - 1)
+
+    def __len__(self) -> int:
+        return len(self.plans)
+
+    @property
+    def n_steps(self) -> int:
+        """Steps every plan's command table holds."""
+        return len(self.plans[0].command)
+
+    @property
+    def start_pose(self) -> np.ndarray:
+        """``(P, 3)`` each path's pose at step 0."""
+        return np.stack([p.pose[0] for p in self.plans])
+
+    @property
+    def command(self) -> np.ndarray:
+        """``(P, T, 2)`` every path's commands by step."""
+        return np.stack([p.command for p in self.plans])
+
+    @property
+    def curved(self) -> np.ndarray:
+        """``(P,)`` whether each path ever turns (within its tables)."""
+        return np.array([bool(np.any(p.command[:, 1] != 0.0)) for p in self.plans])
+
+    def ensure(self, step: int) -> None:
+        """Make sure every plan has ``pose[step]`` and ``command[step]``, all with one length."""
+        for plan in self.plans:
+            plan.ensure(step)
+        top = max(len(p.command) for p in self.plans)
+        for plan in self.plans:  # to exactly the longest (ensure's own growth would overshoot it)
+            if len(plan.command) < top:
+                plan._extend(top - len(plan.command))
+
+    def flat_index(self, path: np.ndarray | None, step: np.ndarray) -> np.ndarray:
+        """Index of ``step`` of ``path`` into :meth:`rows` (``path`` ``None``: every env drives plan 0)."""
+        if path is None or len(self.plans) == 1:
+            return step
+        return path * self.n_steps + step
+
+    def rows(self, dtype: np.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every plan's :meth:`LeaderPlan.rows` to step ``T - 1``, concatenated (entry ``p T + step``)."""
+        if len(self.plans) == 1:
+            return self.plans[0].rows(dtype)
+        cached = self._rows.get(dtype)
+        if cached is None or cached[0] != self.n_steps:
+            # Each plan's first T entries (its pose tables hold one more, the pose after the last command).
+            t = self.n_steps
+            each = [p.rows(dtype) for p in self.plans]
+            rows = tuple(np.concatenate([e[i][..., :t] for e in each], axis=-1) for i in range(4))
+            cached = (self.n_steps, rows)
+            self._rows[dtype] = cached
+        return cached[1]
+
+    def at(self, path: np.ndarray | None, step: np.ndarray, grow: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Pose ``(..., 3)`` and command ``(..., 2)`` of ``path`` (broadcast with ``step``) at ``step``.
+
+        As :meth:`LeaderPlan.at`; with ``grow`` every plan grows to the steps asked.
+        """
+        step = np.asarray(step)
+        if path is None or len(self.plans) == 1:
+            out = self.plans[0].at(step, grow=grow)
+        else:
+            path, step = np.broadcast_arrays(np.asarray(path), step)
+            pose, command = np.empty(step.shape + (3,)), np.empty(step.shape + (2,))
+            for p in np.unique(path):  # a few paths, at reset
+                mine = path == p
+                pose[mine], command[mine] = self.plans[p].at(step[mine], grow=grow)
+            out = pose, command
+        if grow:
+            self.ensure(int(step.max(initial=0)))
+        return out
