@@ -38,7 +38,8 @@ class CascadeFormationEnv(SingleFleetView, gym.Env):
 
     ## Starting State
 
-    As the parallel env; ``reset(options={"initial_poses": (N, 3) array})`` sets it.
+    As the parallel env; ``reset(options={"initial_poses": (N, 3) array})`` sets it, and
+    ``reset(options={"variant": v})`` the formation and path of a config with variants.
 
     ## Episode End
 

@@ -200,3 +200,34 @@ def test_the_paths_tables_grow_together_and_each_path_is_its_own_plans():
         np.testing.assert_array_equal(rows[0][:, at].T, alone.pose[[0, 123, 9000]])
         np.testing.assert_array_equal(rows[1][:, at].T, alone.command[[0, 123, 9000]])
     np.testing.assert_array_equal(pose[0, 0], LeaderPlan(make_trajectory("circle", 0.4), 0.05, 6000).pose[5000])
+
+
+def test_a_cell_on_a_base_with_variants_is_the_cell_alone_and_the_fleet_refuses_bad_variants():
+    from cascade_env.core.fleet import Fleet, Scenario
+    from training.tasks import TaskCell, config_for
+
+    config = config_for(TaskCell(4, "column", "circle", mirrored=True), VARIED)
+    assert config.n_variants == 1 and config.formation == "column" and config.mirror_trajectory
+    fleet = Fleet(Scenario(VARIED), 2)
+    poses = FormationTask(VARIED, 2)
+    poses.reset(seeds=[0, 1])
+    with pytest.raises(ValueError, match="variant: expected 2 integer"):
+        fleet.reset(poses.fleet.follower_pose, variant=np.array([0, 12]))
+
+
+def test_the_command_line_takes_variants_and_the_slot_motion_observation(run_cli, tmp_path):
+    import json
+
+    out = tmp_path / "ev.json"
+    status, _, err = run_cli(["evaluate", "--policy", "expert", "--n-followers", "3", "--formation-variants",
+                              "wedge,line", "--path-variants", "circle,circle-mirrored", "--episodes", "3",
+                              "--observe-slot-motion", "--json", str(out)])
+    assert status == 0, err
+    assert json.loads(out.read_text())["summary"]["success_rate"] == 1.0
+    for argv, why in (
+            (["--path-variants", "spiral"], "argument --path-variants: path_variants: a path is named"),
+            (["--formation-variants", "grid"], "argument --formation-variants: formation_variants must be distinct"),
+            (["--path-variants", "circle,"], "argument --path-variants: expected names separated by commas"),
+            (["--tasks", "smoke", "--path-variants", "circle"], "argument --path-variants: --tasks smoke sets each")):
+        status, _, err = run_cli(["evaluate", "--policy", "expert", "--episodes", "1", *argv])
+        assert status == 2 and why in err[-1], err

@@ -21,7 +21,8 @@ def test_the_shipped_generalist_forms_the_default_task_from_a_seeded_start():
     assert "generalist" in pretrained_names()
     record, _ = model_record("pretrained:generalist")
     trained_on = record_task_set(record)
-    assert trained_on == PRESETS[trained_on.name] and overlap(trained_on, PRESETS["held-out"]) == []
+    # A preset's cells (batched per team size or per cell: redraw), none of them held out.
+    assert trained_on.cells == PRESETS[trained_on.name].cells and overlap(trained_on, PRESETS["held-out"]) == []
     assert record["observation"]["observe_plan"] and not record["observation"]["observe_last_action"]
     # Its deployment low-pass, in the shipped record and in the zip's own (which ModelPolicy reads), agrees.
     inside, _ = read_training_record(pretrained_files("generalist")[0])

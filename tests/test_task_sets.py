@@ -261,3 +261,56 @@ def test_a_redraw_task_set_round_trips_and_its_mixture_batches_each_team_size_on
                             "redraw": "yes"})
     with pytest.raises(ValueError, match="redraw must be true or false"):
         TaskSet("x", redraw.cells, redraw=1)
+
+
+def test_cells_batched_as_one_group_score_as_they_do_one_by_one():
+    pytest.importorskip("stable_baselines3")
+    from training.evaluation import evaluate_batched, evaluate_cells_batched
+    from training.models import make_model, make_vec_env
+    from training.task_evaluation import evaluate_tasks
+    from training.tasks import group_config
+
+    base = CascadeFormationConfig(max_steps=120, observe_plan=True, observe_last_action=False)
+    cells = tuple(TaskCell(3, f, t, m) for f in ("wedge", "column") for t, m in (("straight", False),
+                                                                                   ("circle", True)))
+    task_set = TaskSet("two-by-two", cells + (TaskCell(2, "line", "lane_change"),))
+    model = make_model(make_vec_env(config_for(cells[0], base), "shared", 1), seed=0, net_arch=[8])
+    for policy in ("expert", model):
+        grouped = evaluate_tasks(policy, task_set, base, episodes=3, seed=7)
+        alone = evaluate_tasks(policy, task_set, base, episodes=3, seed=7, batch_cells=False)
+        for a, b in zip(grouped["cells"], alone["cells"]):
+            assert a["cell"] == b["cell"]
+            for key in ("success", "collision"):
+                assert a["policy"][key] == b["policy"][key]
+            for key, value in a["policy"].items():  # rounding: the straight line in the curved branch
+                if value is None or b["policy"][key] is None:  # no time to formation: none either way
+                    assert value is b["policy"][key], (a["cell"], key)
+                else:
+                    assert value == pytest.approx(b["policy"][key], rel=1e-6, abs=1e-9), (a["cell"], key)
+    batch = group_config(cells, base)
+    one = evaluate_cells_batched([config_for(c, base) for c in cells], batch, "expert", 2, seed=1)
+    assert [r["episodes"][1]["seed"] for r in one] == [2, 2, 2, 2]
+    assert one[3]["summary"] == evaluate_batched(config_for(cells[3], base), "expert", 2, seed=1)["summary"]
+    with pytest.raises(ValueError, match="not a variant of the batch's config"):
+        evaluate_cells_batched([config_for(TaskCell(3, "line", "straight"), base)], batch, "expert", 1)
+    with pytest.raises(ValueError, match="random actions depend on the batch"):
+        evaluate_cells_batched([config_for(cells[0], base)], batch, "random", 1)
+
+
+def test_a_groups_hard_starts_are_its_cells_own():
+    pytest.importorskip("stable_baselines3")
+    from training.models import make_model, make_vec_env
+    from training.ppo import hard_starts, hard_starts_of_cells
+    from training.tasks import group_config
+
+    base = CascadeFormationConfig(max_steps=30, observe_plan=True, observe_last_action=False)
+    cells = (TaskCell(2, "wedge", "straight"), TaskCell(2, "wedge", "circle"), TaskCell(2, "line", "straight"),
+             TaskCell(2, "line", "circle"))
+    configs = [config_for(c, base) for c in cells]
+    model = make_model(make_vec_env(configs[0], "shared", 1), seed=0, net_arch=[8])
+    together = hard_starts_of_cells(model, configs, group_config(cells, base), [3, 3, 3, 3])
+    one_by_one = np.concatenate([hard_starts(model, c, 3) for c in configs])
+    np.testing.assert_array_equal(together, one_by_one)
+    assert len(together) == 12  # 30 steps: no episode forms
+    uneven = hard_starts_of_cells(model, configs, group_config(cells, base), [2, 3, 3, 3])
+    assert len(uneven) == 11

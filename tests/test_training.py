@@ -267,6 +267,27 @@ def test_fit_critic_moves_only_the_value_function(tmp_path):
     assert changed and all("value_net" in name for name in changed)
     assert all(p.requires_grad for p in model.policy.parameters())  # unfrozen again
     assert model.n_epochs == 10 and model.lr_schedule(1.0) == 3e-4  # its own settings back
+    assert "train" not in vars(model)  # PPO's own train() again
+
+
+def test_the_critic_warm_up_is_ppos_update_with_the_actor_frozen():
+    import torch
+    from stable_baselines3 import PPO
+
+    from training import ppo
+
+    def warmed(train_critic):
+        model = make_model(make_vec_env(SHORT, "shared", 2), 0, [16, 16], n_steps=32, batch_size=48)
+        model.set_random_seed(0)
+        saved, ppo._train_critic = ppo._train_critic, train_critic
+        try:
+            ppo.fit_critic(model, 128, n_epochs=3, learning_rate=1e-3)
+        finally:
+            ppo._train_critic = saved
+        return model.policy.state_dict()
+
+    through_ppo, critic_only = warmed(lambda m: PPO.train(m)), warmed(ppo._train_critic)
+    assert all(torch.equal(through_ppo[k], critic_only[k]) for k in through_ppo)
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ reproduction has them.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,11 +20,12 @@ import numpy as np
 
 import cascade_env
 from baselines.policies import StrategyPolicy
-from cascade_env.core.config import CascadeFormationConfig
+from cascade_env.core.config import CascadeFormationConfig, cell_name
 from cascade_env.core.metrics import EpisodeTally, episode_rows, summarize
 from cascade_env.video import VideoWriter
 
 __all__ = ["BUILTIN_POLICIES", "make_env", "make_policy", "evaluate", "evaluate_strategy_batched", "evaluate_batched",
+           "evaluate_cells_batched",
            "normalize_by_expert", "format_episodes", "write_json"]
 
 BUILTIN_POLICIES = ("expert", "hybrid", "vr", "random")
@@ -176,6 +177,63 @@ def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int 
         raise ValueError(f"action_filter_alpha applies to a learned model's actions, not to {policy!r}; leave it None")
     task = FormationTask(config, episodes)
     task.reset(seeds=[seed + i for i in range(episodes)])
+    label, rows = _run_batched(task, policy, seed, label, action_filter_alpha)
+    rows = [{"episode": i, "seed": seed + i, **row} for i, row in enumerate(rows)]
+    return {"policy": label, "episodes": rows, "summary": summarize(rows)}
+
+
+def evaluate_cells_batched(configs: Sequence[CascadeFormationConfig], batch_config: CascadeFormationConfig,
+                           policy: Any, episodes: int, seed: int = 0, label: str | None = None,
+                           action_filter_alpha: float | None = None) -> list[dict[str, Any]]:
+    """:func:`evaluate_batched` of each of ``configs``, all of them stepped as one batch of ``batch_config``.
+
+    ``batch_config`` is one config whose variants (formation and path) are
+    ``configs``' cells, each config variant ``k``'s own (``training.tasks.group_config``
+    makes one). Cell ``k``'s episode ``i`` starts where ``evaluate_batched(configs[k],
+    ...)``'s does (``reset(seed=seed + i)`` of its own config) and runs its own
+    variant, so the episodes are those of the cells one by one: the same on a curved
+    path, to rounding on a straight one (which the batch steps through the curved
+    branch), and to a model's batch-size rounding. ``random`` is refused (its
+    actions depend on the batch). Returns one :func:`evaluate_batched` result per config.
+    """
+    from cascade_env.core.task import FormationTask
+
+    if isinstance(policy, str) and policy == "random":
+        raise ValueError("random actions depend on the batch; evaluate 'random' cell by cell (evaluate_batched)")
+    if isinstance(policy, str) and action_filter_alpha is not None:
+        raise ValueError(f"action_filter_alpha applies to a learned model's actions, not to {policy!r}; leave it None")
+    names = [batch_config.variant_name(v) for v in range(batch_config.n_variants)]
+    variant_of = []
+    for config in configs:
+        name = cell_name(config.n_followers, config.formation if isinstance(config.formation, str) else "custom",
+                         config.trajectory, config.mirror_trajectory, config.trajectory_scale)
+        if name not in names or config.replace(formation_variants=batch_config.formation_variants,
+                                               path_variants=batch_config.path_variants,
+                                               formation=batch_config.formation,
+                                               trajectory=batch_config.trajectory,
+                                               mirror_trajectory=batch_config.mirror_trajectory,
+                                               trajectory_scale=batch_config.trajectory_scale) != batch_config:
+            raise ValueError(f"config {name} is not a variant of the batch's config {names}")
+        variant_of.append(names.index(name))
+    poses = []
+    for config in configs:  # each cell's own seeded starts, as its own evaluation draws them
+        own = FormationTask(config, episodes)
+        own.reset(seeds=[seed + i for i in range(episodes)])
+        poses.append(own.fleet.follower_pose.copy())
+    task = FormationTask(batch_config, episodes * len(configs))
+    task.reset(initial_poses=np.concatenate(poses), variants=np.repeat(variant_of, episodes))
+    label, rows = _run_batched(task, policy, seed, label, action_filter_alpha)
+    out = []
+    for k in range(len(configs)):
+        mine = [{"episode": i, "seed": seed + i, **row} for i, row in enumerate(rows[k * episodes:(k + 1) * episodes])]
+        out.append({"policy": label, "episodes": mine, "summary": summarize(mine)})
+    return out
+
+
+def _run_batched(task, policy: Any, seed: int, label: str | None,
+                 action_filter_alpha: float | None) -> tuple[str, list[dict]]:
+    """Run ``policy`` on every episode of ``task`` (reset) to its end; ``(label, one row per episode)``."""
+    config, episodes = task.config, task.batch_size
     strategy = None
     if isinstance(policy, str) and policy == "random":
         rng = np.random.default_rng(seed)
@@ -200,8 +258,7 @@ def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int 
     while tally.live.any():
         reward, terminated, truncated = task.step(act_fn())
         tally.step(reward.mean(axis=1), terminated | truncated, None if strategy is None else strategy.mode)
-    rows = [{"episode": i, "seed": seed + i, **row} for i, row in enumerate(episode_rows(tally.metrics()))]
-    return {"policy": label, "episodes": rows, "summary": summarize(rows)}
+    return label, episode_rows(tally.metrics())
 
 
 def normalize_by_expert(summary: dict, expert_summary: dict, random_summary: dict) -> dict[str, float | None]:

@@ -30,7 +30,7 @@ from .models import (
     training_record,
     write_training_record,
 )
-from .tasks import TaskSet, configs_for, mixture_for, split_count, variant_groups
+from .tasks import TaskSet, configs_for, group_config, mixture_for, split_count, variant_groups
 
 __all__ = ["train_ppo", "fit_critic", "hard_starts"]
 
@@ -122,10 +122,13 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
             # of 2 M steps sees a handful, too few to learn from, unless it replays them
             # (training.episode_starts.StartPool).
             counts = [probe_episodes] if tasks is None else split_count(probe_episodes, len(tasks))
-            pools = [hard_starts(probe, c, n) for c, n in zip(configs, counts)]
-            hard = sum(len(p) for p in pools)
             if tasks is not None and tasks.redraw:  # one pool per sub-batch: its cells' starts
-                pools = [np.concatenate([pools[i] for i in group]) for group in variant_groups(tasks)]
+                pools = [hard_starts_of_cells(probe, [configs[i] for i in group], group_config(
+                    [tasks.cells[i] for i in group], config), [counts[i] for i in group])
+                    for group in variant_groups(tasks)]
+            else:
+                pools = [hard_starts(probe, c, n) for c, n in zip(configs, counts)]
+            hard = sum(len(p) for p in pools)
         venv = VecMonitor(_training_view(train_config, view, hp, tasks, pools, hard_fraction))
         # PPO.load applies these over the saved settings before building the model.
         model = load_model(init, venv, **ppo_kwargs)
@@ -214,11 +217,32 @@ def hard_starts(policy: Any, config: CascadeFormationConfig, episodes: int,
     of those not ending in success (a collision, or not in formation at the
     end), as ``FormationTask.reset(initial_poses=...)`` takes them.
     """
-    from cascade_env.core.task import FormationTask
 
     from .evaluation import evaluate_batched
 
-    rows = evaluate_batched(config, policy, episodes, seed=seed)["episodes"]
+    return _failed_starts(config, evaluate_batched(config, policy, episodes, seed=seed)["episodes"])
+
+
+def hard_starts_of_cells(policy: Any, configs: list[CascadeFormationConfig], batch_config: CascadeFormationConfig,
+                         episodes: list[int], seed: int = HARD_START_PROBE_SEED) -> np.ndarray:
+    """:func:`hard_starts` of every config, concatenated; a redraw group's cells probed as one batch.
+
+    ``batch_config`` draws the configs as its variants (``training.tasks.group_config``);
+    with as many ``episodes`` for each, they run as one batch
+    (:func:`~training.evaluation.evaluate_cells_batched`: the same episodes), else one by one.
+    """
+    if len(configs) == 1 or len(set(episodes)) != 1:
+        return np.concatenate([hard_starts(policy, c, n, seed) for c, n in zip(configs, episodes)])
+    from .evaluation import evaluate_cells_batched
+
+    results = evaluate_cells_batched(configs, batch_config, policy, episodes[0], seed)
+    return np.concatenate([_failed_starts(c, r["episodes"]) for c, r in zip(configs, results)])
+
+
+def _failed_starts(config: CascadeFormationConfig, rows: list[dict]) -> np.ndarray:
+    """The initial follower poses ``(k, N, 3)`` of the evaluated episodes ``rows`` that did not succeed."""
+    from cascade_env.core.task import FormationTask
+
     failed = [row["seed"] for row in rows if not row["success"]]
     if not failed:
         return np.empty((0, config.n_followers, 3))
@@ -237,6 +261,12 @@ def fit_critic(model, timesteps: int, n_epochs: int, learning_rate: float, **lea
     a 1 M-step fine-tune; 0.99 after this warm-up). The rollouts are the imitation
     policy's own, so they count as training steps. ``n_epochs`` and
     ``learning_rate`` apply to the warm-up only.
+
+    Each update is PPO's own (:meth:`PPO.train`'s minibatches, loss, gradient
+    clipping and optimizer step) with the actor frozen, where only the value term
+    of the loss has a gradient; so it computes that term alone
+    (:func:`_train_critic`): the critic's forward and backward, not the actor's,
+    for the same step.
     """
     policy = model.policy
     critic = {id(p) for p in [*policy.mlp_extractor.value_net.parameters(), *policy.value_net.parameters()]}
@@ -245,9 +275,48 @@ def fit_critic(model, timesteps: int, n_epochs: int, learning_rate: float, **lea
     for p in frozen:
         p.requires_grad_(False)
     model.n_epochs, model.lr_schedule = int(n_epochs), lambda _progress: float(learning_rate)
+    model.train = lambda: _train_critic(model)  # this instance only, for the warm-up
     try:
         model.learn(total_timesteps=timesteps, reset_num_timesteps=False, **learn_kwargs)
     finally:
+        del model.train
         for p in frozen:
             p.requires_grad_(True)
         model.n_epochs, model.lr_schedule = saved_epochs, saved_schedule
+
+
+def _train_critic(model) -> None:
+    """:meth:`PPO.train` with the actor frozen: the value loss's update alone, on the same minibatches.
+
+    With every actor parameter frozen, PPO's loss ``policy + ent_coef entropy +
+    vf_coef value`` has a gradient in its value term only, so this is the same
+    update: the same minibatches (the rollout buffer's ``get``, drawing the same
+    permutation), ``vf_coef`` times the mean squared error to the returns, the
+    gradient norm clipped to ``max_grad_norm`` and the optimizer's step. Not for a
+    clipped value function (``clip_range_vf``), which the fine-tune does not use.
+    """
+    import torch as th
+    from stable_baselines3.common.utils import explained_variance
+    from torch.nn import functional as F
+
+    if model.clip_range_vf is not None:
+        raise ValueError("the critic warm-up takes an unclipped value function (clip_range_vf=None)")
+    policy = model.policy
+    policy.set_training_mode(True)
+    model._update_learning_rate(policy.optimizer)
+    value_losses = []
+    for _ in range(model.n_epochs):
+        for data in model.rollout_buffer.get(model.batch_size):
+            values = policy.predict_values(data.observations).flatten()
+            value_loss = F.mse_loss(data.returns, values)
+            value_losses.append(value_loss.item())
+            policy.optimizer.zero_grad()
+            (model.vf_coef * value_loss).backward()
+            th.nn.utils.clip_grad_norm_(policy.parameters(), model.max_grad_norm)
+            policy.optimizer.step()
+        model._n_updates += 1
+    buffer = model.rollout_buffer
+    model.logger.record("train/value_loss", float(np.mean(value_losses)))
+    model.logger.record("train/explained_variance",
+                        float(explained_variance(buffer.values.flatten(), buffer.returns.flatten())))
+    model.logger.record("train/n_updates", model._n_updates, exclude="tensorboard")

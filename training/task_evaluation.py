@@ -73,7 +73,7 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
                    base_config: CascadeFormationConfig | None = None, episodes: int = 50, seed: int = 0,
                    label: str | None = None, progress: bool = False,
                    expert_from: Mapping[str, Any] | None = None,
-                   action_filter_alpha: float | None = None) -> dict[str, Any]:
+                   action_filter_alpha: float | None = None, batch_cells: bool = True) -> dict[str, Any]:
     """Score ``policy`` and the expert on ``episodes`` seeded episodes of every cell of ``task_set``.
 
     Args:
@@ -99,6 +99,12 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
         action_filter_alpha: a model's deployment low-pass on its actions
             (:class:`~training.models.ModelPolicy`); ``None``: the model's
             training record's (0 without one). Refused for a built-in policy.
+        batch_cells: step the cells of one team size that are every combination of
+            their formations and paths (:func:`~training.tasks.variant_groups`) as one
+            batch (:func:`~training.evaluation.evaluate_cells_batched`): the same
+            episodes, to rounding on straight paths and in a model's batched arithmetic,
+            in a fraction of the time. ``False``: one batch per cell. ``random`` is
+            always scored cell by cell.
 
     Returns ``{"task_set", "policy", "action_filter_alpha" (the model's low-pass as
     applied; ``None`` for a built-in), "episodes", "seed", "base_config",
@@ -165,12 +171,19 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
                 raise ValueError(f"cell {cell.name}: {exc}") from None
     keys = {m: key for m, (key, _) in METRICS.items()}
     experts = None if expert_from is None else _reused_experts(expert_from, task_set, base, episodes, seed)
+    if batch_cells and not (isinstance(policy, str) and policy == "random"):
+        mine_all = _grouped(task_set, configs, base, policy, episodes, seed, label, applied_alpha)
+        expert_all = _grouped(task_set, configs, base, "expert", episodes, seed) if experts is None else experts
+    else:
+        mine_all = {cell.name: evaluate_batched(config, policy, episodes, seed, label=label,
+                                                action_filter_alpha=applied_alpha)["summary"]
+                    for cell, config in zip(task_set.cells, configs)}
+        expert_all = experts if experts is not None else {
+            cell.name: evaluate_batched(config, "expert", episodes, seed)["summary"]
+            for cell, config in zip(task_set.cells, configs)}
     cells = []
-    for cell, config in zip(task_set.cells, configs):
-        mine = evaluate_batched(config, policy, episodes, seed, label=label,
-                                action_filter_alpha=applied_alpha)["summary"]
-        expert = (evaluate_batched(config, "expert", episodes, seed)["summary"] if experts is None
-                  else experts[cell.name])
+    for cell in task_set.cells:
+        mine, expert = mine_all[cell.name], expert_all[cell.name]
         row_policy = {m: _number(mine[k]) for m, k in keys.items()}
         row_expert = {m: _number(expert[k]) for m, k in keys.items()}
         cells.append({**{"cell": cell.name}, **cell.to_dict(), "policy": row_policy, "expert": row_expert,
@@ -200,6 +213,27 @@ def _reused_experts(table: Mapping[str, Any], task_set: TaskSet, base: CascadeFo
                          "the expert's figures can be reused only for the same task set, base config, episodes "
                          "and seed")
     return {c["cell"]: c["expert_summary"] for c in table["cells"]}
+
+
+def _grouped(task_set: TaskSet, configs: list[CascadeFormationConfig], base: CascadeFormationConfig, policy: Any,
+             episodes: int, seed: int, label: str | None = None, alpha: float | None = None) -> dict[str, dict]:
+    """Each cell's :func:`~training.evaluation.evaluate_batched` summary, its redraw group stepped as one batch."""
+    from .evaluation import evaluate_batched, evaluate_cells_batched
+    from .tasks import group_config, variant_groups
+
+    out: dict[str, dict] = {}
+    for group in variant_groups(task_set):
+        if len(group) == 1:
+            k = group[0]
+            out[task_set.cells[k].name] = evaluate_batched(configs[k], policy, episodes, seed, label=label,
+                                                           action_filter_alpha=alpha)["summary"]
+            continue
+        batch = group_config([task_set.cells[k] for k in group], base)
+        results = evaluate_cells_batched([configs[k] for k in group], batch, policy, episodes, seed, label=label,
+                                         action_filter_alpha=alpha)
+        for k, result in zip(group, results):
+            out[task_set.cells[k].name] = result["summary"]
+    return out
 
 
 def validation_summary(policy: Any, task_set: TaskSet, base_config: CascadeFormationConfig, episodes: int,

@@ -298,7 +298,8 @@ def load_task_set(spec: str | Path | TaskSet) -> TaskSet:
 def config_for(cell: TaskCell, base: CascadeFormationConfig | None = None) -> CascadeFormationConfig:
     """``base`` (default: the env's default config) with the cell's team size, formation and leader path.
 
-    Through ``base.replace``: every other field is the base's, validated again,
+    Through ``base.replace``: every other field is the base's (but its formation and
+    path variants: the cell is one formation on one path), validated again,
     and a ``max_steps`` the base has by the episode-budget rule is the rule's for
     the cell's team size. A cell the base cannot hold (a formation its speeds
     cannot keep on the path, a spawn region too small for the team) raises the
@@ -307,7 +308,8 @@ def config_for(cell: TaskCell, base: CascadeFormationConfig | None = None) -> Ca
     base = CascadeFormationConfig() if base is None else base
     try:
         return base.replace(n_followers=cell.n_followers, formation=cell.formation, trajectory=cell.trajectory,
-                            mirror_trajectory=cell.mirrored, trajectory_scale=cell.scale)
+                            mirror_trajectory=cell.mirrored, trajectory_scale=cell.scale, formation_variants=(),
+                            path_variants=())
     except ValueError as exc:
         raise ValueError(f"cell {cell.name}: {exc}") from None
 

@@ -378,7 +378,15 @@ class Fleet:
         if idx.dtype == bool:
             idx = np.flatnonzero(idx)
         n = scenario.n_followers
-        variant = np.zeros(len(idx), dtype=np.int64) if variant is None else np.asarray(variant, dtype=np.int64)
+        if variant is None:
+            variant = np.zeros(len(idx), dtype=np.int64)
+        else:
+            given = np.asarray(variant)
+            if given.shape != (len(idx),) or given.dtype.kind not in "iu" \
+                    or not np.all((given >= 0) & (given < scenario.n_variants)):
+                raise ValueError(f"variant: expected {len(idx)} integer(s) in [0, {scenario.n_variants - 1}] (the "
+                                 f"config's formation-and-path variants), got {variant!r}")
+            variant = given.astype(np.int64)
         follower_pose = np.asarray(follower_pose, dtype=float)
         if slot_of is None:
             slot_of = assign_slots(scenario, follower_pose, scenario.config.slot_assignment, variant)
