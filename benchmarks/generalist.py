@@ -4,17 +4,17 @@
         [--train train-grid-all-turns] [--held-out held-out] [--iterations 4] [--episodes-per-iteration 256]
         [--epochs-per-iteration 2] [--beta-decay 0.5] [--net-arch 256,256] [--finetune-timesteps 6000000]
         [--finetune-fleets 256] [--smoothness 0.5] [--finetune-env reward_NAME=VALUE ...] [--action-filter 0.8]
-        [--eval-episodes 20] [--no-redraw] [--observe-slot-motion]
+        [--eval-episodes 20] [--redraw] [--observe-slot-motion]
         [--seed 0] [--skip dagger finetune]
 
 The whole pipeline, each stage timed:
 
 1. DAgger on the training task set (one task mixture per iteration, each
    sub-batch labelled by its own vectorized expert), observing the cascade plan
-   and not its own last action, as imitation needs. With ``--redraw`` (the
-   default) the set's cells of one team size are one sub-batch whose episodes
-   re-draw their formation and path (the task set's ``redraw``: 4 sub-batches
-   for ``train-grid-all-turns`` rather than 80); ``--no-redraw``: one per cell;
+   and not its own last action, as imitation needs. One sub-batch per cell, or
+   with ``--redraw`` one per team size whose episodes re-draw their formation
+   and path (the task set's ``redraw``: 4 sub-batches for
+   ``train-grid-all-turns`` rather than 80);
 2. a PPO fine-tune of DAgger's last iterate on the same mixture, its reward's
    action-rate term (``reward_smoothness``) raised to ``--smoothness`` so that
    PPO does not buy speed with jerky control; the fine-tuned model's record
@@ -97,9 +97,9 @@ def main() -> None:
                         help="the fine-tuned model's deployment low-pass coefficient in [0, 1) (0: none)")
     parser.add_argument("--eval-episodes", type=int, default=20, help="episodes per cell of the table")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--redraw", action=argparse.BooleanOptionalAction, default=True,
+    parser.add_argument("--redraw", action="store_true",
                         help="batch the training cells of one team size together, each episode re-drawing its "
-                             "formation and path (the task set's redraw); --no-redraw: one sub-batch per cell")
+                             "formation and path (the task set's redraw), rather than one sub-batch per cell")
     parser.add_argument("--observe-slot-motion", action="store_true",
                         help="the policy also observes its slot reference's speed and turn rate (the config's "
                              "observe_slot_motion)")

@@ -309,8 +309,8 @@ def test_a_groups_hard_starts_are_its_cells_own():
     configs = [config_for(c, base) for c in cells]
     model = make_model(make_vec_env(configs[0], "shared", 1), seed=0, net_arch=[8])
     together = hard_starts_of_cells(model, configs, group_config(cells, base), [3, 3, 3, 3])
-    one_by_one = np.concatenate([hard_starts(model, c, 3) for c in configs])
-    np.testing.assert_array_equal(together, one_by_one)
-    assert len(together) == 12  # 30 steps: no episode forms
+    for mine, config in zip(together, configs):
+        np.testing.assert_array_equal(mine, hard_starts(model, config, 3))
+        assert len(mine) == 3  # 30 steps: no episode forms
     uneven = hard_starts_of_cells(model, configs, group_config(cells, base), [2, 3, 3, 3])
-    assert len(uneven) == 11
+    assert [len(p) for p in uneven] == [2, 3, 3, 3]

@@ -122,12 +122,18 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
             # of 2 M steps sees a handful, too few to learn from, unless it replays them
             # (training.episode_starts.StartPool).
             counts = [probe_episodes] if tasks is None else split_count(probe_episodes, len(tasks))
-            if tasks is not None and tasks.redraw:  # one pool per sub-batch: its cells' starts
-                pools = [hard_starts_of_cells(probe, [configs[i] for i in group], group_config(
-                    [tasks.cells[i] for i in group], config), [counts[i] for i in group])
-                    for group in variant_groups(tasks)]
-            else:
-                pools = [hard_starts(probe, c, n) for c, n in zip(configs, counts)]
+            if tasks is None:
+                pools = [hard_starts(probe, configs[0], counts[0])]
+            else:  # each cell's own starts, a redraw group's cells probed as one batch
+                groups = variant_groups(tasks)
+                pools = [np.empty((0, c.n_followers, 3)) for c in configs]
+                for group in groups:
+                    found = hard_starts_of_cells(probe, [configs[i] for i in group], group_config(
+                        [tasks.cells[i] for i in group], config), [counts[i] for i in group])
+                    for i, starts in zip(group, found):
+                        pools[i] = starts
+                if tasks.redraw:  # one pool per sub-batch: its cells' starts
+                    pools = [np.concatenate([pools[i] for i in group]) for group in groups]
             hard = sum(len(p) for p in pools)
         venv = VecMonitor(_training_view(train_config, view, hp, tasks, pools, hard_fraction))
         # PPO.load applies these over the saved settings before building the model.
@@ -224,19 +230,19 @@ def hard_starts(policy: Any, config: CascadeFormationConfig, episodes: int,
 
 
 def hard_starts_of_cells(policy: Any, configs: list[CascadeFormationConfig], batch_config: CascadeFormationConfig,
-                         episodes: list[int], seed: int = HARD_START_PROBE_SEED) -> np.ndarray:
-    """:func:`hard_starts` of every config, concatenated; a redraw group's cells probed as one batch.
+                         episodes: list[int], seed: int = HARD_START_PROBE_SEED) -> list[np.ndarray]:
+    """:func:`hard_starts` of every config, the configs (a redraw group's cells) probed as one batch.
 
     ``batch_config`` draws the configs as its variants (``training.tasks.group_config``);
     with as many ``episodes`` for each, they run as one batch
     (:func:`~training.evaluation.evaluate_cells_batched`: the same episodes), else one by one.
     """
     if len(configs) == 1 or len(set(episodes)) != 1:
-        return np.concatenate([hard_starts(policy, c, n, seed) for c, n in zip(configs, episodes)])
+        return [hard_starts(policy, c, n, seed) for c, n in zip(configs, episodes)]
     from .evaluation import evaluate_cells_batched
 
     results = evaluate_cells_batched(configs, batch_config, policy, episodes[0], seed)
-    return np.concatenate([_failed_starts(c, r["episodes"]) for c, r in zip(configs, results)])
+    return [_failed_starts(c, r["episodes"]) for c, r in zip(configs, results)]
 
 
 def _failed_starts(config: CascadeFormationConfig, rows: list[dict]) -> np.ndarray:
