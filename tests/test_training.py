@@ -267,7 +267,7 @@ def test_fit_critic_moves_only_the_value_function(tmp_path):
     assert changed and all("value_net" in name for name in changed)
     assert all(p.requires_grad for p in model.policy.parameters())  # unfrozen again
     assert model.n_epochs == 10 and model.lr_schedule(1.0) == 3e-4  # its own settings back
-    assert "train" not in vars(model)  # PPO's own train() again
+    assert type(model).__name__ == "PPO"  # PPO's own train() again
 
 
 def test_the_critic_warm_up_is_ppos_update_with_the_actor_frozen():
@@ -276,18 +276,31 @@ def test_the_critic_warm_up_is_ppos_update_with_the_actor_frozen():
 
     from training import ppo
 
-    def warmed(train_critic):
+    def warmed(train_critic, **learn_kwargs):
         model = make_model(make_vec_env(SHORT, "shared", 2), 0, [16, 16], n_steps=32, batch_size=48)
         model.set_random_seed(0)
-        saved, ppo._train_critic = ppo._train_critic, train_critic
+        saved = ppo.fit_critic.__globals__["_train_critic"]
+        ppo.fit_critic.__globals__["_train_critic"] = train_critic
         try:
-            ppo.fit_critic(model, 128, n_epochs=3, learning_rate=1e-3)
+            ppo.fit_critic(model, 128, n_epochs=3, learning_rate=1e-3, **learn_kwargs)
         finally:
-            ppo._train_critic = saved
+            ppo.fit_critic.__globals__["_train_critic"] = saved
         return model.policy.state_dict()
 
-    through_ppo, critic_only = warmed(lambda m: PPO.train(m)), warmed(ppo._train_critic)
+    through_ppo, critic_only = warmed(PPO.train), warmed(ppo._train_critic)
     assert all(torch.equal(through_ppo[k], critic_only[k]) for k in through_ppo)
+
+
+def test_a_checkpoint_taken_during_the_critic_warm_up_saves_and_loads(tmp_path):
+    from training.models import atomic_checkpoint_callback
+    from training.ppo import fit_critic
+
+    model = make_model(make_vec_env(SHORT, "shared", 2), 0, [16, 16], n_steps=32, batch_size=64)
+    fit_critic(model, 128, n_epochs=1, learning_rate=1e-3,
+               callback=atomic_checkpoint_callback(32, tmp_path, "warm"))
+    saved = sorted(tmp_path.glob("warm_*.zip"))
+    assert saved and type(model).__name__ == "PPO"
+    assert type(load_model(saved[-1])).__name__ == "PPO"
 
 
 @pytest.mark.slow

@@ -281,11 +281,14 @@ def fit_critic(model, timesteps: int, n_epochs: int, learning_rate: float, **lea
     for p in frozen:
         p.requires_grad_(False)
     model.n_epochs, model.lr_schedule = int(n_epochs), lambda _progress: float(learning_rate)
-    model.train = lambda: _train_critic(model)  # this instance only, for the warm-up
+    # For the warm-up, the model's class is one whose train() is _train_critic: an instance
+    # attribute would be saved (and fail to pickle) with any checkpoint taken meanwhile.
+    algo = type(model)
+    model.__class__ = type(f"{algo.__name__}CriticWarmUp", (algo,), {"train": _train_critic})
     try:
         model.learn(total_timesteps=timesteps, reset_num_timesteps=False, **learn_kwargs)
     finally:
-        del model.train
+        model.__class__ = algo
         for p in frozen:
             p.requires_grad_(True)
         model.n_epochs, model.lr_schedule = saved_epochs, saved_schedule
