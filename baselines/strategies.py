@@ -190,9 +190,7 @@ class FormationStrategy:
         command for the step about to be taken.
         """
         vel = fleet.command.copy()
-        paths = fleet.scenario.paths
-        paths.ensure(int(fleet.step_count.max()))
-        vel[:, 0] = paths.rows(np.dtype(np.float64))[1].T[paths.flat_index(fleet.path_of, fleet.step_count)]
+        vel[:, 0] = fleet.scenario.paths.command_at(fleet.path_of, fleet.step_count)
         return vel
 
     def follow_leader(self, fleet: Fleet, vel: np.ndarray, rows: np.ndarray | None = None,

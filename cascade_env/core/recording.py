@@ -73,12 +73,6 @@ def simulate(config: CascadeFormationConfig, policy: FleetPolicy, follower_pose:
     follower_pose = scenario.check_initial_poses(follower_pose)
     n_steps = config.max_steps if n_steps is None else int(n_steps)
     fleet = Fleet(scenario, len(follower_pose))
-    if variant is not None:
-        variant = np.asarray(variant)
-        if variant.shape != (len(follower_pose),) or variant.dtype.kind not in "iu" \
-                or not np.all((variant >= 0) & (variant < scenario.n_variants)):
-            raise ValueError(f"variant: expected {len(follower_pose)} integer(s) in [0, {scenario.n_variants - 1}], "
-                             f"got {variant!r}")
     fleet.reset(follower_pose, slot_of=slot_of, variant=variant)
     policy.reset(fleet)
     b, r = fleet.batch_size, config.n_robots

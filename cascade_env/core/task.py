@@ -489,10 +489,7 @@ class FormationTask:
         dth = fleet.pose[..., 2] - leader[:, None, 2]
         per_robot = np.concatenate((rel, np.sin(dth)[..., None], np.cos(dth)[..., None], fleet.command / self._limit),
                                    axis=-1)
-        paths = self.scenario.paths
-        paths.ensure(int(fleet.step_count.max()))
-        leader_cmd = paths.rows(np.dtype(np.float64))[1].T[paths.flat_index(fleet.path_of, fleet.step_count)]
-        leader_cmd = leader_cmd / self._limit
+        leader_cmd = self.scenario.paths.command_at(fleet.path_of, fleet.step_count) / self._limit
         frac = (fleet.step_count / cfg.max_steps)[:, None]
         out = np.concatenate((per_robot.reshape(self.batch_size, -1), leader_cmd, frac), axis=-1)
         return np.clip(out, -OBS_CLIP, OBS_CLIP).astype(np.float32)

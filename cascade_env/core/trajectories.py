@@ -485,6 +485,11 @@ class LeaderPaths:
             return step
         return path * self.n_steps + step
 
+    def command_at(self, path: np.ndarray | None, step: np.ndarray) -> np.ndarray:
+        """``(..., 2)`` float64 commands of ``path`` at integer ``step`` (the tables grown to them)."""
+        self.ensure(int(np.max(step, initial=0)))
+        return self.rows(np.dtype(np.float64))[1].T[self.flat_index(path, step)]
+
     def rows(self, dtype: np.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Every plan's :meth:`LeaderPlan.rows` to step ``T - 1``, concatenated (entry ``p T + step``)."""
         if len(self.plans) == 1:
