@@ -1,6 +1,14 @@
-"""The env under TorchRL: the Gymnasium view through ``GymWrapper``, the PettingZoo one through ``PettingZooWrapper``.
+"""The env under TorchRL: natively (``cascade_env.torchrl``), and through TorchRL's Gymnasium and PettingZoo wrappers.
 
-    .venv/bin/python examples/torchrl_env.py [--steps 100] [--n-followers 4] [--max-steps 60]
+    .venv/bin/python examples/torchrl_env.py [--steps 100] [--n-followers 4] [--max-steps 60] [--num-envs 64]
+
+* :func:`cascade_env.torchrl.make_env`: ``num_envs`` fleets as one batched TorchRL
+  env (as ``VmasEnv`` is for VMAS), the followers as the group ``"follower"``, the
+  global state at ``"state"``, the infos asked for under ``("follower", "info")``.
+  The fast route for multi-agent training (BenchMARL, TorchRL's MAPPO).
+* ``GymWrapper``: the centralized Gymnasium env, one observation for the team.
+* ``PettingZooWrapper``: the PettingZoo parallel env, one fleet; it converts every
+  info of every agent each step, so it is slow (see benchmarks/torchrl_speed.py).
 
 Each is rolled out with TorchRL's own ``rollout`` (random actions from the
 env's action spec) into a TensorDict; TorchRL resets an env whose episode ended.
@@ -15,6 +23,7 @@ import gymnasium as gym
 from torchrl.envs import GymWrapper, PettingZooWrapper
 
 import cascade_env
+from cascade_env.torchrl import make_env
 
 
 def main() -> None:
@@ -23,8 +32,19 @@ def main() -> None:
     parser.add_argument("--n-followers", type=int, default=4)
     parser.add_argument("--max-steps", type=int, default=60, help="episode length in steps")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--num-envs", type=int, default=64, help="fleets of the native batched env")
     args = parser.parse_args()
     options = {"n_followers": args.n_followers, "max_steps": args.max_steps}
+
+    # Native: num_envs fleets stepped together, batch_size [num_envs], the followers as one group.
+    env = make_env(num_envs=args.num_envs, seed=args.seed, info_keys=("formation_error_m", "success"), **options)
+    data = env.rollout(args.steps, break_when_any_done=False)
+    group = data["next", "follower"]
+    print(f"native: {tuple(data.batch_size)} (envs, steps), group 'follower' of {env.n_agents} agents, "
+          f"observation {tuple(group['observation'].shape[3:])}, state {tuple(data['state'].shape[2:])}, "
+          f"infos {sorted(group['info'].keys())}, episodes ended {int(data['next', 'done'].sum())}, "
+          f"mean reward {group['reward'].mean():.3f}")
+    env.close()
 
     # Centralized: one observation and one action for the whole team.
     env = GymWrapper(gym.make(cascade_env.ENV_ID, **options))

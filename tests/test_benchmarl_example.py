@@ -1,4 +1,7 @@
-"""examples/benchmarl_cascade.py: one iteration of MAPPO and of IPPO through BenchMARL, where it is installed."""
+"""examples/benchmarl_cascade.py: one iteration of MAPPO and of IPPO through BenchMARL, where it is installed.
+
+The task itself (cascade_env.benchmarl_task) is tested in test_benchmarl_task.py.
+"""
 
 import importlib.util
 import sys
@@ -24,9 +27,24 @@ def test_one_iteration_of_the_benchmarl_example(tmp_path, algorithm):
     example = _example()
     experiment = example.build_experiment(algorithm, {"max_steps": 20}, iterations=1, frames_per_batch=40,
                                           envs_per_worker=2, minibatch_size=20, minibatch_iters=2, out=tmp_path)
+    # on the native batched env: the evaluation env is one env of evaluation_episodes fleets
+    from cascade_env.torchrl import CascadeFormationTorchRLEnv
+
+    assert isinstance(experiment.test_env.base_env, CascadeFormationTorchRLEnv)
+    assert experiment.test_env.batch_size == (experiment.config.evaluation_episodes,)
+    assert experiment.state_spec is not None and experiment.group_map == {"follower": [f"follower_{j}" for j in
+                                                                                     range(4)]}
     experiment.run()
     assert experiment.n_iters_performed == 1 and experiment.total_frames == 40
     assert any(Path(experiment.folder_name).iterdir())  # its CSV logs
+
+
+def test_the_command_line_runs_one_iteration(tmp_path, capsys):
+    example = _example()
+    assert example.main(["--algorithm", "ippo", "--iterations", "1", "--frames-per-batch", "20",
+                         "--envs-per-worker", "2", "--n-followers", "2", "--max-steps", "10",
+                         "--out", str(tmp_path)]) == 0
+    assert "wrote" in capsys.readouterr().out
 
 
 def test_the_example_refuses_a_bad_task_config_naming_the_field(tmp_path):
