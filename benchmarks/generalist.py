@@ -1,34 +1,46 @@
-"""Benchmark: one learned policy for every team size, formation and leader path.
+"""Benchmark: one learned policy for every team size, formation and leader path, held out.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/generalist.py [--out runs/generalist]
-        [--train train-grid-all-turns] [--held-out held-out] [--iterations 4] [--episodes-per-iteration 256]
+        [--train train-grid-all-turns] [--train-eval SET] [--held-out held-out-wide]
+        [--extrapolation held-out-extrapolation] [--factors held-out-factors]
+        [--encoder mlp|attention] [--encoder-width 64] [--n-neighbours K] [--design pure|residual]
+        [--residual-scale 1.0] [--dart 0.0] [--iterations 4] [--episodes-per-iteration 256]
         [--epochs-per-iteration 2] [--beta-decay 0.5] [--net-arch 256,256] [--finetune-timesteps 6000000]
-        [--finetune-fleets 256] [--smoothness 0.5] [--finetune-env reward_NAME=VALUE ...] [--action-filter 0.8]
-        [--eval-episodes 20] [--redraw] [--observe-slot-motion]
-        [--seed 0] [--skip dagger finetune]
+        [--finetune-fleets 256] [--smoothness 0.5] [--tolerance-margin 0.0] [--finetune-env reward_NAME=VALUE ...]
+        [--action-filter 0.8] [--eval-episodes 20] [--redraw] [--observe-slot-motion] [--seed 0]
+        [--skip dagger finetune]
 
 The whole pipeline, each stage timed:
 
 1. DAgger on the training task set (one task mixture per iteration, each
    sub-batch labelled by its own vectorized expert), observing the cascade plan
    and not its own last action, as imitation needs. One sub-batch per cell, or
-   with ``--redraw`` one per team size whose episodes re-draw their formation
-   and path (the task set's ``redraw``: 4 sub-batches for
-   ``train-grid-all-turns`` rather than 80);
+   with ``--redraw`` (always for ``train-families``, the procedural formations and
+   paths) one per team size whose episodes re-draw their formation and path.
+   ``--encoder attention`` reads the ``--n-neighbours`` nearest robots as a set
+   (:class:`training.encoders.NeighbourAttentionExtractor`); ``--dart STD`` drives the
+   expert's fleets with noisy actions, labelled with its clean ones;
+   ``--design residual`` learns a bounded correction to the VR law
+   (:mod:`training.residual`), a different design from the pure policy;
 2. a PPO fine-tune of DAgger's last iterate on the same mixture, its reward's
    action-rate term (``reward_smoothness``) raised to ``--smoothness`` so that
-   PPO does not buy speed with jerky control; the fine-tuned model's record
-   then holds the deployment low-pass ``--action-filter`` (``u = alpha u_prev +
-   (1 - alpha) pi(o)``, :class:`training.models.ModelPolicy`), with which it is
-   scored and shipped;
-3. the per-cell table (:func:`training.task_evaluation.evaluate_tasks`) of both
-   learners and the expert on the same seeded episodes (seeds 50000+) of every
-   training and held-out cell, as JSON and heat maps.
+   PPO does not buy speed with jerky control, and ``--tolerance-margin`` paying
+   for room inside the 5 cm / 5 degree tolerance (``reward_tolerance_margin``);
+   the fine-tuned model's record then holds the deployment low-pass
+   ``--action-filter`` (``u = alpha u_prev + (1 - alpha) pi(o)``,
+   :class:`training.models.ModelPolicy`), with which it is scored and shipped;
+3. the per-cell tables (:func:`training.task_evaluation.evaluate_tasks`) of both
+   learners and the expert on the same seeded episodes (seeds 50000+) of the
+   training cells (``--train-eval``: the training set where it is the named grid,
+   its named cells ``train-grid-all-turns`` for the families), the held-out cells,
+   the extrapolation cells (N = 24) and one held-out factor at a time, as JSON and
+   heat maps, and per-axis tables (:func:`training.task_evaluation.axis_table`) of
+   the held-out ones.
 
-Targets (issue 17): on training cells >= 0.95 of the expert's success with
-collisions <= 0.5 %; on held-out cells >= 0.90 of it with collisions <= 1 %;
-the fine-tune faster to formation than the expert in >= 80 % of the cells; the
-shipped policy's control TV <= 2x the expert's; the whole run within 60 minutes.
+Targets: on training cells >= 0.95 of the expert's success with collisions
+<= 0.5 %; on held-out cells >= 0.90 of it with collisions <= 1 %; the fine-tune
+faster to formation than the expert in >= 80 % of the cells; the shipped
+policy's control TV <= 2x the expert's; the whole run within 60 minutes.
 Prints each stage's wall time and samples and the targets met or short.
 """
 
@@ -48,8 +60,15 @@ from cascade_env.io import write_json_atomic
 from training.imitation import train_dagger
 from training.models import check_action_filter_alpha, write_action_filter
 from training.ppo import train_ppo
-from training.task_evaluation import draw_task_heatmap, evaluate_tasks, format_task_table, write_task_table
-from training.tasks import load_task_set, overlap
+from training.task_evaluation import (
+    axis_table,
+    draw_task_heatmap,
+    evaluate_tasks,
+    format_axis_table,
+    format_task_table,
+    write_task_table,
+)
+from training.tasks import held_out_factors_in, load_task_set, overlap
 
 EVAL_SEED = 50_000  # the table's episodes: apart from training's and validation's seeds
 
@@ -74,8 +93,27 @@ def targets(table: dict, held_out: bool) -> dict[str, Any]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="runs/generalist")
-    parser.add_argument("--train", default="train-grid-all-turns", help="the training task set (preset or file)")
-    parser.add_argument("--held-out", default="held-out", help="the held-out task set (preset or file)")
+    parser.add_argument("--train", default="train-grid-all-turns",
+                        help="the training task set (preset or file; train-families: the procedural families)")
+    parser.add_argument("--train-eval", default=None,
+                        help="the training cells scored (default: the training set, or train-grid-all-turns, the "
+                             "families' named cells, where it has over 100 cells)")
+    parser.add_argument("--held-out", default="held-out-wide", help="the held-out task set (preset or file)")
+    parser.add_argument("--extrapolation", default="held-out-extrapolation",
+                        help="cells reported past the held-out sizes (N = 24); 'none' to skip")
+    parser.add_argument("--factors", default="held-out-factors",
+                        help="one held-out factor at a time, reported; 'none' to skip")
+    parser.add_argument("--encoder", default="mlp", choices=["mlp", "attention"])
+    parser.add_argument("--encoder-width", type=int, default=64)
+    parser.add_argument("--n-neighbours", type=int, default=None,
+                        help="the nearest robots observed (the config's n_neighbours; default the env's)")
+    parser.add_argument("--design", default="pure", choices=["pure", "residual"],
+                        help="pure: the policy's action is the command; residual: a bounded correction to the VR law")
+    parser.add_argument("--residual-scale", type=float, default=1.0)
+    parser.add_argument("--dart", type=float, default=0.0,
+                        help="DAgger's DART noise on the expert's driving actions (std, normalized units)")
+    parser.add_argument("--tolerance-margin", type=float, default=0.0,
+                        help="reward_tolerance_margin of the fine-tune's env (pays for room inside the tolerance)")
     parser.add_argument("--iterations", type=int, default=4)
     parser.add_argument("--episodes-per-iteration", type=int, default=256,
                         help="DAgger's fleets per iteration, spread over the training cells")
@@ -112,14 +150,25 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     train, held = load_task_set(args.train), load_task_set(args.held_out)
-    train = dataclasses.replace(train, redraw=args.redraw)
-    shared = overlap(train, held)
-    if shared:
-        raise SystemExit(f"the held-out set shares cells with the training set: {[c.name for c in shared]}")
+    train = dataclasses.replace(train, redraw=args.redraw or train.redraw)
+    train_eval = load_task_set(args.train_eval or (args.train if len(train) <= 100 else "train-grid-all-turns"))
+    reported = {name: load_task_set(spec) for name, spec in (("extrapolation", args.extrapolation),
+                                                            ("factors", args.factors)) if spec != "none"}
+    for name, other in (("held-out", held), *reported.items()):
+        shared = overlap(train, other)
+        if shared:
+            raise SystemExit(f"the {name} set shares cells with the training set: {[c.name for c in shared]}")
+    leaked = {k: v for k, v in held_out_factors_in(train).items() if v}
+    if leaked:
+        print(f"note: the training set holds held-out factors {leaked}", flush=True)
     net_arch = [int(w) for w in args.net_arch.split(",")]
     config = CascadeFormationConfig(observe_plan=True, observe_last_action=False,
                                     observe_slot_motion=args.observe_slot_motion)
+    if args.n_neighbours is not None:
+        config = config.replace(n_neighbours=args.n_neighbours)
     finetune_env = {"reward_smoothness": args.smoothness}
+    if args.tolerance_margin:
+        finetune_env["reward_tolerance_margin"] = args.tolerance_margin
     for item in args.finetune_env:
         key, sep, value = item.partition("=")
         if not sep or key not in CascadeFormationConfig.__dataclass_fields__ or not key.startswith("reward_"):
@@ -139,10 +188,14 @@ def main() -> None:
 
     if "dagger" not in args.skip:
         t0 = time.perf_counter()
+        # One validation episode a cell selects DAgger's best iterate; past 100 cells that costs more
+        # than it tells (the fine-tune starts from the last iterate either way).
         dagger = train_dagger(config, out / "dagger", iterations=args.iterations, seed=args.seed,
-                              eval_episodes=len(train), tasks=train, net_arch=net_arch,
-                              episodes_per_iteration=args.episodes_per_iteration,
-                              epochs_per_iteration=args.epochs_per_iteration, beta_decay=args.beta_decay)
+                              eval_episodes=len(train) if len(train) <= 100 else 0, tasks=train,
+                              net_arch=net_arch, episodes_per_iteration=args.episodes_per_iteration,
+                              epochs_per_iteration=args.epochs_per_iteration, beta_decay=args.beta_decay,
+                              encoder=args.encoder, encoder_width=args.encoder_width, action_noise_std=args.dart,
+                              design=args.design, residual_scale=args.residual_scale)
         stage("dagger", time.perf_counter() - t0, {"samples": dagger["samples"],
                                                     "selected_iteration": dagger["selected_iteration"]})
     if "finetune" not in args.skip:
@@ -150,7 +203,7 @@ def main() -> None:
         tuned = train_ppo(config.replace(**finetune_env), out / "finetune",
                           args.finetune_timesteps, seed=args.seed, init=str(out / "dagger" / "last.zip"),
                           progress_bar=False, eval_episodes=0, learning_rate=args.finetune_lr, tasks=train,
-                          finetune_hard_start_probe_episodes=10 * len(train),
+                          finetune_hard_start_probe_episodes=min(10 * len(train), 1000),
                           finetune_imitation_steps=0, n_fleets=args.finetune_fleets)
         write_action_filter(out / "finetune" / "model.zip", args.action_filter)
         stage("finetune", time.perf_counter() - t0, {"timesteps": tuned["timesteps"],
@@ -163,16 +216,22 @@ def main() -> None:
         model = out / learner / "model.zip"
         if not model.exists():
             continue
-        for split, task_set in (("train", train), ("held_out", held)):
+        splits = [("train", train_eval), ("held_out", held)] + list(reported.items())
+        for split, task_set in splits:
+            if learner == "dagger" and split != "held_out" and split != "train":
+                continue  # the extrapolation and one-factor tables: of the shipped stage only
             t0 = time.perf_counter()
             table = evaluate_tasks(str(model), task_set, config, episodes=args.eval_episodes, seed=EVAL_SEED,
-                                   label=learner, expert_from=first.get(split))
+                                   label=f"{learner} ({args.design}, {args.encoder})", expert_from=first.get(split))
             first.setdefault(split, table)
             name = f"{learner}_{split}"
             write_task_table(table, out / f"{name}.json")
             draw_task_heatmap(table, out / f"{name}.png")
             print(format_task_table(table), flush=True)
-            summary[name] = targets(table, held_out=split == "held_out")
+            axes = axis_table(table)
+            write_json_atomic(out / f"{name}_axes.json", axes)
+            print(format_axis_table(axes), flush=True)
+            summary[name] = targets(table, held_out=split != "train")
             results["tables"][name] = summary[name]
             stage(f"evaluate {name}", time.perf_counter() - t0, {"cells": len(task_set)})
     results["total_wall_s"] = time.perf_counter() - t_start

@@ -8,20 +8,31 @@ inf, huge, negative, bool for int, complex, numpy scalars, ...), ``options``
 (reset options of the gym, PettingZoo and vector envs), ``actions`` (wrong
 shapes and dtypes, NaN, None, object arrays, ... in every env API), ``seeds``,
 ``render`` (render modes, rendering and stepping before reset) and ``cli``
-(the ``cascade-formation`` command, in a subprocess per case, cheap commands only).
+(the ``cascade-formation`` command, in a subprocess per case, cheap commands only:
+bad arguments, bad model files, unclear messages) and ``outputs`` (what the
+command leaves behind when an output cannot be written or the command is
+interrupted: devices and symlinks as targets, recordings past a file size
+limit or on a full disk (a small tmpfs where one can be mounted), a second
+Ctrl-C while recording, SIGINT right after a model is saved or a dataset's
+folder is made, datasets on a full disk, and whether a bug inside a command
+is shown as one).
 
 Each case ends in one of:
 
 * ``ok``: accepted and correct (observations finite and inside their spaces,
   rewards and info figures finite, no numpy overflow warnings; for the CLI,
-  exit status 0);
+  exit status 0; for an output case, the outputs as they should be);
 * ``clear``: refused with ValueError / TypeError / ResetNeeded (RuntimeError)
   whose message names the parameter (for the CLI: exit status 2, one line on
-  stderr naming the flag);
+  stderr naming the flag and, for a file, the file; for an output case: the
+  failure's exit status (1, or 130 for SIGINT), one line saying what failed,
+  and the previous outputs as they were, nothing half-written left);
 * ``unclear``: refused, but the message does not name the parameter (or a
   valid input refused, or a CLI traceback / several lines / another status);
 * ``silent``: accepted, though invalid or with a wrong result (NaN, inf,
-  outside the spaces, numpy overflow warnings);
+  outside the spaces, numpy overflow warnings; for an output case, exit status
+  0 for a failure, a previous output replaced or mixed, a leftover that blocks
+  or litters);
 * ``crash``: any other exception (IndexError, AttributeError, MemoryError,
   numpy's errors, ...) or the process dying;
 * ``hang``: past the time limit.
@@ -58,7 +69,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 CATEGORIES = ("ok", "clear", "unclear", "silent", "crash", "hang")
-SURFACES = ("config", "options", "actions", "seeds", "render", "cli")
+SURFACES = ("config", "options", "actions", "seeds", "render", "cli", "outputs")
 ADDRESS_SPACE_BYTES = 6 * 2**30
 
 
@@ -81,6 +92,7 @@ class Case:
     run: Callable[[], Any] | None = None  # in-process cases
     argv: Sequence[str] | None = None  # CLI cases
     timeout_s: float | None = None
+    direct: Callable[[Path], tuple[str, str]] | None = None  # output cases: run by the driver, classify themselves
 
 
 # -- checking accepted results ---------------------------------------------------------------
@@ -557,6 +569,28 @@ def render_cases() -> list[Case]:
             import cascade_env
 
             gym.make(cascade_env.ENV_ID).step(np.zeros(8))
+        elif what in ("gym.make step after the episode", "gym step after the episode"):
+            import gymnasium as gym
+
+            import cascade_env
+
+            env = (gym.make(cascade_env.ENV_ID, max_steps=2) if what.startswith("gym.make")
+                   else CascadeFormationEnv(max_steps=2))
+            env.reset(seed=0)
+            env.step(np.zeros(8))
+            env.step(np.zeros(8))
+            before = env.unwrapped.task.fleet.step_count.copy()
+            try:
+                env.step(np.zeros(8))
+            finally:
+                if not np.array_equal(env.unwrapped.task.fleet.step_count, before):
+                    raise Wrong("a step after the episode's end advanced time")
+        elif what == "parallel step after the episode":
+            env = cascade_formation_v0.parallel_env(max_cycles=2)
+            env.reset(seed=0)
+            for _ in range(2):
+                env.step({a: [0.0, 0.0] for a in env.agents})
+            env.step({a: [0.0, 0.0] for a in env.possible_agents})
 
     cases = []
     for mode, expect in (("rgb_array", "accept"), ("human", "accept"), (None, "accept"), ("rgb", "refuse"),
@@ -570,6 +604,8 @@ def render_cases() -> list[Case]:
     for what in ("gym step", "gym render", "vector step", "vector render", "sb3 central step", "sb3 shared step",
                  "parallel step", "parallel render", "gym.make step"):
         cases.append(Case("render", f"{what} before reset", ("reset",), "refuse", lambda what=what: before_reset(what)))
+    for what in ("gym.make step after the episode", "gym step after the episode", "parallel step after the episode"):
+        cases.append(Case("render", what, ("reset",), "refuse", lambda what=what: before_reset(what)))
     for size, expect in ((16, "accept"), (15, "refuse"), (4096, "either")):
         cases.append(Case("render", f"render_size_px={size} rendered", ("render_size_px",), expect,
                           lambda size=size: drive_gym(render_mode="rgb_array", steps=1,
@@ -640,9 +676,28 @@ def cli_cases(work: Path) -> list[Case]:
         (["bench", "--repeats", "0"], ("--repeats",), "refuse"),
         (["frobnicate"], ("command",), "refuse"),
         ([], ("command",), "refuse"),
+        (["dataset", "--out", "t/x-v0", "--root", str(work / "datasets")], ("--out", "two or more"), "refuse"),
+        (["train", "bc", "--dataset", "cf/x-v0", "--root", str(blocker)], ("--root", "a_file"), "refuse"),
+        (["train", "bc", "--dataset", "cf/none-v0", "--root", str(folder)], ("--dataset", "cf/none-v0"), "refuse"),
     ]
+    for name, words in BAD_MODELS:
+        path = str(work / "models" / name)
+        rows += [(["evaluate", *short, "--policy", path], ("--policy", words), "refuse"),
+                 (["rollout", *short, "--policy", path], ("--policy", words), "refuse"),
+                 (["train", "bc", "--episodes", "1", "--init", path, "--out", str(work / "bc")], ("--init", words),
+                  "refuse")]
     return [Case("cli", " ".join(argv) or "(no arguments)", names, expect, argv=argv, timeout_s=90)
             for argv, names, expect in rows]
+
+
+# Bad model files (made from the shipped model by _prepare_cli_work) and what their refusal must say.
+BAD_MODELS = (("empty_data.zip", "empty_data.zip"), ("random_weights.zip", "policy.pth"),
+              ("cut_weights.zip", "policy.pth"), ("only_data.zip", "policy.pth"),
+              ("config_number.zip", "'config'"), ("config_null.zip", "'config'"),
+              ("record_string.zip", "training record"), ("data_not_json.zip", "not JSON"),
+              ("listed/model.zip", "training.json"), ("half.zip", "half.zip"),
+              ("no_record/model.zip", "observations of shape"))
+PRETRAINED_MODEL = ROOT / "training" / "pretrained" / "generalist.zip"
 
 
 def _prepare_cli_work(work: Path) -> None:
@@ -650,6 +705,38 @@ def _prepare_cli_work(work: Path) -> None:
     (work / "a_folder").mkdir(exist_ok=True)
     with zipfile.ZipFile(work / "notes.zip", "w") as archive:
         archive.writestr("readme.txt", "not a model")
+    _make_bad_models(work / "models")
+
+
+def _make_bad_models(folder: Path) -> None:
+    with zipfile.ZipFile(PRETRAINED_MODEL) as archive:
+        base = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(base["data"])
+    record = data["cascade_formation_training"]
+    bare = {k: v for k, v in data.items() if k != "cascade_formation_training"}
+
+    def make(name: str, members: dict) -> None:
+        path = folder / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with zipfile.ZipFile(path, "w") as out:
+            for key, value in members.items():
+                out.writestr(key, value)
+
+    def with_record(value: Any) -> str:
+        return json.dumps({**data, "cascade_formation_training": value})
+
+    make("empty_data.zip", {**base, "data": "{}"})
+    make("random_weights.zip", {**base, "policy.pth": os.urandom(4000)})
+    make("cut_weights.zip", {**base, "policy.pth": base["policy.pth"][:1000]})
+    make("only_data.zip", {"data": base["data"]})
+    make("config_number.zip", {**base, "data": with_record({**record, "config": 5})})
+    make("config_null.zip", {**base, "data": with_record({**record, "config": None})})
+    make("record_string.zip", {**base, "data": with_record("a string")})
+    make("data_not_json.zip", {**base, "data": "not json"})
+    make("listed/model.zip", {**base, "data": json.dumps(bare)})
+    (folder / "listed" / "training.json").write_text("[1, 2]")
+    (folder / "half.zip").write_bytes(PRETRAINED_MODEL.read_bytes()[: PRETRAINED_MODEL.stat().st_size // 2])
+    make("no_record/model.zip", {**base, "data": json.dumps(bare)})
 
 
 def all_cases(work: Path | None = None, surfaces: Iterable[str] = SURFACES) -> list[Case]:
@@ -662,9 +749,362 @@ def all_cases(work: Path | None = None, surfaces: Iterable[str] = SURFACES) -> l
             continue
         if surface == "cli":
             cases += cli_cases(work or Path(tempfile.gettempdir()))
+        elif surface == "outputs":
+            cases += output_cases()
         else:
             cases += build[surface]()
     return cases
+
+
+# -- outputs: what a command leaves behind when it cannot finish ------------------------------------
+CLI_MAIN = "import sys; from training.cli import main; sys.exit(main(sys.argv[1:]))"
+# SIGINT right after model.zip is renamed into place (the moment between the model and its record).
+INTERRUPT_AFTER_SAVE = """
+import os, signal, sys
+real = os.replace
+def replace(src, dst, *args, **kwargs):
+    real(src, dst, *args, **kwargs)
+    if str(dst).endswith("model.zip") and "checkpoints" not in str(dst):
+        os.kill(os.getpid(), signal.SIGINT)
+os.replace = replace
+""" + CLI_MAIN
+# Minari has made the dataset's folder (in the process that writes it): then SIGINT to the command.
+INTERRUPT_AFTER_MINARI = """
+import os, signal, sys, time
+import minari
+real = minari.DataCollector.create_dataset
+def create_dataset(self, *args, **kwargs):
+    data = real(self, *args, **kwargs)
+    os.kill(os.getppid() if os.getppid() != PARENT else os.getpid(), signal.SIGINT)
+    time.sleep(30)
+    return data
+PARENT = os.getppid()
+minari.DataCollector.create_dataset = create_dataset
+""" + CLI_MAIN
+WITHOUT_PYARROW = "import sys; sys.modules['pyarrow'] = None; " + CLI_MAIN
+WITH_A_BUG = ("import sys, training.evaluation as e\n"
+              "def bug(*a, **k):\n    raise ValueError('an internal bug')\n"
+              "e.evaluate = bug\n" + CLI_MAIN)
+
+
+def _command(argv: Sequence[str], cwd: Path, file_limit: int | None = None, script: str = CLI_MAIN,
+             timeout: float = 300) -> tuple[int, str, list[str]]:
+    """The command line in a subprocess: (exit status, stdout, stderr's lines); ``file_limit``: ``ulimit -f`` bytes."""
+    import resource
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (file_limit, file_limit))
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "SDL_VIDEODRIVER": "dummy", "MPLBACKEND": "Agg",
+           "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1"}
+    proc = subprocess.run([sys.executable, "-c", script, *map(str, argv)], capture_output=True, text=True, cwd=cwd,
+                          env=env, timeout=timeout, preexec_fn=limit if file_limit else None)
+    return proc.returncode, proc.stdout, [line for line in proc.stderr.strip().splitlines() if line.strip()]
+
+
+def _leftovers(folder: Path) -> list[str]:
+    """Temporaries, backups and hidden folders under ``folder`` (none should survive a command)."""
+    if not folder.exists():
+        return []
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*")
+                  if ".tmp" in p.name or p.name.endswith(".old") or p.name.startswith("tmp")
+                  or (p.is_dir() and p.name.startswith(".")))
+
+
+def _judge(status: int, lines: list[str], expect: int, words: Sequence[str], wrong: str | None = None
+           ) -> tuple[str, str]:
+    """A failure the command should report: ``expect`` (1, or 130 for SIGINT) and one line holding ``words``.
+
+    ``wrong``: what is wrong with the outputs left (a replaced or mixed output, a leftover), ``None`` if nothing.
+    """
+    said = lines[-1] if lines else "(nothing on stderr)"
+    if status < 0:
+        return "crash", f"killed by signal {-status}: {said}"
+    if status == 0:
+        return "silent", "exit status 0 for a failure" + (f"; {wrong}" if wrong else "")
+    if wrong:
+        return "silent", f"{wrong} (exit {status}: {said})"
+    if any("Traceback" in line or "Exception ignored" in line for line in lines):
+        return "unclear", f"traceback: {said}"
+    if status == expect and len(lines) == 1 and all(w in lines[0] for w in words):
+        return "clear", lines[0]
+    return "unclear", f"exit {status}: {said}" + (f" ({len(lines)} lines)" if len(lines) != 1 else "")
+
+
+def _can_mount_tmpfs() -> bool:
+    folder = Path(tempfile.mkdtemp(prefix="probe-mount-"))
+    try:
+        proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(folder)], capture_output=True)
+        if proc.returncode != 0:
+            return False
+        subprocess.run(["umount", str(folder)], capture_output=True)
+        return True
+    except OSError:
+        return False
+    finally:
+        os.rmdir(folder)
+
+
+class _SmallDisk:
+    """A tmpfs of ``size_kb`` mounted on ``folder/disk`` for the block: a real full disk."""
+
+    def __init__(self, folder: Path, size_kb: int) -> None:
+        self.where = folder / "disk"
+        self.size_kb = size_kb
+
+    def __enter__(self) -> Path:
+        self.where.mkdir(exist_ok=True)
+        subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={self.size_kb}k", "tmpfs", str(self.where)], check=True,
+                       capture_output=True)
+        return self.where
+
+    def __exit__(self, *exc) -> None:
+        subprocess.run(["umount", "-l", str(self.where)], capture_output=True)
+
+
+def _null_device(work: Path) -> Path:
+    """A null device of the case's own (``mknod``, as root), so that a defect replaces it, not the system's.
+
+    ``/dev/null`` itself where devices cannot be made.
+    """
+    import stat
+
+    dev = work / "null"
+    if not dev.exists():
+        try:
+            os.mknod(dev, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+        except OSError:
+            return Path("/dev/null")
+    return dev
+
+
+def _is_char_device(path: Path) -> bool:
+    import stat
+
+    return stat.S_ISCHR(os.stat(path).st_mode)
+
+
+def _good_video(path: Path) -> bytes:
+    from cascade_env.video import VideoWriter
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with VideoWriter(path, fps=20) as writer:
+        for i in range(4):
+            writer.add(np.full((64, 64, 3), 40 * i, np.uint8))
+    return path.read_bytes()
+
+
+def _previous_run(out: Path) -> dict[str, bytes]:
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"model.zip": b"previous model", "training.json": b'{"previous": true}', "curve.csv": b"previous\n"}
+    for name, data in files.items():
+        (out / name).write_bytes(data)
+    return files
+
+
+def _run_changed(out: Path, files: dict[str, bytes]) -> str | None:
+    """What is wrong with the run's set in ``out``: ``None`` where it is the previous one whole, or a new one whole.
+
+    New and whole: a model whose own record is ``training.json``'s, and no ``curve.csv``
+    of the previous run beside them.
+    """
+    old = [n for n, data in files.items() if (out / n).is_file() and (out / n).read_bytes() == data]
+    if len(old) == len(files):
+        return None
+    try:
+        with zipfile.ZipFile(out / "model.zip") as archive:
+            inside = json.loads(archive.read("data")).get("cascade_formation_training")
+        beside = json.loads((out / "training.json").read_text())
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
+        return f"a mixed set: the previous run's {old} beside new files ({type(exc).__name__}: {exc})"
+    if old or inside != beside:
+        return f"a mixed set: the previous run's {old} beside new files" + (
+            "" if inside == beside else ", and training.json is not the model's record")
+    return None
+
+
+def output_cases() -> list[Case]:
+    """What the commands leave when an output cannot be written or they are interrupted (one subprocess each)."""
+    short = ["--episodes", "1", "--max-steps", "5"]
+    long = ["--episodes", "1", "--max-steps", "300"]
+    bc = ["train", "bc", "--episodes", "1", "--max-steps", "20", "--set", "epochs=1", "--observe-plan",
+          "--no-last-action"]
+    ppo = ["train", "ppo", "--timesteps", "64", "--max-steps", "20", "--set", "n_fleets=1", "--set", "n_steps=16",
+           "--set", "batch_size=64", "--no-progress"]
+    dataset = ["dataset", "--episodes", "6", "--max-steps", "200", "--observe-plan", "--no-last-action", "--out",
+               "cf/x-v0"]
+    cases: list[Case] = []
+
+    def add(label: str, names: tuple[str, ...], run: Callable[[Path], tuple[str, str]], timeout: float = 300):
+        cases.append(Case("outputs", label, names, "refuse", timeout_s=timeout, direct=run))
+
+    def json_to_device(work: Path) -> tuple[str, str]:
+        status, _, lines = _command(["rollout", *short, "--json", _null_device(work)], work)
+        if not _is_char_device(_null_device(work)):
+            return "silent", "the device was replaced by a regular file"
+        return ("ok", "") if status == 0 else ("unclear", f"exit {status}: {lines[-1:]}")
+
+    def json_through_symlink(work: Path) -> tuple[str, str]:
+        (work / "real").mkdir(exist_ok=True)
+        link = work / "r.json"
+        link.symlink_to(work / "real" / "r.json")
+        status, _, lines = _command(["rollout", *short, "--json", link], work)
+        if status != 0:
+            return "unclear", f"exit {status}: {lines[-1:]}"
+        if not link.is_symlink():
+            return "silent", "the symlink was replaced by a regular file"
+        json.loads((work / "real" / "r.json").read_text())
+        return "ok", ""
+
+    add("rollout --json DEVICE (a null device)", ("--json",), json_to_device)
+    add("rollout --json LINK (a symlink)", ("--json",), json_through_symlink)
+
+    def recording(command: str, disk: bool) -> Callable[[Path], tuple[str, str]]:
+        def run(work: Path) -> tuple[str, str]:
+            def go(base: Path, limit: int | None) -> tuple[str, str]:
+                target = base / ("x.mp4" if command == "rollout" else "ev/episode_0.mp4")
+                good = _good_video(target)
+                record = target if command == "rollout" else target.parent
+                status, out, lines = _command([command, *long, "--record", record], work, file_limit=limit)
+                wrong = None
+                if not target.is_file() or target.read_bytes() != good:
+                    wrong = "the previous video was replaced"
+                elif _leftovers(base):
+                    wrong = f"left {_leftovers(base)}"
+                if status == 0 and "wrote" in out:
+                    return "silent", "exit status 0 and 'wrote' for a failed recording" + (f"; {wrong}" if wrong
+                                                                                           else "")
+                return _judge(status, lines, 1, ("recording", "ffmpeg"), wrong)
+
+            if disk:
+                with _SmallDisk(work, 48) as base:
+                    return go(base, None)
+            return go(work, 16 * 1024)
+        return run
+
+    mountable = _can_mount_tmpfs()
+    for command in ("rollout", "evaluate"):
+        add(f"{command} --record past ulimit -f 16", ("--record",), recording(command, False))
+        if mountable:
+            add(f"{command} --record on a full disk (tmpfs)", ("--record",), recording(command, True))
+
+    def second_interrupt(delay: float) -> Callable[[Path], tuple[str, str]]:
+        def run(work: Path) -> tuple[str, str]:
+            import signal
+
+            target = work / "x.mp4"
+            target.write_bytes(b"the previous video")
+            env = {**os.environ, "PYTHONPATH": str(ROOT), "SDL_VIDEODRIVER": "dummy", "OMP_NUM_THREADS": "1"}
+            proc = subprocess.Popen([sys.executable, "-m", "training.cli", "rollout", "--episodes", "40", "--record",
+                                     str(target)], env=env, cwd=work, stderr=subprocess.PIPE, text=True)
+            try:
+                t0 = time.monotonic()
+                while not any(p.stat().st_size > 0 for p in work.glob(".x.mp4.*")):
+                    if time.monotonic() - t0 > 120 or proc.poll() is not None:
+                        return "unclear", "the recording did not start"
+                    time.sleep(0.05)
+                proc.send_signal(signal.SIGINT)
+                time.sleep(delay)
+                proc.send_signal(signal.SIGINT)
+                _, err = proc.communicate(timeout=60)
+            finally:
+                proc.kill()
+                proc.wait()
+            lines = [line for line in err.strip().splitlines() if line.strip()]
+            wrong = ("the previous video was replaced" if target.read_bytes() != b"the previous video"
+                     else f"left {_leftovers(work)}" if _leftovers(work) else None)
+            return _judge(proc.returncode, lines, 130, ("interrupted",), wrong)
+        return run
+
+    for delay in (0.01, 0.04, 0.1):
+        add(f"rollout --record: a second SIGINT {delay} s after the first", ("interrupted",), second_interrupt(delay))
+
+    def train_interrupted(argv: list[str]) -> Callable[[Path], tuple[str, str]]:
+        def run(work: Path) -> tuple[str, str]:
+            out = work / "run"
+            files = _previous_run(out)
+            status, _, lines = _command([*argv, "--out", out], work, script=INTERRUPT_AFTER_SAVE)
+            left = [p for p in _leftovers(out) if not p.startswith("checkpoints")]
+            return _judge(status, lines, 130, ("interrupted",), _run_changed(out, files) or (
+                f"left {left}" if left else None))
+        return run
+
+    add("train bc: SIGINT right after model.zip is written", ("interrupted",), train_interrupted(bc))
+    add("train ppo: SIGINT right after model.zip is written", ("interrupted",), train_interrupted(ppo))
+
+    def bc_past_limit(work: Path) -> tuple[str, str]:
+        out = work / "run"
+        files = _previous_run(out)
+        status, _, lines = _command([*bc, "--out", out], work, file_limit=256 * 1024)
+        return _judge(status, lines, 1, ("File too large",), _run_changed(out, files) or (
+            f"left {_leftovers(out)}" if _leftovers(out) else None))
+
+    def bc_full_disk(work: Path) -> tuple[str, str]:
+        with _SmallDisk(work, 256) as disk:
+            out = disk / "run"
+            status, _, lines = _command([*bc, "--out", out], work)
+            wrong = None
+            if (out / "model.zip").exists() != (out / "training.json").exists():
+                wrong = "model.zip without its training.json (or the other way)"
+            elif _leftovers(disk):
+                wrong = f"left {_leftovers(disk)}"
+            return _judge(status, lines, 1, ("No space left on device",), wrong)
+
+    add("train bc --out past ulimit -f 256k (a previous run there)", ("File too large",), bc_past_limit)
+    if mountable:
+        add("train bc --out on a full disk (tmpfs)", ("No space left on device",), bc_full_disk)
+
+    def dataset_wrong(root: Path) -> str | None:
+        if (root / "cf" / "x-v0").exists():
+            return "a dataset was left (it blocks the name)"
+        if _leftovers(root):
+            return f"left {_leftovers(root)}"
+        return None
+
+    def dataset_interrupted(work: Path) -> tuple[str, str]:
+        root = work / "datasets"
+        status, _, lines = _command([*dataset, "--root", root], work, script=INTERRUPT_AFTER_MINARI)
+        return _judge(status, lines, 130, ("interrupted",), dataset_wrong(root))
+
+    def dataset_full(disk: bool) -> Callable[[Path], tuple[str, str]]:
+        def run(work: Path) -> tuple[str, str]:
+            if disk:
+                with _SmallDisk(work, 96) as base:
+                    status, _, lines = _command([*dataset, "--root", base / "datasets"], work)
+                    return _judge(status, lines, 1, ("writing the dataset", "No space"),
+                                  dataset_wrong(base / "datasets"))
+            root = work / "datasets"
+            status, _, lines = _command([*dataset, "--root", root], work, file_limit=64 * 1024)
+            return _judge(status, lines, 1, ("writing the dataset", "File too large"), dataset_wrong(root))
+        return run
+
+    def arrow_without_pyarrow(work: Path) -> tuple[str, str]:
+        status, _, lines = _command([*dataset, "--root", work, "--format", "arrow"], work, script=WITHOUT_PYARROW)
+        return _judge(status, lines, 2, ("--format", "minari[arrow]"))
+
+    def a_bug_shows_its_traceback(work: Path) -> tuple[str, str]:
+        status, _, lines = _command(["rollout", *short], work, script=WITH_A_BUG)
+        if status == 2 and len(lines) == 1:
+            return "unclear", f"a bug reported as bad input: {lines[0]}"
+        if status == 1 and any("Traceback" in line for line in lines) and "an internal bug" in lines[-1]:
+            return "ok", ""
+        return "unclear", f"exit {status}: {lines[-1:]}"
+
+    if _have_minari():
+        add("dataset: SIGINT right after Minari made its folder", ("interrupted",), dataset_interrupted)
+        add("dataset past ulimit -f 64", ("writing the dataset",), dataset_full(False))
+        if mountable:
+            add("dataset on a full disk (tmpfs)", ("writing the dataset",), dataset_full(True))
+        add("dataset --format arrow without pyarrow", ("--format",), arrow_without_pyarrow)
+    add("rollout with an internal ValueError (a bug): its traceback, not 'bad input'", ("Traceback",),
+        a_bug_shows_its_traceback)
+    return cases
+
+
+def _have_minari() -> bool:
+    import importlib.util
+
+    return all(importlib.util.find_spec(m) is not None for m in ("minari", "h5py", "jax"))
 
 
 # -- classifying --------------------------------------------------------------------------------
@@ -731,7 +1171,7 @@ def run_cli(case: Case, work: Path) -> tuple[str, str]:
         return "unclear", "traceback: " + (lines[-1] if lines else "")
     if case.expect == "accept":
         return "unclear", "a valid command refused: " + detail
-    if proc.returncode == 2 and len(lines) == 1 and any(name in lines[0] for name in case.names):
+    if proc.returncode == 2 and len(lines) == 1 and all(name in lines[0] for name in case.names):
         return "clear", lines[0]
     return "unclear", detail + (f" ({len(lines)} lines)" if len(lines) != 1 else "")
 
@@ -821,9 +1261,10 @@ def run_cases(cases: Sequence[Case], surfaces: Sequence[str], work: Path, timeou
     """Results of ``cases`` (``all_cases(work, surfaces)``), or of those at the indices ``only``, in order."""
     chosen = range(len(cases)) if only is None else sorted(set(only))
     results: dict[int, dict] = {}
-    in_process = [i for i in chosen if cases[i].argv is None]
+    in_process = [i for i in chosen if cases[i].argv is None and cases[i].direct is None]
     cli = [i for i in chosen if cases[i].argv is not None]
-    worker = Worker([s for s in surfaces if s != "cli"]) if in_process else None
+    direct = [i for i in chosen if cases[i].direct is not None]
+    worker = Worker([s for s in surfaces if s not in ("cli", "outputs")]) if in_process else None
     t0 = time.perf_counter()
     try:
         for done, i in enumerate(in_process):
@@ -835,7 +1276,7 @@ def run_cases(cases: Sequence[Case], surfaces: Sequence[str], work: Path, timeou
                 category, detail = ("hang", f"past {limit:g} s") if alive else (
                     "crash", f"the worker died (status {worker.proc.returncode})")
                 worker.kill()
-                worker = Worker([s for s in surfaces if s != "cli"])
+                worker = Worker([s for s in surfaces if s not in ("cli", "outputs")])
             else:
                 category, detail = out
             results[i] = {"surface": case.surface, "case": case.label, "category": category, "detail": detail}
@@ -853,6 +1294,19 @@ def run_cases(cases: Sequence[Case], surfaces: Sequence[str], work: Path, timeou
                 results[i] = {"surface": "cli", "case": cases[i].label, "category": category, "detail": detail}
         if progress:
             print(f"  {len(cli)} CLI cases, {time.perf_counter() - t0:.0f} s in all", file=sys.stderr)
+    for i in direct:  # one at a time: they limit file sizes, mount disks and send signals
+        case = cases[i]
+        folder = work / f"output-case-{i}"
+        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            category, detail = case.direct(folder)
+        except subprocess.TimeoutExpired:
+            category, detail = "hang", f"past {case.timeout_s} s"
+        except Exception as exc:  # noqa: BLE001 - the probe's own failure, shown as a crash of the case
+            category, detail = "crash", f"the case itself failed: {type(exc).__name__}: {exc}"
+        results[i] = {"surface": case.surface, "case": case.label, "category": category, "detail": detail}
+    if direct and progress:
+        print(f"  {len(direct)} output cases, {time.perf_counter() - t0:.0f} s in all", file=sys.stderr)
     return [results[i] for i in chosen]
 
 
@@ -882,7 +1336,7 @@ def format_report(results: Sequence[dict]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--surface", nargs="+", choices=SURFACES, default=list(SURFACES))
-    parser.add_argument("--no-cli", action="store_true", help="leave out the CLI cases (subprocesses)")
+    parser.add_argument("--no-cli", action="store_true", help="leave out the CLI and output cases (subprocesses)")
     parser.add_argument("--timeout", type=float, default=10.0, help="seconds per in-process case (default 10)")
     parser.add_argument("--json", default=None, help="write every case's result to FILE")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -890,7 +1344,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.worker:
         worker_main()
         return 0
-    surfaces = [s for s in args.surface if not (args.no_cli and s == "cli")]
+    surfaces = [s for s in args.surface if not (args.no_cli and s in ("cli", "outputs"))]
     with tempfile.TemporaryDirectory(prefix="reliability-probe-") as tmp:
         work = Path(tmp)
         cases = all_cases(work, surfaces)

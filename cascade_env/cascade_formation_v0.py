@@ -86,6 +86,7 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
         + reward_progress * (|e_before| - |e|) / (v_max dt)                [1]    closing on the slot
         + reward_proximity * exp(-|e| / 0.2 m - |theta_e| / 0.2 rad)       [1]    near the slot
         + reward_in_formation * [within formation tolerance of its slot]   [0.5]
+        + reward_tolerance_margin * (1 - |e| / tol_m)+ (1 - |theta_e| / tol_rad)+  [0]  room inside it
         - reward_clearance * sum_k clip((2 r_c - d_k) / (2 (r_c - r_b)), 0, 1)  [2]  clearance intrusion
         - reward_collision * [its body overlaps another]                   [10]
         - reward_effort * |a|^2 - reward_smoothness * |a - a_prev|^2       [0.01, 0.05]

@@ -10,7 +10,7 @@ from gymnasium import spaces
 
 from .core.config import CascadeFormationConfig
 from .core.task import OBS_CLIP
-from .single import RENDER_MODES, SingleFleetView, check_action, check_seed, real_array
+from .single import RENDER_MODES, ResetNeeded, SingleFleetView, check_action, check_seed, real_array
 
 __all__ = ["CascadeFormationEnv"]
 
@@ -85,7 +85,10 @@ class CascadeFormationEnv(SingleFleetView, gym.Env):
     ``max_steps`` (the id is registered without a ``TimeLimit``); a
     ``max_episode_steps=`` given to ``gym.make`` adds one, which can only cut
     episodes shorter. Stepping or rendering before the first ``reset()``
-    raises ``ResetNeeded``.
+    raises ``ResetNeeded``, and so does stepping after the episode ended
+    (terminated or truncated) until the next ``reset()``: the PettingZoo view
+    refuses it too (a ``RuntimeError`` both). Gymnasium's autoreset vector
+    envs and wrappers reset before stepping again, as they must.
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": SingleFleetView.metadata_render_fps}
@@ -103,10 +106,14 @@ class CascadeFormationEnv(SingleFleetView, gym.Env):
         if seed is None and self.task._rngs[0] is None:
             seed = int(self.np_random.integers(2**63 - 1))
         self._reset_task(seed, options)
+        self._episode_over = False
         return self.task.observe()[0].reshape(-1), self._info()
 
     def step(self, action):
         self._check_reset("step()")
+        if getattr(self, "_episode_over", False):
+            raise ResetNeeded("step() called on a finished episode (it terminated or was truncated); call reset() "
+                              "first")
         n = self.config.n_followers
         flat = real_array(action, "action", (2 * n,)).astype(np.float64, copy=False)
         if flat.shape != (2 * n,):
@@ -116,6 +123,7 @@ class CascadeFormationEnv(SingleFleetView, gym.Env):
         if bad.any():
             check_action(f"follower_{int(np.argmax(bad))}", pairs[int(np.argmax(bad))])
         reward, terminated, truncated = self.task.step(pairs[None])
+        self._episode_over = bool(terminated[0] or truncated[0])
         self._after_step()
         obs = self.task.observe()[0].reshape(-1)
         return obs, float(reward[0].mean()), bool(terminated[0]), bool(truncated[0]), self._info()

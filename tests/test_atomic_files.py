@@ -109,24 +109,26 @@ def test_train_killed_mid_save_leaves_the_previous_model_loadable(tmp_path):
     assert loaded.policy.mlp_extractor.policy_net[0].out_features == 8  # the previous model, whole
 
 
-def test_dagger_saves_its_best_and_last_models_through_the_atomic_save(tmp_path, monkeypatch):
-    # DAgger rewrites model.zip at each improvement: through save_model, a temporary renamed into place.
-    from training import imitation, models
+def test_dagger_publishes_each_iteration_as_one_set(tmp_path, monkeypatch):
+    # Each iteration's last and best models, curve and record: temporaries renamed in one step (AtomicSet).
+    from cascade_env import io
+    from training import imitation
 
-    saved = []
-    real = models.save_model
+    sets = []
+    real = io.AtomicSet.commit
 
-    def spy(model, path):
-        saved.append(Path(path).name)
-        return real(model, path)
+    def spy(self):
+        sets.append(sorted(Path(target).name for target in self._files))
+        return real(self)
 
-    monkeypatch.setattr(imitation, "save_model", spy)
+    monkeypatch.setattr(io.AtomicSet, "commit", spy)
     from cascade_env import CascadeFormationConfig
 
     cfg = CascadeFormationConfig(max_steps=20, observe_plan=True, observe_last_action=False)
     imitation.train_dagger(cfg, tmp_path, iterations=2, episodes_per_iteration=1, epochs_per_iteration=1,
                            eval_episodes=1, net_arch=[8])
-    assert saved.count("last.zip") == 2 and "model.zip" in saved
+    assert len(sets) == 2 and all({"last.zip", "curve.csv", "training.json"} <= set(s) for s in sets)
+    assert "model.zip" in sets[0]
     assert _leftovers(tmp_path) == [] and (tmp_path / "curve.csv").read_text().count("\n") == 3
 
 

@@ -22,7 +22,8 @@ def test_the_pipeline_records_its_stages_and_ships_the_filter_with_the_fine_tune
     out = tmp_path / "gen"
     done = _run("benchmarks/generalist.py", "--out", str(out), "--train", "smoke", "--held-out", "default",
                 "--iterations", "1", "--episodes-per-iteration", "2", "--finetune-timesteps", "4096",
-                "--finetune-fleets", "2", "--eval-episodes", "1", "--net-arch", "8", "--action-filter", "0.3")
+                "--finetune-fleets", "2", "--eval-episodes", "1", "--net-arch", "8", "--action-filter", "0.3",
+                "--extrapolation", "none", "--factors", "none")
     assert done.returncode == 0, done.stderr[-2000:]
     results = json.loads((out / "results.json").read_text())
     assert {"dagger", "finetune", "evaluate finetune_train", "evaluate finetune_held_out"} <= set(results["stages"])
@@ -39,6 +40,27 @@ def test_the_pipeline_records_its_stages_and_ships_the_filter_with_the_fine_tune
     assert [(r["cell"], r["alpha"]) for r in rows] == [(c, a) for c in ("N2-column-straight", "N3-wedge-circle")
                                                         for a in (0.0, 0.5)]
     assert all(r["control_tv_vs_expert"] > 0 for r in rows)
+
+
+@pytest.mark.slow
+def test_the_pipeline_trains_the_set_encoder_residual_design_with_dart(tmp_path):
+    out = tmp_path / "gen"
+    done = _run("benchmarks/generalist.py", "--out", str(out), "--train", "smoke", "--held-out", "default",
+                "--extrapolation", "none", "--factors", "held-out-factors", "--iterations", "1",
+                "--episodes-per-iteration", "2", "--finetune-timesteps", "4096", "--finetune-fleets", "2",
+                "--eval-episodes", "1", "--net-arch", "8", "--encoder", "attention", "--encoder-width", "8",
+                "--n-neighbours", "4", "--design", "residual", "--residual-scale", "0.5", "--dart", "0.2",
+                "--tolerance-margin", "1.0")
+    assert done.returncode == 0, done.stderr[-2000:]
+    record = json.loads((out / "finetune" / "training.json").read_text())
+    assert record["design"] == "residual" and record["residual_scale"] == 0.5
+    assert record["settings"]["encoder"] == "attention" and record["config"]["n_neighbours"] == 4
+    assert record["config"]["reward_tolerance_margin"] == 1.0
+    dagger = json.loads((out / "dagger" / "training.json").read_text())
+    assert dagger["settings"]["action_noise_std"] == 0.2 and dagger["design"] == "residual"
+    axes = json.loads((out / "finetune_factors_axes.json").read_text())
+    assert set(axes["axes"]) == {"n_followers", "formation", "trajectory"}
+    assert "finetune (residual, attention)" in done.stdout and "by factor" in done.stdout
 
 
 def test_a_bad_filter_is_refused_before_any_work(tmp_path):

@@ -38,7 +38,7 @@ def _assert_same(a: dict, b: dict, skip: tuple[str, ...] = ()) -> None:
 
 @pytest.mark.parametrize("policy, measured", [("expert", "formation_rate"), ("vr", "collision_rate")])
 def test_evaluate_batched_evaluate_and_the_recording_agree(policy, measured):
-    single = evaluate(CONFIG, policy, episodes=EPISODES, seed=SEED)
+    single = evaluate(CONFIG, policy, episodes=EPISODES, seed=SEED, batched=False)
     batched = evaluate_batched(CONFIG, policy, episodes=EPISODES, seed=SEED)
     recorded = _recorded(policy)
     for one, many, rec in zip(single["episodes"], batched["episodes"], recorded):

@@ -5,6 +5,8 @@ import random
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 ENV_SURFACES = ("options", "actions", "seeds", "render")
 
@@ -21,7 +23,8 @@ def test_the_probe_covers_enough_cases_on_every_surface(tmp_path):
     probe = _probe()
     cases = probe.all_cases(tmp_path)
     counts = {s: sum(c.surface == s for c in cases) for s in probe.SURFACES}
-    assert sum(counts.values()) >= 360 and min(counts.values()) >= 30, counts
+    assert sum(counts.values()) >= 400 and min(v for k, v in counts.items() if k != "outputs") >= 30, counts
+    assert counts["outputs"] >= 12, counts
     assert all(c.expect in ("accept", "refuse", "either") and c.names for c in cases)
 
 
@@ -31,7 +34,7 @@ def test_env_level_inputs_are_accepted_correctly_or_refused_clearly(tmp_path):
     sample = random.Random(0).sample(range(len(cases)), 60)
     # Every reset_mask, before-reset and far-pose case: the defects these surfaces were fixed for.
     sample += [i for i, c in enumerate(cases) if "reset_mask" in c.label or "before reset" in c.label
-               or "1e300 away" in c.label]
+               or "1e300 away" in c.label or "after the episode" in c.label]
     results = probe.run_cases(cases, ENV_SURFACES, tmp_path, timeout_s=20.0, progress=False, only=sample)
     bad = [r for r in results if r["category"] not in ("ok", "clear")]
     assert not bad, "\n".join(f"[{r['category']}] {r['case']}: {r['detail']}" for r in bad)
@@ -69,3 +72,26 @@ def test_the_probe_classifies_what_it_sees(tmp_path):
                                                            "silent", "ok"]
     report = probe.format_report([{"surface": "seeds", "case": "x", "category": "hang", "detail": "past 1 s"}])
     assert "[hang] seeds: x -- past 1 s" in report
+
+
+@pytest.mark.slow
+def test_bad_model_files_and_unclear_messages_are_one_line_naming_flag_and_file(tmp_path):
+    """The CLI cases of bad model files and of the messages that named no flag (a subprocess each)."""
+    probe = _probe()
+    cases = probe.all_cases(tmp_path, ("cli",))
+    names = [name for name, _ in probe.BAD_MODELS]
+    chosen = [i for i, c in enumerate(cases) if any(n in c.label for n in names) or "dataset" in c.label]
+    assert len(chosen) >= 3 * len(names)
+    results = probe.run_cases(cases, ("cli",), tmp_path, progress=False, only=chosen)
+    bad = [r for r in results if r["category"] not in ("ok", "clear")]
+    assert not bad, "\n".join(f"[{r['category']}] {r['case']}: {r['detail']}" for r in bad)
+
+
+@pytest.mark.slow
+def test_every_output_case_is_clear_or_ok(tmp_path):
+    """Devices, symlinks, failed recordings, interrupts, full disks, datasets, a bug's traceback: all handled."""
+    probe = _probe()
+    cases = probe.all_cases(tmp_path, ("outputs",))
+    results = probe.run_cases(cases, ("outputs",), tmp_path, progress=False)
+    bad = [r for r in results if r["category"] not in ("ok", "clear")]
+    assert not bad, "\n".join(f"[{r['category']}] {r['case']}: {r['detail']}" for r in bad)

@@ -31,7 +31,7 @@ def test_rollout_random_and_bad_input(capsys):
 
 def test_batched_evaluation_equals_the_gym_env_rollout():
     cfg = CascadeFormationConfig(max_steps=600)
-    single = evaluate(cfg, "hybrid", episodes=2, seed=10)
+    single = evaluate(cfg, "hybrid", episodes=2, seed=10, batched=False)
     batched = evaluate_strategy_batched(cfg, "hybrid", episodes=2, seed=10)
     for a, b in zip(single["episodes"], batched["episodes"]):
         assert a.keys() == b.keys()

@@ -236,8 +236,8 @@ def test_redraw_groups_every_formation_path_combination_of_one_team_size():
     # Not a full product: one group per formation where its paths are, else one per cell.
     uneven = TaskSet("uneven", (TaskCell(4, "grid", "straight"), TaskCell(4, "grid", "circle"),
                                 TaskCell(4, "wedge", "straight"), TaskCell(2, "line", "circle"),
-                                TaskCell(4, "column", "straight", mirrored=True), TaskCell(4, "column", "straight")))
-    assert variant_groups(uneven) == [[0, 1], [2], [3], [4], [5]]
+                                TaskCell(4, "column", "straight")))
+    assert variant_groups(uneven) == [[0, 1], [2], [3], [4]]
     with pytest.raises(ValueError, match=r"not every combination .*: \['N4-wedge-circle'\] missing"):
         group_config([uneven.cells[i] for i in (0, 1, 2)])
 

@@ -99,11 +99,16 @@ def test_central_view_trains_and_evaluates(tmp_path):
 
 def test_saved_model_reloads_and_evaluates_the_same_on_both_paths(tmp_path):
     result = train_bc(SHORT, tmp_path / "bc", episodes=2, epochs=2, eval_episodes=0, net_arch=[32, 32])
-    single = evaluate(SHORT, result["model"], episodes=2, seed=3)
+    single = evaluate(SHORT, result["model"], episodes=2, seed=3, batched=False)
     batched = evaluate_batched(SHORT, load_model(result["model"]), episodes=2, seed=3)
-    for a, b in zip(single["episodes"], batched["episodes"]):
-        assert a["success"] == b["success"] and a["length"] == b["length"]
-        assert np.isclose(a["return"], b["return"], rtol=1e-5)
+    routed = evaluate(SHORT, result["model"], episodes=2, seed=3)  # through the batch: the same figures
+    for a, b, c in zip(single["episodes"], batched["episodes"], routed["episodes"]):
+        assert a["success"] == b["success"] == c["success"] and a["length"] == b["length"] == c["length"]
+        assert np.isclose(a["return"], b["return"], rtol=1e-5) and b["return"] == c["return"]
+    assert routed["trajectory_episode0"].shape == single["trajectory_episode0"].shape
+    np.testing.assert_allclose(routed["trajectory_episode0"], single["trajectory_episode0"], atol=1e-4)
+    with pytest.raises(ValueError, match="batched=True: 'random' plays its episodes one at a time"):
+        evaluate(SHORT, "random", episodes=1, batched=True)
 
 
 def test_a_model_trained_on_the_float32_core_runs_on_either(tmp_path, capsys):

@@ -8,9 +8,19 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "UsageError"]
 
 BUILTIN_POLICIES = ("expert", "hybrid", "vr", "random")  # as training.evaluation's, without importing it
+
+
+class UsageError(ValueError):
+    """Bad input to the command line, found by its checks before any work: one line, exit status 2.
+
+    :func:`main` reports only these (and OS errors) on one line; any other
+    exception (a bug) shows its traceback. The checks (:func:`_check_args`)
+    turn the ValueErrors of the config's, the settings' and the files' own
+    validation into this, prefixed with the flag that gave the value.
+    """
 
 
 class _Parser(argparse.ArgumentParser):
@@ -98,8 +108,13 @@ _TRAIN_OWN = {"ppo": ("--timesteps", "--init", "--view", "--set", "--no-progress
 
 
 # training.tasks.PRESETS' names
-TASK_PRESETS = ("train-grid", "train-grid-both-turns", "train-grid-all-turns", "held-out", "held-out-factors",
-                "default", "smoke")
+def _task_presets() -> tuple[str, ...]:
+    from .tasks import PRESETS  # numpy and the core only: cheap beside argparse
+
+    return tuple(PRESETS)
+
+
+TASK_PRESETS = _task_presets()
 _TASKS_HELP = (f"a task set: a preset ({', '.join(TASK_PRESETS)}) or a JSON file of cells "
                "({'name': ..., 'cells': [{'n_followers': 4, 'formation': 'grid', 'trajectory': 'straight'}, ...]})")
 # The options a task set's cells set themselves, refused beside --tasks.
@@ -368,6 +383,11 @@ def _check_model_path(spec: str, flag: str, rllib: bool = True) -> None:
     if not ok:
         raise ValueError(f"argument {flag}: {spec!r} is not a saved model (a .zip written by "
                          "'cascade-formation train' or SB3's save)")
+    from .models import model_file_problem
+
+    problem = model_file_problem(path)
+    if problem is not None:
+        raise ValueError(f"argument {flag}: {spec!r} is not a usable saved model: {problem}")
 
 
 def _check_file(flag: str, path: str | None) -> None:
@@ -444,15 +464,76 @@ def _model_config(args: argparse.Namespace, spec: str, flag: str):
     from .models import config_from_dict, model_record, read_training_record
 
     args.model_record = None
+    args.model_view = None
     if spec in BUILTIN_POLICIES:
         return config_from_args(args), None
-    found = read_training_record(spec[len("rllib:"):]) if spec.startswith("rllib:") else model_record(spec)
+    try:
+        found = read_training_record(spec[len("rllib:"):]) if spec.startswith("rllib:") else model_record(spec)
+    except ValueError as exc:
+        raise ValueError(f"argument {flag}: {exc}") from None
     if found is None:
-        return config_from_args(args), None
-    record, where = found
-    args.model_record = found
-    base = config_from_dict(record.get("config", {}), f"argument {flag}: {where}: ")
-    return merge_config(base, args, where), where
+        config, where = config_from_args(args), None
+    else:
+        record, where = found
+        args.model_record = found
+        base = config_from_dict(record.get("config", {}), f"argument {flag}: {where}: ")
+        config = merge_config(base, args, where)
+    if not spec.startswith("rllib:"):
+        args.model_view = _check_model_observations(spec, flag, config, where)
+    return config, where
+
+
+def _check_model_observations(spec: str, flag: str, config, where: str | None) -> str:
+    """Load the model ``spec`` (a bad file: one line naming it) and check it takes ``config``'s observations.
+
+    Returns its view (``"shared"`` or ``"central"``).
+    """
+    from cascade_env.core.task import observation_layout
+
+    from .models import load_model, model_view, record_action_filter_alpha
+
+    try:
+        model = load_model(spec)
+    except ValueError as exc:
+        raise ValueError(f"argument {flag}: {exc}") from None
+    obs_dim = len(observation_layout(config))
+    try:
+        record_action_filter_alpha(model)
+    except ValueError as exc:
+        raise ValueError(f"argument {flag}: {spec!r}: {exc}") from None
+    try:
+        return model_view(model, config, obs_dim)
+    except ValueError:
+        size = model.observation_space.shape
+        if where is None:
+            source = (f"it has no training record, so the options given configure it (observe_plan="
+                      f"{config.observe_plan}, observe_last_action={config.observe_last_action}, observe_slot_motion="
+                      f"{config.observe_slot_motion}, n_followers={config.n_followers}): give the options it was "
+                      "trained with (--observe-plan, --no-last-action, --observe-slot-motion, --n-followers)")
+        else:
+            source = f"its record ({where}) disagrees with the model itself"
+        raise ValueError(f"argument {flag}: the model {spec!r} takes observations of shape {size}, and this "
+                         f"config's are ({obs_dim},) per follower ({config.n_followers * obs_dim},) for the fleet: "
+                         f"{source}") from None
+
+
+def _check_init_view(args: argparse.Namespace) -> None:
+    """``--init``'s model's view (shared or central) against the one the settings ask for."""
+    from .models import settings_for
+
+    view = args.model_view
+    asked = args.settings_changes.get("view")
+    flag = "--view" if getattr(args, "view", None) is not None else "--set"
+    if args.algo == "ppo":  # a fine-tune keeps its model's view
+        if asked is not None and asked != view:
+            raise ValueError(f"argument {flag}: view={asked!r}, but the model to fine-tune ({args.init}) is a {view} "
+                             "policy: a fine-tune keeps its model's view; leave the view out")
+        return
+    wanted = settings_for(args.algo, **args.settings_changes).view
+    if wanted != view:
+        how = f"{flag} asks for" if asked is not None else "the settings' view is"
+        raise ValueError(f"argument --init: the model {args.init!r} is a {view} policy, and {how} {wanted!r}; "
+                         f"give --view {view}")
 
 
 def _settings_changes(args: argparse.Namespace) -> dict:
@@ -472,10 +553,21 @@ def _settings_changes(args: argparse.Namespace) -> dict:
 
 
 def _check_args(args: argparse.Namespace) -> None:
-    """Every input and output path, setting and config checked before any work starts: one ValueError naming the flag.
+    """Every input and output path, setting and config checked before any work starts: one UsageError naming the flag.
 
     Sets ``args.config`` (the config the command runs on) and ``args.config_source``.
+    The validation's ValueErrors (the config's, the settings', the files') become
+    :class:`UsageError`: these alone :func:`main` reports as bad input.
     """
+    try:
+        _check_args_of(args)
+    except UsageError:
+        raise
+    except ValueError as exc:
+        raise UsageError(str(exc)) from exc
+
+
+def _check_args_of(args: argparse.Namespace) -> None:
     from cascade_env.video import VIDEO_SUFFIXES
 
     if getattr(args, "refused", None) is not None:
@@ -501,15 +593,28 @@ def _check_args(args: argparse.Namespace) -> None:
             from .imitation import dataset_config
 
             _check_minari("--dataset")
-            data_config, where = dataset_config(args.dataset, args.root)
+            if args.root is not None and Path(args.root).exists() and not Path(args.root).is_dir():
+                raise ValueError(f"argument --root: {args.root!r} is a file, not a folder of Minari datasets")
+            try:
+                data_config, where = dataset_config(args.dataset, args.root)
+            except ValueError as exc:
+                raise ValueError(f"argument --dataset: {exc}") from None
             args.config, args.config_source = merge_config(data_config, args, where, "the dataset", strict=True), where
         elif getattr(args, "init", None) is not None:
             _check_model_path(args.init, "--init", rllib=False)
             args.config, args.config_source = _model_config(args, args.init, "--init")
+            _check_init_view(args)
         else:
             args.config = config_from_args(args)
         if args.algo != "rllib":
             _check_train_tasks(args)
+            if args.algo == "ppo" and getattr(args, "init", None) is not None and args.task_set is not None:
+                from .models import settings_for
+
+                steps = settings_for("ppo", **args.settings_changes).finetune_imitation_steps
+                if steps:
+                    raise ValueError(f"argument --tasks: the fine-tune's expert imitation (finetune_imitation_steps="
+                                     f"{steps}) takes one config, not a task set; add --set finetune_imitation_steps=0")
     if command == "dataset":
         from .imitation import check_dataset_id, dataset_root
 
@@ -518,6 +623,12 @@ def _check_args(args: argparse.Namespace) -> None:
             check_dataset_id(args.out)
         except ValueError as exc:
             raise ValueError(f"argument --out: {exc}") from None
+        from .imitation import _check_data_format
+
+        try:
+            _check_data_format(args.format)
+        except ValueError as exc:
+            raise ValueError(f"argument --format: {exc}") from None
         root = dataset_root(args.root)
         _check_folder("--root", str(root))
         if (root / args.out).exists():
@@ -579,7 +690,7 @@ def _recorded_tasks(args: argparse.Namespace, flag: str):
     try:
         task_set = record_task_set(record, where)
         if task_set is not None:
-            configs_for(task_set, args.config)
+            configs_for(task_set, args.config, getattr(args, "model_view", None))
     except ValueError as exc:
         raise ValueError(f"argument {flag}: {exc}") from None
     return task_set, where
@@ -591,7 +702,8 @@ def _check_train_tasks(args: argparse.Namespace) -> None:
         if getattr(args, "dataset", None) is not None:
             raise ValueError(f"argument --tasks: train bc --dataset learns the dataset's episodes (one config); "
                              f"give --tasks {args.tasks} or --dataset {args.dataset}, not both")
-        view = None if getattr(args, "init", None) is not None else args.settings_changes.get("view")
+        view = (getattr(args, "model_view", None) if getattr(args, "init", None) is not None
+                else args.settings_changes.get("view"))
         if view is None and getattr(args, "init", None) is None:
             from .models import settings_for
 
@@ -611,7 +723,7 @@ def _check_train_tasks(args: argparse.Namespace) -> None:
 def _check_evaluate_tasks(args: argparse.Namespace) -> None:
     """Sets ``args.task_set`` (``--tasks``, else the model's, unless one config is asked for); checks ``--figure``."""
     if args.tasks is not None:
-        args.task_set, args.task_set_source = _load_tasks_arg(args), "--tasks"
+        args.task_set, args.task_set_source = _load_tasks_arg(args, getattr(args, "model_view", None)), "--tasks"
     elif not _given_cell_flags(args) and args.record is None:
         args.task_set, args.task_set_source = _recorded_tasks(args, "--policy")
     if args.task_set is not None:
@@ -778,13 +890,20 @@ class _Terminated(BaseException):
 # on the way out, in except and finally blocks, is never cut short).
 _pending: list[type[BaseException]] = []
 _RETRY_S = 0.5
+# Set once main has caught the interrupt: from then on further SIGINTs, SIGTERMs and retries raise
+# nothing, so the clean-up on the way out (finalizers removing temporaries) is never cut short.
+_caught: list[bool] = []
 
 
 def _interrupt(kind: type[BaseException]) -> None:
+    if _caught:
+        return
     if not _pending:
         _pending.append(kind)
         if _CAN_RETRY:
             signal.setitimer(signal.ITIMER_REAL, _RETRY_S, _RETRY_S)
+    elif isinstance(sys.exc_info()[1], (KeyboardInterrupt, _Terminated)):
+        return  # a second Ctrl-C while the first is being handled: the clean-up on the way out goes on
     raise kind()
 
 
@@ -797,7 +916,7 @@ def _on_sigint(signum, frame):
 
 
 def _on_retry(signum, frame):
-    if _pending and not isinstance(sys.exc_info()[1], (KeyboardInterrupt, _Terminated)):
+    if _pending and not _caught and not isinstance(sys.exc_info()[1], (KeyboardInterrupt, _Terminated)):
         raise _pending[0]()
 
 
@@ -810,9 +929,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; every error is one line on stderr.
 
     Exit status 2: bad input (argparse's convention), found before any work
-    where it can be (paths, policies, config); 1: an OS error during the work
-    (disk full, ...); 130 / 143: interrupted by SIGINT / SIGTERM. Outputs are
-    written atomically, so none of these leaves a half-written file.
+    (paths, policies, model files, config, settings: :class:`UsageError`); 1:
+    an OS error during the work (disk full, a failed recording, ...); 130 / 143:
+    interrupted by SIGINT / SIGTERM. Outputs are written atomically, so none of
+    these leaves a half-written file. Any other exception is a bug and shows its
+    traceback.
     """
     args = build_parser().parse_args(argv)
     handlers = {"reproduce": _reproduce, "rollout": _rollout, "bench": _bench, "train": _train,
@@ -825,25 +946,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         _check_args(args)
         return handlers[args.command](args)
-    except ValueError as exc:  # bad input: one clear line, not a traceback
+    except UsageError as exc:  # bad input: one clear line, not a traceback
         print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        _caught.append(True)
         print(f"{prog}: interrupted; no output was left half-written", file=sys.stderr)
         return 130
     except _Terminated:
+        _caught.append(True)
         print(f"{prog}: terminated; no output was left half-written", file=sys.stderr)
         return 143
     finally:
+        # On the way out nothing more is raised: a signal now (even a first one, the command done)
+        # would only escape as a traceback.
+        _caught.append(True)
         if previous is not None:
             if _CAN_RETRY:
                 signal.setitimer(signal.ITIMER_REAL, 0.0)
-            _pending.clear()
+            interrupted = bool(_pending)
             for sig, handler in previous.items():
+                if interrupted and argv is None and sig in (signal.SIGINT, signal.SIGTERM):
+                    # The program (not a caller's main(argv)) is on its way out after an interrupt:
+                    # another Ctrl-C there would only turn the one-line exit into a traceback.
+                    handler = signal.SIG_IGN
                 signal.signal(sig, handler)
+        _pending.clear()
+        _caught.clear()
 
 
 if __name__ == "__main__":

@@ -77,21 +77,34 @@ def make_policy(spec: str, env: gym.Env, seed: int = 0,
                          f"{PRETRAINED_PREFIX}NAME (a model shipped in the package), got {spec!r}")
     task = env.unwrapped.task
     return ModelPolicy(load_model(spec if spec.startswith(PRETRAINED_PREFIX) else path), task.config, task.obs_dim,
-                       fleet=task.fleet, action_filter_alpha=action_filter_alpha)
+                       action_filter_alpha=action_filter_alpha, task=task)
 
 
 def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, seed: int = 0,
              record: str | Path | None = None, record_episodes: list[int] | None = None,
-             progress: bool = False, action_filter_alpha: float | None = None) -> dict[str, Any]:
+             progress: bool = False, action_filter_alpha: float | None = None,
+             batched: bool | None = None) -> dict[str, Any]:
     """Run ``episodes`` seeded episodes of ``policy``; returns ``{"episodes": [...], "summary": {...}}``.
 
     ``action_filter_alpha``: a model's deployment low-pass (:func:`make_policy`).
     ``record``: a .mp4/.gif path (all recorded episodes in one file) or a folder
     (one ``episode_<i>.mp4`` each). ``record_episodes`` picks which (default: all
     for a file, the first for a folder).
+
+    ``batched`` (``None``: wherever it can): a strategy or a model plays every
+    episode at once on one batched task (:func:`evaluate_batched`: the same episodes
+    and figures, tested, in a fraction of the time). ``random``, RLlib checkpoints
+    and a recorded run play them one at a time in the gym env, as ``batched=False``
+    does for any policy.
     """
-    if not isinstance(episodes, int) or episodes < 1:
+    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    can_batch = record is None and policy != "random" and not policy.startswith("rllib:")
+    if batched and not can_batch:
+        raise ValueError(f"batched=True: {'a recorded run' if record is not None else repr(policy)} plays its "
+                         "episodes one at a time; leave batched None")
+    if can_batch and batched is not False:
+        return _evaluate_at_once(config, policy, episodes, seed, action_filter_alpha)
     env = make_env(config, render_mode="rgb_array" if record is not None else None)
     act = make_policy(policy, env, seed, action_filter_alpha)
     task = env.unwrapped.task
@@ -134,6 +147,31 @@ def evaluate(config: CascadeFormationConfig, policy: str, episodes: int = 10, se
     if shared_writer is not None:
         shared_writer.close()
     env.close()
+    slots = task.scenario.slot_positions(trajectory[-1][0], variant=variant0)
+    return {"policy": policy, "episodes": rows, "summary": summarize(rows),
+            "trajectory_episode0": np.array(trajectory), "slots_end_episode0": slots}
+
+
+def _evaluate_at_once(config: CascadeFormationConfig, policy: str, episodes: int, seed: int,
+                      action_filter_alpha: float | None) -> dict[str, Any]:
+    """:func:`evaluate`'s result through one batched task, episode 0's trajectory traced as it goes."""
+    from cascade_env.core.task import FormationTask
+
+    env = make_env(config)  # what make_policy loads a model against (and checks its record with)
+    act = make_policy(policy, env, seed, action_filter_alpha)
+    env.close()
+    model = getattr(act, "model", None)
+    if policy in _STRATEGY_OF:
+        model = policy
+    if model is None:
+        raise ValueError(f"cannot evaluate {policy!r} in a batch")
+    task = FormationTask(config, episodes)
+    task.reset(seeds=[seed + i for i in range(episodes)])
+    trajectory = [task.fleet.pose[0].copy()]
+    variant0 = int(task.fleet.variant[0])
+    alpha = None if isinstance(model, str) else getattr(act, "action_filter_alpha", None)
+    _, rows = _run_batched(task, model, seed, policy, alpha, trace=trajectory)
+    rows = [{"episode": i, "seed": seed + i, **row} for i, row in enumerate(rows)]
     slots = task.scenario.slot_positions(trajectory[-1][0], variant=variant0)
     return {"policy": policy, "episodes": rows, "summary": summarize(rows),
             "trajectory_episode0": np.array(trajectory), "slots_end_episode0": slots}
@@ -231,8 +269,11 @@ def evaluate_cells_batched(configs: Sequence[CascadeFormationConfig], batch_conf
 
 
 def _run_batched(task, policy: Any, seed: int, label: str | None,
-                 action_filter_alpha: float | None) -> tuple[str, list[dict]]:
-    """Run ``policy`` on every episode of ``task`` (reset) to its end; ``(label, one row per episode)``."""
+                 action_filter_alpha: float | None, trace: list | None = None) -> tuple[str, list[dict]]:
+    """Run ``policy`` on every episode of ``task`` (reset) to its end; ``(label, one row per episode)``.
+
+    ``trace``: a list that episode 0's poses ``(N + 1, 3)`` are appended to after each of its steps.
+    """
     config, episodes = task.config, task.batch_size
     strategy = None
     if isinstance(policy, str) and policy == "random":
@@ -249,15 +290,17 @@ def _run_batched(task, policy: Any, seed: int, label: str | None,
     else:
         from .models import ModelPolicy
 
-        model_policy = ModelPolicy(policy, config, task.obs_dim, fleet=task.fleet,
-                                   action_filter_alpha=action_filter_alpha)
+        model_policy = ModelPolicy(policy, config, task.obs_dim, action_filter_alpha=action_filter_alpha, task=task)
         act_fn = lambda: model_policy(task.observe().reshape(episodes, -1)).reshape(  # noqa: E731
             episodes, config.n_followers, 2)
         label = label or "model"
     tally = EpisodeTally(task, modes=strategy is not None)
     while tally.live.any():
+        first_live = bool(tally.live[0])
         reward, terminated, truncated = task.step(act_fn())
         tally.step(reward.mean(axis=1), terminated | truncated, None if strategy is None else strategy.mode)
+        if trace is not None and first_live:
+            trace.append(task.fleet.pose[0].copy())
     return label, episode_rows(tally.metrics())
 
 

@@ -23,7 +23,8 @@ a collision, so the expert labels the way out of the learner's failures.
 
 from __future__ import annotations
 
-import csv
+import json
+import os
 import time
 import warnings
 from collections.abc import Callable, Iterator
@@ -36,9 +37,10 @@ import numpy as np
 from baselines.policies import expert_policy
 from cascade_env.core.config import CascadeFormationConfig
 from cascade_env.core.task import observation_layout
-from cascade_env.io import atomic_path
+from cascade_env.io import atomic_files
 
 from .models import (
+    RECORD_NAME,
     BCSettings,
     DAggerSettings,
     attach_training_record,
@@ -49,11 +51,10 @@ from .models import (
     make_model,
     make_vec_env,
     model_record,
-    save_model,
+    save_run,
     training_record,
-    write_training_record,
 )
-from .tasks import TaskSet, configs_for, mixture_for, split_count
+from .tasks import TaskSet, configs_for, fleet_counts, mixture_for, split_count
 
 __all__ = ["collect_expert", "near_contact", "bc_fit", "action_error", "train_bc", "train_dagger",
            "DATASET_METADATA_KEY", "DATASET_POLICIES", "check_dataset_id", "dataset_root", "datasets_root",
@@ -89,12 +90,12 @@ def _batched_view(config: CascadeFormationConfig, view: str, fleets: int, tasks:
 
     Without ``tasks``: ``make_vec_env``'s view of ``config`` with ``fleets`` fleets.
     With them: the task mixture of their cells on ``config``, ``fleets`` spread over
-    the cells (:func:`~training.tasks.split_count`).
+    the cells, or over a redraw set's sub-batches (:func:`~training.tasks.fleet_counts`).
     """
     if tasks is None:
         venv = make_vec_env(config, view, fleets)
         return venv, np.full(venv.num_envs, config.max_steps), np.full(fleets, venv.num_envs // fleets)
-    venv = mixture_for(tasks, config, split_count(fleets, len(tasks)), view)
+    venv = mixture_for(tasks, config, fleet_counts(tasks, fleets), view)
     sizes = [env.num_envs for env in venv.envs]
     steps = np.repeat([c.max_steps for c in venv.configs], sizes)
     per_fleet = np.repeat([n // b for n, b in zip(sizes, venv.fleets_per_task)], venv.fleets_per_task)
@@ -247,21 +248,14 @@ def _check_imitable(config: CascadeFormationConfig) -> None:
                       stacklevel=3)
 
 
-def _new_model(config, view, seed, net_arch, init: str | None):
+def _new_model(config, view, seed, net_arch, init: str | None, encoder: str = "mlp", encoder_width: int = 64):
     venv = make_vec_env(config, view, 1)
     if init is not None:
         found = model_record(init)
         if found is not None:
             check_model_config(found[0], config, f"the model to start from ({found[1]})")
         return load_model(init, venv)
-    return make_model(venv, seed, list(net_arch))
-
-
-def _write_curve(path: Path, rows: list[dict]) -> None:
-    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    return make_model(venv, seed, list(net_arch), encoder=encoder, encoder_width=encoder_width, config=config)
 
 
 def train_bc(config: CascadeFormationConfig | None, out: str | Path, episodes: int | None = None, seed: int = 0,
@@ -315,7 +309,7 @@ def train_bc(config: CascadeFormationConfig | None, out: str | Path, episodes: i
     if dataset is None:
         obs, act = collect_expert(config, hp.view, hp.episodes, seed, action_noise_std=hp.action_noise_std,
                                   tasks=tasks)
-    model = _new_model(configs[0], hp.view, seed, hp.net_arch, init)
+    model = _new_model(configs[0], hp.view, seed, hp.net_arch, init, hp.encoder, hp.encoder_width)
     curve = []
     bc_fit(model, obs, act, hp.epochs, hp.batch_size, hp.learning_rate, seed,
            weights=_sample_weights(config, obs, hp.near_contact_weight),
@@ -325,9 +319,7 @@ def train_bc(config: CascadeFormationConfig | None, out: str | Path, episodes: i
     record = training_record("bc", config, hp, tasks=tasks, seed=seed, init=None if init is None else str(init),
                              data=data)
     attach_training_record(model, record)
-    save_model(model, out / "model.zip")
-    write_training_record(out, record)
-    _write_curve(out / "curve.csv", curve)
+    save_run(out, model, record, curve)  # the model, its record and its curve: whole or not at all
     episodes_run = hp.episodes if tasks is None else sum(split_count(hp.episodes, len(tasks)))
     result = {"samples": len(obs), "episodes": episodes_run, "train_wall_s": time.perf_counter() - t0,
               "model": str(out / "model.zip"), "curve": curve}
@@ -381,17 +373,45 @@ def _minari_root(root: str | Path | None) -> Iterator[Path]:
 
 
 def check_dataset_id(name: str) -> None:
-    """Refuse a name that is no Minari dataset ID, ``[namespace/]name-vN`` (``cascade-formation/expert-v0``)."""
+    """Refuse a name that is no Minari dataset ID, ``[namespace/]name-vN`` (``cascade-formation/expert-v0``).
+
+    The namespace, where there is one, must be one Minari accepts: two or more
+    letters, digits, ``-`` or ``_`` (its levels separated by ``/``).
+    """
     from minari.dataset.minari_dataset import parse_dataset_id
 
     try:
-        parse_dataset_id(name)
+        namespace = parse_dataset_id(name)[0]
         ok = True
     except (TypeError, ValueError):
         ok = False
+    from minari.namespace import NAMESPACE_REGEX
+
     if not ok:
-        raise ValueError(f"a Minari dataset ID is [namespace/]name-v<version> (e.g. cascade-formation/expert-v0), "
-                         f"got {name!r}")
+        namespace = name.rpartition("/")[0] if isinstance(name, str) and "/" in name else None
+        if namespace is None or NAMESPACE_REGEX.fullmatch(namespace):
+            raise ValueError(f"a Minari dataset ID is [namespace/]name-v<version> (e.g. cascade-formation/expert-v0), "
+                             f"got {name!r}")
+    if namespace is not None:
+        if not NAMESPACE_REGEX.fullmatch(namespace):
+            raise ValueError(f"the namespace {namespace!r} of {name!r} is not one Minari accepts: a namespace is two "
+                             "or more letters, digits, '-' or '_' (its levels separated by '/'), e.g. "
+                             "cascade-formation/expert-v0")
+
+
+def _check_data_format(data_format: str) -> None:
+    import importlib.util
+
+    if data_format not in ("hdf5", "arrow"):
+        raise ValueError(f"data_format must be 'hdf5' or 'arrow', got {data_format!r}")
+    needs = {"hdf5": ("h5py", "minari[hdf5]"), "arrow": ("pyarrow", "minari[arrow]")}[data_format]
+    try:
+        found = importlib.util.find_spec(needs[0]) is not None
+    except (ImportError, ValueError):  # ValueError: a module set to None in sys.modules
+        found = False
+    if not found:
+        raise ValueError(f"data_format={data_format!r} needs {needs[0]}, which is not installed "
+                         f"(pip install '{needs[1]}')")
 
 
 def write_expert_dataset(config: CascadeFormationConfig, name: str, episodes: int, seed: int = 0,
@@ -406,8 +426,60 @@ def write_expert_dataset(config: CascadeFormationConfig, name: str, episodes: in
     ``"cascade_formation"``, the config (as :func:`~training.models.config_to_dict`
     writes it), the policy, the seed and the episode count, and its env spec
     (``dataset.recover_environment()``) builds the same env. ``data_format`` is
-    Minari's (``hdf5`` or ``arrow``). A name that exists is refused.
+    Minari's (``hdf5`` or ``arrow``; each needs its library, named where it is
+    missing). A name that exists is refused.
+
+    Whole or not at all: the dataset, with its metadata, is written into a
+    hidden folder in ``root`` and renamed into place once complete
+    (:func:`cascade_env.io.publish_dir`), so an interrupt, a full disk or a
+    crash leaves no dataset (and no name taken), never a partial one. Where the
+    system can fork, the writing runs in a child process: HDF5's failures on a
+    full disk can crash the process that meets them (a segfault in h5py's
+    clean-up), and then only the child dies; the error is an ``OSError`` saying
+    what failed.
     """
+    import shutil
+    import tempfile
+
+    from cascade_env.io import held_interrupts, publish_dir
+
+    if policy not in DATASET_POLICIES:
+        raise ValueError(f"policy must be one of {sorted(DATASET_POLICIES)}, got {policy!r}")
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    check_dataset_id(name)
+    _check_data_format(data_format)
+    where = dataset_root(root)
+    if (where / name).exists():
+        raise ValueError(f"a dataset {name!r} exists already in {str(where)!r}; give another name or version")
+    where.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{name.replace('/', '+')}.", suffix=".tmp", dir=where)).resolve()
+    try:
+        made = _run_apart(_write_dataset_into, (staging, config, name, episodes, seed, policy, data_format),
+                          f"writing the dataset {name!r} into {str(where)!r}")
+        # Minari's namespace metadata (namespace_metadata.json of each level), where the root lacks it.
+        parts = name.split("/")[:-1]
+        for level in range(1, len(parts) + 1):
+            sub = Path(*parts[:level])
+            meta_file = staging / sub / "namespace_metadata.json"
+            if meta_file.is_file() and not (where / sub / "namespace_metadata.json").exists():
+                (where / sub).mkdir(parents=True, exist_ok=True)
+                os.replace(meta_file, where / sub / "namespace_metadata.json")
+        try:
+            publish_dir(staging / name, where / name)
+        except FileExistsError:
+            raise ValueError(f"a dataset {name!r} exists already in {str(where)!r} (written meanwhile); give "
+                             "another name or version") from None
+    finally:
+        with held_interrupts():
+            shutil.rmtree(staging, ignore_errors=True)
+    return {"dataset": name, "path": str(where / name), "episodes": made["episodes"], "steps": made["steps"],
+            "policy": policy, "seed": seed}
+
+
+def _write_dataset_into(staging: Path, config: CascadeFormationConfig, name: str, episodes: int, seed: int,
+                        policy: str, data_format: str) -> dict:
+    """The dataset ``name`` with its metadata, written whole under ``staging`` (Minari's root for the call)."""
     import warnings
 
     import gymnasium as gym
@@ -416,14 +488,7 @@ def write_expert_dataset(config: CascadeFormationConfig, name: str, episodes: in
     import cascade_env
     from baselines.policies import StrategyPolicy
 
-    if policy not in DATASET_POLICIES:
-        raise ValueError(f"policy must be one of {sorted(DATASET_POLICIES)}, got {policy!r}")
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
-    check_dataset_id(name)
-    with _minari_root(root) as where:
-        if (where / name).exists():
-            raise ValueError(f"a dataset {name!r} exists already in {str(where)!r}; give another name or version")
+    with _minari_root(staging):
         env = minari.DataCollector(gym.make(cascade_env.ENV_ID, **config_to_dict(config)), record_infos=True,
                                    data_format=data_format)
         try:
@@ -445,8 +510,101 @@ def write_expert_dataset(config: CascadeFormationConfig, name: str, episodes: in
         meta = {"config": config_to_dict(config), "policy": policy, "seed": seed, "episodes": episodes,
                 "action_noise_std": 0.0, "cascade_formation_version": cascade_env.__version__}
         data.storage.update_metadata({DATASET_METADATA_KEY: meta})
-        return {"dataset": name, "path": str(where / name), "episodes": data.total_episodes,
-                "steps": data.total_steps, "policy": policy, "seed": seed}
+        return {"episodes": int(data.total_episodes), "steps": int(data.total_steps)}
+
+
+def _run_apart(fn: Callable, args: tuple, what: str) -> Any:
+    """``fn(*args)`` in a forked child (its JSON-able result back through a pipe); in this process without fork.
+
+    The child's death (a segfault, a signal) or an OS error in it raise OSError
+    (``what`` failed, and why: the errno message HDF5 or Python gave); another
+    exception in it raises RuntimeError with its traceback. An interrupt here
+    kills the child. SIGINT and SIGTERM kill the child outright (this process
+    removes what it wrote).
+    """
+    import json
+    import re
+    import signal
+
+    if not hasattr(os, "fork"):
+        return fn(*args)
+    r_err, w_err = os.pipe()
+    r_out, w_out = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: never returns
+        code = 1
+        try:
+            os.close(r_err)
+            os.close(r_out)
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, signal.SIG_DFL)
+            if hasattr(signal, "SIGALRM"):
+                signal.signal(signal.SIGALRM, signal.SIG_IGN)
+            if hasattr(signal, "pthread_sigmask"):
+                signal.pthread_sigmask(signal.SIG_SETMASK, set())
+            os.dup2(w_err, 2)
+            result = json.dumps(fn(*args)).encode()
+            os.write(w_out, result)
+            code = 0
+        except BaseException:  # noqa: BLE001 - reported to the parent
+            import traceback
+
+            try:
+                os.write(w_err, ("\n" + traceback.format_exc()).encode(errors="replace"))
+            except BaseException:  # noqa: BLE001
+                pass
+        finally:
+            os._exit(code)  # no clean-up of h5py's objects: what crashes on a full disk
+    os.close(w_err)
+    os.close(w_out)
+    try:
+        err = _read_to_end(r_err, keep=32_000)
+        out = _read_to_end(r_out, keep=10_000_000)
+        status = os.waitpid(pid, 0)[1]
+        pid = 0
+    finally:
+        if pid:
+            try:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+            except OSError:
+                pass
+        os.close(r_err)
+        os.close(r_out)
+    code = os.waitstatus_to_exitcode(status)
+    if code == 0:
+        return json.loads(out)
+    text = err.decode(errors="replace")
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    errno_said = re.findall(r"error message = '([^']+)'", text)
+    last = lines[-1] if lines else ""
+    os_error = last.startswith(("OSError", "IOError", "PermissionError", "FileNotFoundError", "FileExistsError",
+                                "IsADirectoryError", "NotADirectoryError", "BlockingIOError"))
+    if code < 0:
+        try:
+            died = signal.Signals(-code).name
+        except ValueError:
+            died = f"signal {-code}"
+        why = f"the writer process died of {died}"
+    elif os_error or errno_said:
+        why = "the writer process failed"
+    else:
+        raise RuntimeError(f"{what} failed in the writer process:\n{text.strip()}")
+    if errno_said:
+        why += f" ({errno_said[-1]}, HDF5 said)"
+    elif os_error:
+        why += f" ({last})"
+    raise OSError(f"{what} failed: {why}; no dataset was left there")
+
+
+def _read_to_end(fd: int, keep: int) -> bytes:
+    """Everything read from ``fd`` until its end, the last ``keep`` bytes kept."""
+    chunks = b""
+    while True:
+        part = os.read(fd, 65536)
+        if not part:
+            return chunks
+        chunks = (chunks + part)[-keep:]
 
 
 def _open_dataset(name: str, root: str | Path | None):
@@ -454,9 +612,11 @@ def _open_dataset(name: str, root: str | Path | None):
     import minari
 
     with _minari_root(root) as where:
+        if where.exists() and not where.is_dir():
+            raise ValueError(f"the folder of datasets {str(where)!r} is a file, not a folder")
         try:
             data = minari.load_dataset(name)
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):
             raise ValueError(f"no Minari dataset {name!r} in {str(where)!r} (set --root or MINARI_DATASETS_PATH)"
                              ) from None
     meta = data.storage.metadata.get(DATASET_METADATA_KEY)
@@ -499,7 +659,8 @@ def load_dataset_samples(name: str, view: str, root: str | Path | None = None
 
 def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: int | None = None, seed: int = 0,
                  init: str | None = None, eval_episodes: int = 50, settings: DAggerSettings | None = None,
-                 tasks: TaskSet | None = None, **overrides: Any) -> dict:
+                 tasks: TaskSet | None = None, design: str = "pure", residual_scale: float = 1.0,
+                 **overrides: Any) -> dict:
     """DAgger: ``iterations`` rounds of (drive with expert or learner, label with the expert, refit).
 
     ``settings`` (default: ``hyperparameters.json``'s) with ``overrides``, any
@@ -518,7 +679,34 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
     (:func:`~training.tasks.split_count`), each cell's sub-batch labelled by its
     own expert and kept for one episode of its own length; the validation's
     ``eval_episodes`` are spread over the cells too, and the record holds the set.
+
+    ``action_noise_std`` (a setting; DART) drives the expert's fleets with its action
+    plus Gaussian noise of that standard deviation (normalized units), clipped, while
+    the labels stay its clean actions: the data then covers how the expert recovers
+    from the small errors a learner makes near its slot, beside the learner's own
+    states that DAgger's relabelling covers.
+
+    ``design="residual"`` (:mod:`training.residual`) learns a correction to the VR
+    law, bounded by ``residual_scale``, from a model whose correction starts at
+    exactly zero: the labels are the corrections that give the expert's actions,
+    and the learner's fleets drive with the VR law plus its correction. The record
+    holds ``design`` and ``residual_scale``.
     """
+    from .residual import (
+        DESIGN_KEY,
+        DESIGNS,
+        SCALE_KEY,
+        VRBase,
+        apply_correction,
+        check_residual_scale,
+        residual_labels,
+        zero_correction,
+    )
+
+    if design not in DESIGNS:
+        raise ValueError(f"design must be one of {list(DESIGNS)}, got {design!r}")
+    residual = design == "residual"
+    scale = check_residual_scale(residual_scale) if residual else None
     _check_imitable(config)
     hp = (settings or DAggerSettings.defaults()).replace(**overrides)
     if iterations is not None:
@@ -528,8 +716,11 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
     out.mkdir(parents=True, exist_ok=True)
     view, fleets = hp.view, hp.episodes_per_iteration
     configs = [config] if tasks is None else configs_for(tasks, config, view)
-    model = _new_model(configs[0], view, seed, hp.net_arch, init)
-    record = training_record("dagger", config, hp, tasks=tasks, seed=seed, init=None if init is None else str(init))
+    model = _new_model(configs[0], view, seed, hp.net_arch, init, hp.encoder, hp.encoder_width)
+    if residual and init is None:
+        zero_correction(model)
+    record = training_record("dagger", config, hp, tasks=tasks, seed=seed, init=None if init is None else str(init),
+                             **({DESIGN_KEY: design, SCALE_KEY: scale} if residual else {}))
     attach_training_record(model, record)
     rng = np.random.default_rng(seed)
     data_obs: list[np.ndarray] = []
@@ -547,14 +738,25 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
         venv.seed(seed + 1000 * it)
         obs = venv.reset()
         expert = _Experts(venv)
+        vr = VRBase(venv) if residual else None
         expert_drives = np.repeat(rng.random(len(slots)) < beta, slots)[:, None]
+        noise_rng = np.random.default_rng([seed, it, 0xDA27])
         for t in range(int(slot_steps.max())):
             labels = expert.actions()  # asked every step: its phase follows the visited states
             learner, _ = model.predict(obs, deterministic=True)
             live = slot_steps > t  # the slots still in their cell's first episode
             data_obs.append(_live_rows(obs, live))
-            data_act.append(_live_rows(labels, live))
-            obs, _, _, _ = venv.step(np.where(expert_drives, labels, np.clip(learner, -1, 1)))
+            if residual:
+                base = vr.actions()
+                data_act.append(_live_rows(residual_labels(labels, base, scale), live))
+                learner = apply_correction(base, learner, scale)
+            else:
+                data_act.append(_live_rows(labels, live))
+                learner = np.clip(learner, -1, 1)
+            driving = labels
+            if hp.action_noise_std > 0.0:  # DART: the expert's fleets drive noisily, its labels stay clean
+                driving = np.clip(labels + noise_rng.normal(0.0, hp.action_noise_std, labels.shape), -1, 1)
+            obs, _, _, _ = venv.step(np.where(expert_drives, driving, learner))
         obs_all, act_all = np.concatenate(data_obs), np.concatenate(data_act)
         # A learning rate decaying across iterations (lr_decay < 1) settles the iterates down.
         learning_rate = hp.learning_rate * hp.lr_decay ** it
@@ -565,13 +767,19 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
         curve.append({"iteration": it + 1, "beta": beta, "samples": len(obs_all), "nll": losses[-1],
                       "success_rate": summary.get("success_rate"), "collision_rate": summary.get("collision_rate"),
                       "wall_s": time.perf_counter() - t0})
-        save_model(model, out / "last.zip")
         score = (summary["success_rate"], -summary["collision_rate"]) if summary else None
-        if score is None or best is None or score > best:
+        improved = score is None or best is None or score > best
+        if improved:
             best, selected = score, it + 1
-            save_model(model, out / "model.zip")  # the best so far: replaced whole, never half-written
-        _write_curve(out / "curve.csv", curve)
-    write_training_record(out, record)
+        # The iteration's outputs as one set (cascade_env.io.AtomicSet): the last iterate, the best so far
+        # where this one is, the curve and the record, whole or not at all, never a new model beside an
+        # earlier run's record or curve.
+        with atomic_files() as files:
+            model.save(files.path(out / "last.zip"))
+            if improved:
+                model.save(files.path(out / "model.zip"))
+            files.write_json(out / RECORD_NAME, json.loads(json.dumps(record)))
+            files.write_csv(out / "curve.csv", curve)
     result = {"iterations": iterations, "samples": int(sum(len(o) for o in data_obs)), "curve": curve,
               "train_wall_s": time.perf_counter() - t0, "model": str(out / "model.zip"),
               "last_model": str(out / "last.zip"), "selected_iteration": selected,

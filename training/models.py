@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import io
 import json
 import math
 import zipfile
@@ -31,10 +32,12 @@ __all__ = ["HYPERPARAMETERS", "hyperparameters", "TrainingSettings", "PPOSetting
            "atomic_checkpoint_callback", "model_view", "ModelPolicy", "ACTION_FILTER_KEY", "check_action_filter_alpha",
            "record_action_filter_alpha", "write_action_filter", "VIEWS", "observation_options", "record_task_set",
            "PRETRAINED_DIR", "PRETRAINED_PREFIX", "pretrained_names", "pretrained_files", "model_path", "model_record",
-           "load_pretrained"]
+           "load_pretrained", "ENCODERS", "save_run", "model_file_problem"]
 
 HYPERPARAMETERS = Path(__file__).with_name("hyperparameters.json")
 VIEWS = ("shared", "central")
+# The policy encoders: SB3's flat MLP, or attention over the neighbours (training.encoders).
+ENCODERS = ("mlp", "attention")
 # The training record: a file beside the model in the run's folder, and an attribute of the model
 # (so inside its zip, in SB3's data).
 RECORD_NAME = "training.json"
@@ -90,6 +93,7 @@ _NON_NEGATIVE = ("float", 0.0, math.inf, False, False)
 _ANY = ("float", -math.inf, math.inf, False, False)
 _UNIT = ("float", 0.0, 1.0, False, False)
 _VIEW = ("choice", VIEWS)
+_ENCODER = ("choice", ENCODERS)
 
 
 @dataclass(frozen=True)
@@ -110,6 +114,10 @@ class TrainingSettings:
     def __post_init__(self) -> None:
         for f in fields(self):
             object.__setattr__(self, f.name, _check_value(f.name, getattr(self, f.name), self.RULES[f.name]))
+        encoder, view = getattr(self, "encoder", "mlp"), getattr(self, "view", "shared")
+        if encoder != "mlp" and view != "shared":
+            raise ValueError(f"encoder={encoder!r} reads one follower's observation: it needs view='shared', "
+                             f"got view={view!r} (use encoder='mlp' for a {view} policy)")
 
     @classmethod
     def names(cls) -> list[str]:
@@ -159,6 +167,9 @@ class PPOSettings(TrainingSettings):
         learning_rate, n_steps, batch_size, n_epochs, gamma, gae_lambda, clip_range, ent_coef, vf_coef,
             max_grad_norm: SB3's ``PPO`` arguments.
         net_arch: hidden layer widths of the policy and the value networks.
+        encoder, encoder_width: the policy's encoder of the observation, ``mlp`` (the flat vector) or
+            ``attention`` (:class:`~training.encoders.NeighbourAttentionExtractor`, shared view only), and
+            the attention encoder's embedding width.
         log_std_init: the Gaussian policy's initial log standard deviation.
         checkpoint_every_steps: timesteps between checkpoints.
         finetune_learning_rate: the rate of a fine-tune (``init``) unless ``learning_rate`` is given.
@@ -176,7 +187,8 @@ class PPOSettings(TrainingSettings):
         "view": _VIEW, "n_fleets": ("int", 1), "learning_rate": _POSITIVE, "n_steps": ("int", 1),
         "batch_size": ("int", 1), "n_epochs": ("int", 1), "gamma": ("float", 0.0, 1.0, True, False),
         "gae_lambda": _UNIT, "clip_range": _POSITIVE, "ent_coef": _NON_NEGATIVE, "vf_coef": _NON_NEGATIVE,
-        "max_grad_norm": _POSITIVE, "net_arch": ("layers",), "log_std_init": _ANY,
+        "max_grad_norm": _POSITIVE, "net_arch": ("layers",), "encoder": _ENCODER, "encoder_width": ("int", 1),
+        "log_std_init": _ANY,
         "checkpoint_every_steps": ("int", 1), "finetune_learning_rate": _POSITIVE,
         "train_through_collisions": ("bool",), "stagger_first_episodes": ("bool",),
         "finetune_value_warmup_fraction": ("float", 0.0, 1.0, False, True),
@@ -199,6 +211,8 @@ class PPOSettings(TrainingSettings):
     vf_coef: float
     max_grad_norm: float
     net_arch: tuple[int, ...]
+    encoder: str
+    encoder_width: int
     log_std_init: float
     checkpoint_every_steps: int
     finetune_learning_rate: float
@@ -224,6 +238,8 @@ class BCSettings(TrainingSettings):
         epochs, batch_size, learning_rate, final_lr_fraction: the fit (a cosine from the rate to
             ``final_lr_fraction`` of it).
         net_arch: hidden layer widths.
+        encoder, encoder_width: the policy's encoder, ``mlp`` or ``attention`` (shared view only), and
+            the attention encoder's embedding width; see :class:`PPOSettings`.
         action_noise_std: DART noise on the expert's driving actions while collecting (labels stay clean).
         near_contact_weight: sample weight of states near clearance contact.
     """
@@ -231,8 +247,9 @@ class BCSettings(TrainingSettings):
     ALGO: ClassVar[str] = "bc"
     RULES: ClassVar[dict[str, tuple]] = {
         "view": _VIEW, "episodes": ("int", 1), "epochs": ("int", 1), "batch_size": ("int", 1),
-        "learning_rate": _POSITIVE, "net_arch": ("layers",), "final_lr_fraction": ("float", 0.0, 1.0, True, False),
-        "action_noise_std": _NON_NEGATIVE, "near_contact_weight": _POSITIVE,
+        "learning_rate": _POSITIVE, "net_arch": ("layers",), "encoder": _ENCODER, "encoder_width": ("int", 1),
+        "final_lr_fraction": ("float", 0.0, 1.0, True, False), "action_noise_std": _NON_NEGATIVE,
+        "near_contact_weight": _POSITIVE,
     }
 
     view: str
@@ -241,6 +258,8 @@ class BCSettings(TrainingSettings):
     batch_size: int
     learning_rate: float
     net_arch: tuple[int, ...]
+    encoder: str
+    encoder_width: int
     final_lr_fraction: float
     action_noise_std: float
     near_contact_weight: float
@@ -257,17 +276,21 @@ class DAggerSettings(TrainingSettings):
         batch_size, learning_rate, final_lr_fraction, lr_decay: the fits (``lr_decay ** iteration``
             scales each iteration's rate).
         net_arch: hidden layer widths.
+        encoder, encoder_width: the policy's encoder, ``mlp`` or ``attention`` (shared view only), and
+            the attention encoder's embedding width; see :class:`PPOSettings`.
         near_contact_weight: sample weight of states near clearance contact.
         collect_through_collisions: the data fleets go on after a collision.
+        action_noise_std: DART noise on the expert's driving actions (normalized units; labels stay clean).
     """
 
     ALGO: ClassVar[str] = "dagger"
     RULES: ClassVar[dict[str, tuple]] = {
         "view": _VIEW, "iterations": ("int", 1), "episodes_per_iteration": ("int", 1),
         "epochs_per_iteration": ("int", 1), "beta_decay": _UNIT, "batch_size": ("int", 1),
-        "learning_rate": _POSITIVE, "net_arch": ("layers",), "near_contact_weight": _POSITIVE,
-        "lr_decay": ("float", 0.0, 1.0, True, False), "final_lr_fraction": ("float", 0.0, 1.0, True, False),
-        "collect_through_collisions": ("bool",),
+        "learning_rate": _POSITIVE, "net_arch": ("layers",), "encoder": _ENCODER, "encoder_width": ("int", 1),
+        "near_contact_weight": _POSITIVE, "lr_decay": ("float", 0.0, 1.0, True, False),
+        "final_lr_fraction": ("float", 0.0, 1.0, True, False),
+        "collect_through_collisions": ("bool",), "action_noise_std": _NON_NEGATIVE,
     }
 
     view: str
@@ -278,10 +301,13 @@ class DAggerSettings(TrainingSettings):
     batch_size: int
     learning_rate: float
     net_arch: tuple[int, ...]
+    encoder: str
+    encoder_width: int
     near_contact_weight: float
     lr_decay: float
     final_lr_fraction: float
     collect_through_collisions: bool
+    action_noise_std: float
 
 
 SETTINGS: dict[str, type[TrainingSettings]] = {"ppo": PPOSettings, "bc": BCSettings, "dagger": DAggerSettings}
@@ -416,29 +442,123 @@ def read_training_record(path: str | Path) -> tuple[dict[str, Any], str] | None:
     wherever the file goes), then as ``training.json`` beside the model, then in
     the folder above (a checkpoint's run folder). For a folder (an RLlib
     checkpoint) the folder itself, then the one above.
+
+    A record that is there but cannot be used raises ValueError naming the file
+    and what is wrong: a model file that is no readable zip or whose ``data``
+    is not a JSON object (:func:`model_file_problem`), a record that is not a
+    JSON object, or whose ``config`` (or ``tasks``) is not one.
     """
     path = Path(path)
     if not path.exists() and path.with_suffix(".zip").exists():
         path = path.with_suffix(".zip")
     if path.is_file():
-        try:
-            with zipfile.ZipFile(path) as archive:
-                data = json.loads(archive.read("data"))
-            if isinstance(data.get(RECORD_ATTRIBUTE), dict):
-                return data[RECORD_ATTRIBUTE], f"{path} (its training record)"
-        except (OSError, KeyError, zipfile.BadZipFile, ValueError):
-            pass
+        data, problem = _model_data(path)
+        if problem is not None:
+            raise ValueError(f"{str(path)!r} is not a usable saved model: {problem}")
+        if RECORD_ATTRIBUTE in data and data[RECORD_ATTRIBUTE] is not None:
+            where = f"{path} (its training record)"
+            return _check_record(data[RECORD_ATTRIBUTE], where, f"its training record ('data' -> "
+                                 f"{RECORD_ATTRIBUTE!r})"), where
         folders = [path.parent, path.parent.parent]
     else:
         folders = [path, path.parent]
     for folder in folders:
         beside = folder / RECORD_NAME
         if beside.is_file():
-            try:
-                return json.loads(beside.read_text()), str(beside)
-            except (OSError, ValueError) as exc:
-                raise ValueError(f"cannot read the training record {str(beside)!r}: {exc}") from None
+            return _read_record_file(beside), str(beside)
     return None
+
+
+def _read_record_file(path: Path) -> dict[str, Any]:
+    """A ``training.json`` (or a shipped model's ``NAME.json``), checked (:func:`_check_record`)."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"cannot read the training record {str(path)!r}: {exc}") from None
+    return _check_record(record, str(path), "it")
+
+
+def _kind(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, (list, dict)):
+        return f"a {'list' if isinstance(value, list) else 'dict'}"
+    return f"{value!r} ({type(value).__name__})"
+
+
+def _check_record(record: Any, where: str, what: str) -> dict[str, Any]:
+    """``record`` if it is a training record's shape (a JSON object, its ``config`` and ``tasks`` objects)."""
+    if not isinstance(record, dict):
+        raise ValueError(f"{where}: {what} must be a JSON object (a training record), got {_kind(record)}")
+    for key in ("config", "tasks"):
+        if key in record and not isinstance(record[key], dict) and not (key == "tasks" and record[key] is None):
+            raise ValueError(f"{where}: the record's {key!r} must be a JSON object of "
+                             f"{'config fields' if key == 'config' else 'a task set'}, got {_kind(record[key])}")
+    return record
+
+
+#: What SB3's ``save`` writes into a model's zip that ``PPO.load`` cannot do without.
+MODEL_MEMBERS = ("data", "policy.pth")
+MODEL_DATA_KEYS = ("policy_class", "observation_space", "action_space")
+
+
+def _model_data(path: Path) -> tuple[dict[str, Any], str | None]:
+    """The zip's ``data`` as a dict, and what makes the file no saved model (``None``: nothing found)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = archive.namelist()
+            missing = [m for m in MODEL_MEMBERS if m not in names]
+            if missing:
+                return {}, (f"the zip holds no {' and no '.join(repr(m) for m in missing)} (SB3's save writes "
+                            f"{' and '.join(MODEL_MEMBERS)}); it holds {names[:6]}")
+            damaged = archive.testzip()
+            if damaged is not None:
+                return {}, f"its member {damaged!r} is damaged (its checksum disagrees): the file is corrupt"
+            raw = archive.read("data")
+            weights = archive.read("policy.pth")
+        try:  # torch saves an archive of its own (a zip) since 1.6: random or cut bytes are none
+            with zipfile.ZipFile(io.BytesIO(weights)) as inner:
+                bad = inner.testzip()
+        except zipfile.BadZipFile:
+            bad = "policy.pth"
+        if bad is not None:
+            return {}, ("its 'policy.pth' (the policy's weights, a torch archive) is damaged or truncated: torch "
+                        "cannot read it")
+    except zipfile.BadZipFile as exc:
+        return {}, f"it is not a readable zip archive ({exc})"
+    except (OSError, EOFError, zipfile.LargeZipFile, NotImplementedError, RuntimeError) as exc:
+        return {}, f"its zip cannot be read ({type(exc).__name__}: {exc})"
+    try:
+        data = json.loads(raw)
+    except ValueError as exc:
+        return {}, f"its 'data' (the model's settings, JSON) is not JSON ({exc})"
+    if not isinstance(data, dict):
+        return {}, f"its 'data' must be a JSON object (the model's settings), got {_kind(data)}"
+    missing = [k for k in MODEL_DATA_KEYS if k not in data]
+    if missing:
+        return data, f"its 'data' lacks {missing} (SB3's save writes them)"
+    return data, None
+
+
+def model_file_problem(path: str | Path) -> str | None:
+    """What makes the file at ``path`` no saved SB3 model that :func:`load_model` can open, or ``None``.
+
+    Read from the zip without loading it (no torch): the zip must be readable
+    with intact checksums, hold ``data`` (a JSON object with SB3's
+    :data:`MODEL_DATA_KEYS`) and ``policy.pth``, and a training record there
+    must be a JSON object. Weights that torch cannot read show only in
+    :func:`load_model`.
+    """
+    path = model_path(path)
+    if not path.is_file():
+        return f"there is no file {str(path)!r}"
+    data, problem = _model_data(path)
+    if problem is None and data.get(RECORD_ATTRIBUTE) is not None:
+        try:
+            _check_record(data[RECORD_ATTRIBUTE], str(path), "its training record")
+        except ValueError as exc:
+            problem = str(exc)[len(str(path)) + 2:]
+    return problem
 
 
 # -- models shipped in the package: pretrained:NAME -------------------------------------------------
@@ -482,10 +602,7 @@ def model_record(spec: str | Path) -> tuple[dict[str, Any], str] | None:
     if isinstance(spec, str) and spec.startswith(PRETRAINED_PREFIX):
         archive, record = pretrained_files(spec[len(PRETRAINED_PREFIX):])
         if record.is_file():
-            try:
-                return json.loads(record.read_text()), str(record)
-            except (OSError, ValueError) as exc:
-                raise ValueError(f"cannot read the training record {str(record)!r}: {exc}") from None
+            return _read_record_file(record), str(record)
         return read_training_record(archive)
     return read_training_record(spec)
 
@@ -513,11 +630,38 @@ def make_vec_env(config: CascadeFormationConfig, view: str, n_fleets: int, stagg
 
 
 def make_model(venv, seed: int, net_arch: list[int], log_std_init: float = -1.0, tensorboard_log: str | None = None,
+               encoder: str = "mlp", encoder_width: int = 64, config: CascadeFormationConfig | None = None,
                **ppo_kwargs: Any):
-    """A fresh SB3 ``PPO`` on ``venv`` with an MLP of ``net_arch`` for policy and value."""
+    """A fresh SB3 ``PPO`` on ``venv`` with an MLP of ``net_arch`` for policy and value.
+
+    ``encoder`` (:data:`ENCODERS`) is what reads the observation first: ``"mlp"``
+    the flat vector (SB3's ``MlpPolicy`` as it is), ``"attention"`` a
+    :class:`~training.encoders.NeighbourAttentionExtractor` of embedding width
+    ``encoder_width`` shared by policy and value, whose features the MLPs of
+    ``net_arch`` then read. The attention encoder needs ``config`` (where its
+    neighbour blocks are) and one follower's observations (the shared view);
+    ValueError naming ``encoder`` otherwise. ``PPO.load`` rebuilds either from
+    the policy's arguments saved in the model.
+    """
     from stable_baselines3 import PPO
 
     policy_kwargs = dict(net_arch=dict(pi=list(net_arch), vf=list(net_arch)), log_std_init=log_std_init)
+    if encoder not in ENCODERS:
+        raise ValueError(f"encoder must be one of {list(ENCODERS)}, got {encoder!r}")
+    if encoder != "mlp":
+        from cascade_env.core.task import observation_layout
+
+        from .encoders import encoder_kwargs
+
+        if config is None:
+            raise ValueError(f"encoder={encoder!r} needs the config (make_model(..., config=...)) to find the "
+                             "neighbours in the observation")
+        shape, one = tuple(venv.observation_space.shape), (len(observation_layout(config)),)
+        if shape != one:
+            raise ValueError(f"encoder={encoder!r} reads one follower's observation {one} of the config (the shared "
+                             f"view); these observations are {shape} (the central view, or another config): use "
+                             "encoder='mlp'")
+        policy_kwargs.update(encoder_kwargs(config, encoder, encoder_width))
     return PPO("MlpPolicy", venv, seed=seed, device="cpu", policy_kwargs=policy_kwargs,
                tensorboard_log=tensorboard_log, verbose=0, **ppo_kwargs)
 
@@ -532,7 +676,20 @@ def load_model(path: str | Path, venv=None, **overrides: Any):
     path = model_path(path)
     if not path.exists():
         raise ValueError(f"no saved model at {str(path)!r}")
-    return PPO.load(path, env=venv, device="cpu", **overrides)
+    problem = model_file_problem(path)
+    if problem is not None:
+        raise ValueError(f"{str(path)!r} is not a usable saved model: {problem}")
+    try:
+        return PPO.load(path, env=venv, device="cpu", **overrides)
+    except (KeyboardInterrupt, MemoryError):
+        raise
+    except Exception as exc:  # noqa: BLE001 - what is wrong with the user's file, said with its name
+        if venv is not None and "do not match" in str(exc):
+            raise  # the file is fine; the env given is another one (the caller's to say)
+        said = " ".join(str(exc).split())
+        said = said if len(said) <= 200 else said[:200].rsplit(" ", 1)[0] + " ..."
+        raise ValueError(f"{str(path)!r} is not a usable saved model: SB3 cannot load it "
+                         f"({type(exc).__name__}: {said})") from exc
 
 
 def save_model(model, path: str | Path) -> Path:
@@ -551,6 +708,31 @@ def save_model(model, path: str | Path) -> Path:
     with atomic_path(path) as tmp:
         model.save(tmp)
     return path
+
+
+def save_run(out: str | Path, model, record: Mapping[str, Any], curve: list[dict] | None = None) -> Path:
+    """A run's outputs as one set, whole or not at all: ``out/training.json``, ``out/curve.csv``, ``out/model.zip``.
+
+    Every file is written to a temporary first and then all are renamed in one
+    step (:class:`cascade_env.io.AtomicSet`): an interrupt, a crash or a full
+    disk before that step leaves the previous run's set as it was, never a new
+    model beside an old record. ``curve`` (rows of one dict each) is the
+    learning curve; without one, a ``curve.csv`` an earlier run left in ``out``
+    is removed in the same step (it describes another model). The model is
+    renamed last: it carries its own record (:func:`attach_training_record`).
+    Returns the model's path.
+    """
+    from cascade_env.io import atomic_files
+
+    out = Path(out)
+    with atomic_files() as files:
+        files.write_json(out / RECORD_NAME, dict(record))
+        if curve:
+            files.write_csv(out / "curve.csv", curve)
+        else:
+            files.remove(out / "curve.csv")
+        model.save(files.path(out / "model.zip"))
+    return out / "model.zip"
 
 
 def atomic_checkpoint_callback(save_freq: int, save_path: str | Path, name_prefix: str):
@@ -623,6 +805,13 @@ def model_view(model, config: CascadeFormationConfig, obs_dim: int) -> str:
                      f"fleet ({config.n_followers * obs_dim},) of this config: train and evaluate with the same config")
 
 
+class _TaskView:
+    """A bare holder of a :class:`~cascade_env.core.task.FormationTask`, for ``StrategyPolicy(view, ...)``."""
+
+    def __init__(self, task) -> None:
+        self.task = task
+
+
 class ModelPolicy:
     """A saved or live model acting on the centralized gym env (``(N D,)`` observations).
 
@@ -641,12 +830,30 @@ class ModelPolicy:
     the env applied. A filter needs
     ``fleet`` (the :class:`~cascade_env.core.fleet.Fleet` acted on) to restart at
     each new episode (its ``episode_id``).
+
+    A residual model (``design: residual`` in its record, :mod:`training.residual`)
+    gives corrections to the VR law: the applied action is the VR law's on ``task``
+    (given as ``task=``; its ``fleet`` is then the one filtered) plus the bounded
+    correction, before the filter.
     """
 
     def __init__(self, model, config: CascadeFormationConfig, obs_dim: int, fleet=None,
-                 action_filter_alpha: float | None = None) -> None:
+                 action_filter_alpha: float | None = None, task=None) -> None:
+        from .residual import record_design
+
         self.model = model
         self.view = model_view(model, config, obs_dim)
+        fleet = task.fleet if fleet is None and task is not None else fleet
+        # A residual model's action is a correction to the VR law (training.residual), which reads the task.
+        self.design, self.residual_scale = record_design(getattr(model, RECORD_ATTRIBUTE, None))
+        self._vr = None
+        if self.design == "residual":
+            if task is None:
+                raise ValueError("the model is a residual design (its action corrects the VR law), which needs the "
+                                 "task it acts on: ModelPolicy(..., task=task)")
+            from baselines.policies import StrategyPolicy
+
+            self._vr = StrategyPolicy(_TaskView(task), "vr")
         self.n, self.obs_dim = config.n_followers, obs_dim
         self.action_filter_alpha = (record_action_filter_alpha(model) if action_filter_alpha is None
                                     else check_action_filter_alpha(action_filter_alpha))
@@ -665,6 +872,11 @@ class ModelPolicy:
             action = action.reshape(obs.shape[:-1] + (2 * self.n,))
         else:
             action, _ = self.model.predict(obs, deterministic=True)
+        if self._vr is not None:
+            from .residual import apply_correction
+
+            base = self._vr.actions().reshape(action.shape)
+            action = apply_correction(base, action, self.residual_scale).astype(np.float32)
         return action if self.action_filter_alpha == 0.0 else self._filter(action)
 
     def _filter(self, action: np.ndarray) -> np.ndarray:

@@ -26,11 +26,10 @@ from .models import (
     make_model,
     make_vec_env,
     model_record,
-    save_model,
+    save_run,
     training_record,
-    write_training_record,
 )
-from .tasks import TaskSet, configs_for, group_config, mixture_for, split_count, variant_groups
+from .tasks import TaskSet, configs_for, fleet_counts, group_config, mixture_for, split_count, variant_groups
 
 __all__ = ["train_ppo", "fit_critic", "hard_starts"]
 
@@ -40,7 +39,8 @@ _PPO_KEYS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae
 
 def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, seed: int = 0, init: str | None = None,
               progress_bar: bool = True, eval_episodes: int = 50, settings: PPOSettings | None = None,
-              tasks: TaskSet | None = None, **overrides: Any) -> dict:
+              tasks: TaskSet | None = None, design: str | None = None, residual_scale: float = 1.0,
+              **overrides: Any) -> dict:
     """Train (or, with ``init``, fine-tune) PPO for ``timesteps``; saves ``out/model.zip``.
 
     ``settings`` (default: ``hyperparameters.json``'s) with ``overrides``, any
@@ -66,16 +66,30 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
 
     ``tasks`` (a :class:`~training.tasks.TaskSet`) trains on all its cells at
     once, ``config`` their base: the ``n_fleets`` fleets are spread over the
-    cells (:func:`~training.tasks.split_count`) in one task mixture, each
+    cells, or a redraw set's sub-batches (:func:`~training.tasks.fleet_counts`), in one task mixture, each
     cell's sub-batch with its own staggered first episodes and, for a
     fine-tune, its own hard starts (the probe's episodes spread over the cells
     too); the validation's ``eval_episodes`` are spread likewise, and the
     record holds the set. The expert imitation of a fine-tune
     (``finetune_imitation_steps`` > 0) takes one config and is refused with it.
+
+    ``design="residual"`` (:mod:`training.residual`) learns a correction, bounded by
+    ``residual_scale``, to the VR law, starting from exactly zero; a fine-tune keeps
+    its model's design (``design`` ``None``: the model's record's; from scratch, ``pure``).
     """
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecMonitor
+
+    from .residual import (
+        DESIGN_KEY,
+        DESIGNS,
+        SCALE_KEY,
+        ResidualVecEnv,
+        check_residual_scale,
+        record_design,
+        zero_correction,
+    )
 
     if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
         raise ValueError(f"timesteps must be an integer >= 1, got {timesteps!r}")
@@ -84,6 +98,15 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
         raise ValueError(f"finetune_imitation_steps={hp.finetune_imitation_steps}: the fine-tune's expert "
                          f"imitation takes one config, not a task set ({tasks.name!r}); set it to 0")
     configs = [config] if tasks is None else configs_for(tasks, config, None if init is not None else hp.view)
+    if design is not None and design not in DESIGNS:
+        raise ValueError(f"design must be one of {list(DESIGNS)} (or None: a fine-tune's model's own), got {design!r}")
+    if design == "residual":
+        residual_scale = check_residual_scale(residual_scale)
+
+    def _residual(view_env):
+        # A residual design steps corrections to the VR law (decided below for a fine-tune).
+        return ResidualVecEnv(view_env, residual_scale) if design == "residual" else view_env
+
     out = Path(out)
     ppo_kwargs = {k: getattr(hp, k) for k in _PPO_KEYS}
     if init is not None and "learning_rate" not in overrides:
@@ -109,11 +132,16 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
         if found is not None:
             check_model_config(found[0], config, f"the model to fine-tune ({found[1]})")
         probe = load_model(init)
+        own_design, own_scale = record_design(found[0] if found is not None else None)
+        if design is not None and design != own_design:
+            raise ValueError(f"design={design!r}, but the model to fine-tune ({init}) is a {own_design} design: a "
+                             "fine-tune keeps its model's design; leave design out")
+        design, residual_scale = own_design, own_scale
         view = model_view(probe, configs[0], len(observation_layout(config)))
         if "view" in overrides and overrides["view"] != view:
             raise ValueError(f"view={overrides['view']!r}, but the model to fine-tune ({init}) is a {view} policy: "
                              "a fine-tune keeps its model's view; leave view out")
-        hp = hp.replace(view=view)
+        hp = hp.replace(view=view, **_model_encoder(probe))
         if tasks is not None:
             configs_for(tasks, config, view)  # a central model: one team size
         pools = None
@@ -135,16 +163,23 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
                 if tasks.redraw:  # one pool per sub-batch: its cells' starts
                     pools = [np.concatenate([pools[i] for i in group]) for group in groups]
             hard = sum(len(p) for p in pools)
-        venv = VecMonitor(_training_view(train_config, view, hp, tasks, pools, hard_fraction))
+        venv = VecMonitor(_residual(_training_view(train_config, view, hp, tasks, pools, hard_fraction)))
         # PPO.load applies these over the saved settings before building the model.
         model = load_model(init, venv, **ppo_kwargs)
         model.set_random_seed(seed)  # PPO.load leaves torch's, numpy's and the env's seeds as they were
     else:
         view = hp.view
-        venv = VecMonitor(_training_view(train_config, view, hp, tasks))
-        model = make_model(venv, seed, list(hp.net_arch), hp.log_std_init, **ppo_kwargs)
+        venv = VecMonitor(_residual(_training_view(train_config, view, hp, tasks)))
+        model = make_model(venv, seed, list(hp.net_arch), hp.log_std_init, encoder=hp.encoder,
+                           encoder_width=hp.encoder_width, config=configs[0], **ppo_kwargs)
+        if design == "residual":
+            zero_correction(model)
+    if design == "residual" and steps and init is not None:
+        raise ValueError(f"finetune_imitation_steps={steps}: the fine-tune's expert imitation fits whole actions, "
+                         "and a residual model's are corrections; set it to 0")
+    residual = {DESIGN_KEY: design, SCALE_KEY: residual_scale} if design == "residual" else {}
     record = training_record("ppo", config, hp, tasks=tasks, seed=seed, timesteps=timesteps,
-                             init=None if init is None else str(init))
+                             init=None if init is None else str(init), **residual)
     attach_training_record(model, record)  # in the model and every checkpoint
     out.mkdir(parents=True, exist_ok=True)
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
@@ -163,8 +198,7 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     model.learn(total_timesteps=timesteps - warmup, callback=callback, progress_bar=progress_bar,
                 reset_num_timesteps=init is None and not warmup)
     wall = time.perf_counter() - t0
-    save_model(model, out / "model.zip")
-    write_training_record(out, record)
+    save_run(out, model, record)  # the model and its record: whole or not at all
     result = {"view": view, "timesteps": int(model.num_timesteps), "value_warmup_timesteps": warmup,
               "train_wall_s": wall, "model": str(out / "model.zip"),
               "train_terminate_on_collision": train_config.terminate_on_collision,
@@ -183,6 +217,15 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
 
             result["evaluation"] = validation_summary(model, tasks, config, eval_episodes, 10_000 + seed)
     return result
+
+
+def _model_encoder(model) -> dict[str, Any]:
+    """The ``encoder`` and ``encoder_width`` settings of a built model: what a fine-tune of it records."""
+    kwargs = getattr(model, "policy_kwargs", None) or {}
+    extractor = kwargs.get("features_extractor_class")
+    if extractor is not None and extractor.__name__ == "NeighbourAttentionExtractor":
+        return {"encoder": "attention", "encoder_width": int(kwargs["features_extractor_kwargs"]["width"])}
+    return {"encoder": "mlp"}
 
 
 def _training_view(train_config: CascadeFormationConfig, view: str, hp: PPOSettings, tasks: TaskSet | None,
@@ -206,7 +249,7 @@ def _training_view(train_config: CascadeFormationConfig, view: str, hp: PPOSetti
         pool, fraction = pool_of(k)
         return training_episode_hooks(hp.stagger_first_episodes, pool, fraction)
 
-    return mixture_for(tasks, train_config, split_count(hp.n_fleets, len(tasks)), view, episode_hooks=hooks)
+    return mixture_for(tasks, train_config, fleet_counts(tasks, hp.n_fleets), view, episode_hooks=hooks)
 
 
 # Probe episodes for hard starts are seeded from here: apart from the validation

@@ -30,7 +30,7 @@ from cascade_env.core.config import CascadeFormationConfig
 from .tasks import TaskSet, config_for, load_task_set
 
 __all__ = ["METRICS", "evaluate_tasks", "resolve_policy", "validation_summary", "write_task_table",
-           "draw_task_heatmap", "format_task_table"]
+           "draw_task_heatmap", "format_task_table", "AXES", "axis_table", "format_axis_table"]
 
 #: The table's figures: name -> (the evaluator's summary key, whether higher is better).
 METRICS: dict[str, tuple[str, bool]] = {
@@ -288,6 +288,46 @@ def _overall(cells: list[dict]) -> dict[str, Any]:
               is not None]
     out["fraction_faster_to_formation"] = float(sum(faster) / len(faster)) if faster else None
     return out
+
+
+#: The factors of a cell a per-axis table groups by (:func:`axis_table`).
+AXES = ("n_followers", "formation", "trajectory")
+
+
+def axis_table(result: Mapping[str, Any]) -> dict[str, Any]:
+    """Per held-out factor: success, collisions and time to formation of the cells that hold it.
+
+    ``result`` is an :func:`evaluate_tasks` table. For each axis of :data:`AXES` and
+    each of its values, the cells with that value are summarized as the table's
+    ``overall`` summarizes all of them (:func:`_overall`: the policy's and the
+    expert's means and the mean ratios); ``"combined"`` is the table's own overall.
+    So a reader sees which axis fails: a team size, a formation or a path.
+    Returns ``{"policy", "task_set", "axes": {axis: {value: summary}}, "combined"}``.
+    """
+    cells = list(result["cells"])
+    axes: dict[str, dict[str, Any]] = {}
+    for axis in AXES:
+        values = list(dict.fromkeys(c[axis] for c in cells))
+        axes[axis] = {str(v): _overall([c for c in cells if c[axis] == v]) for v in values}
+    return {"policy": result["policy"], "task_set": result["task_set"]["name"], "axes": axes,
+            "combined": result["overall"]}
+
+
+def format_axis_table(axes: Mapping[str, Any]) -> str:
+    """:func:`axis_table` as text: one line per factor value, the policy's figures against the expert's."""
+    fmt = lambda x, spec: "-" if x is None else format(x, spec)  # noqa: E731
+    rows = [(f"{axis}={value}", summary) for axis, by_value in axes["axes"].items()
+            for value, summary in by_value.items()] + [("combined", axes["combined"])]
+    width = max(len(name) for name, _ in rows)
+    lines = [f"{'factor':<{width}} {'cells':>5} {'success':>8} {'(expert)':>8} {'x expert':>8} {'collision':>9} "
+             f"{'t_form [s]':>10} {'(expert)':>8}"]
+    for name, o in rows:
+        lines.append(f"{name:<{width}} {o['cells']:>5} {fmt(o['mean_success'], '.3f'):>8} "
+                     f"{fmt(o['mean_success_expert'], '.3f'):>8} {fmt(o['mean_success_vs_expert'], '.3f'):>8} "
+                     f"{fmt(o['mean_collision'], '.3f'):>9} {fmt(o['mean_time_to_formation'], '.1f'):>10} "
+                     f"{fmt(o['mean_time_to_formation_expert'], '.1f'):>8}")
+    lines.append(f"{axes['policy']} on {axes['task_set']!r}, by factor")
+    return "\n".join(lines)
 
 
 def write_task_table(result: Mapping[str, Any], path: str | Path) -> Path:

@@ -68,11 +68,12 @@ from cascade_env.core.config import (
     path_name,
     variants_name,
 )
-from cascade_env.core.formations import FORMATIONS
-from cascade_env.core.trajectories import TRAJECTORIES
+from cascade_env.core.formations import FORMATIONS, is_formation_name, random_formation_name
+from cascade_env.core.trajectories import TRAJECTORIES, is_trajectory_name, random_path_name
 
-__all__ = ["TaskCell", "TaskSet", "PRESETS", "config_for", "configs_for", "mixture_for", "split_count",
-           "variant_groups", "group_config", "group_name",
+__all__ = ["TaskCell", "TaskSet", "PRESETS", "HELD_OUT_FACTORS", "TRAINING_PRESETS", "FAMILY_SIZES",
+           "family_names", "held_out_factors_in", "fleet_counts", "config_for", "configs_for", "mixture_for",
+           "split_count", "variant_groups", "group_config", "group_name",
            "load_task_set", "task_set_from_dict", "overlap", "shared_factors"]
 
 _CELL_KEYS = ("n_followers", "formation", "trajectory")
@@ -106,10 +107,12 @@ class TaskCell:
         n = self.n_followers
         if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= N_FOLLOWERS_MAX:
             raise ValueError(f"n_followers must be an integer in [1, {N_FOLLOWERS_MAX}], got {n!r}")
-        if not isinstance(self.formation, str) or self.formation not in FORMATIONS:
-            raise ValueError(f"formation must be one of {list(FORMATIONS)}, got {self.formation!r}")
-        if not isinstance(self.trajectory, str) or self.trajectory not in TRAJECTORIES:
-            raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)}, got {self.trajectory!r}")
+        if not is_formation_name(self.formation):
+            raise ValueError(f"formation must be one of {list(FORMATIONS)} or 'random:<seed>', got "
+                             f"{self.formation!r}")
+        if not is_trajectory_name(self.trajectory):
+            raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)} or 'turns:<seed>', got "
+                             f"{self.trajectory!r}")
         if not isinstance(self.mirrored, bool):
             raise ValueError(f"mirrored must be true or false, got {self.mirrored!r}")
         real = isinstance(self.scale, (int, float)) and not isinstance(self.scale, bool)
@@ -117,6 +120,12 @@ class TaskCell:
             raise ValueError(f"scale must be a number in [{TRAJECTORY_SCALE_MIN:g}, {TRAJECTORY_SCALE_MAX:g}], "
                              f"got {self.scale!r}")
         object.__setattr__(self, "scale", float(self.scale))
+        if self.trajectory == "straight" and (self.mirrored or self.scale != 1.0):
+            # The straight line is its own mirror image at any scale: such a cell would be the
+            # plain straight cell under another name, counted twice in a set.
+            raise ValueError(f"cell N{self.n_followers}-{self.formation}-straight: mirrored and scale change "
+                             f"nothing on a straight path; leave them out (got mirrored={self.mirrored!r}, "
+                             f"scale={self.scale:g})")
 
     @property
     def name(self) -> str:
@@ -211,6 +220,36 @@ def _product(name: str, n_followers: Sequence[int], formations: Sequence[str],
                                                                                     trajectories)))
 
 
+#: The factors the held-out sets hold and no training preset may (tested): team sizes,
+#: formations and paths a policy trained on a training preset has never seen.
+HELD_OUT_FACTORS: dict[str, tuple] = {"n_followers": (3, 5, 12, 16, 24), "formation": ("echelon", "diamond"),
+                                      "trajectory": ("lane_change", "figure_eight")}
+#: The team sizes of the procedural training families: every one skips the held-out sizes.
+FAMILY_SIZES = (2, 4, 6, 8, 10)
+_FAMILY_TEMPLATES = 4  # procedural formations and paths per team size in ``train-families``
+
+
+def family_names(n_followers: int, count: int = _FAMILY_TEMPLATES) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The procedural formations and paths ``train-families`` draws for a team size: ``count`` of each.
+
+    ``random:<seed>`` and ``turns:<seed>`` with seeds ``100 n_followers + k``: each
+    team size has templates and paths of its own.
+    """
+    seeds = [100 * int(n_followers) + k for k in range(int(count))]
+    return tuple(map(random_formation_name, seeds)), tuple(map(random_path_name, seeds))
+
+
+def _families(name: str) -> TaskSet:
+    cells = []
+    for n in FAMILY_SIZES:
+        formations, paths = family_names(n)
+        named_paths = [("straight", False, 1.0)] + [("circle", m, s) for s in (1.0, 0.6) for m in (False, True)]
+        for formation in ("grid", "wedge", "column", "line") + formations:
+            cells += [TaskCell(n, formation, t, m, s) for t, m, s in named_paths]
+            cells += [TaskCell(n, formation, p) for p in paths]
+    return TaskSet(name, tuple(cells), redraw=True)
+
+
 _DEFAULT = CascadeFormationConfig()
 _TRAIN_GRID = _product("train-grid", (2, 4, 6, 8), ("grid", "wedge", "column", "line"), ("straight", "circle"))
 #: The preset task sets by name (see the module's docstring).
@@ -221,7 +260,13 @@ PRESETS: dict[str, TaskSet] = {
     "train-grid-all-turns": TaskSet("train-grid-all-turns", _TRAIN_GRID.cells + tuple(
         dataclasses.replace(c, mirrored=mirrored, scale=scale) for scale in (1.0, 0.6) for mirrored in (False, True)
         for c in _TRAIN_GRID.cells if c.trajectory == "circle" and (mirrored or scale != 1.0))),
+    "train-families": _families("train-families"),
     "held-out": _product("held-out", (3, 5, 12), ("echelon", "diamond"), ("lane_change", "figure_eight")),
+    "held-out-wide": _product("held-out-wide", (3, 5, 12, 16), ("echelon", "diamond"), ("lane_change", "figure_eight")),
+    # N = 24 echelon on the figure-eight is refused: its outermost slot would need 1.001 m/s.
+    "held-out-extrapolation": TaskSet("held-out-extrapolation", (
+        TaskCell(24, "echelon", "lane_change"), TaskCell(24, "diamond", "lane_change"),
+        TaskCell(24, "diamond", "figure_eight"))),
     "held-out-factors": TaskSet("held-out-factors", tuple(
         [TaskCell(n, "grid", "straight") for n in (3, 5, 12)]
         + [TaskCell(4, f, "straight") for f in ("echelon", "diamond")]
@@ -229,6 +274,16 @@ PRESETS: dict[str, TaskSet] = {
     "default": TaskSet("default", (TaskCell(_DEFAULT.n_followers, _DEFAULT.formation, _DEFAULT.trajectory),)),
     "smoke": TaskSet("smoke", (TaskCell(2, "column", "straight"), TaskCell(3, "wedge", "circle"))),
 }
+
+
+#: The presets a policy is trained on (none holds a factor of :data:`HELD_OUT_FACTORS`).
+TRAINING_PRESETS = ("train-grid", "train-grid-both-turns", "train-grid-all-turns", "train-families")
+
+
+def held_out_factors_in(task_set: TaskSet) -> dict[str, list]:
+    """The factors of :data:`HELD_OUT_FACTORS` that ``task_set``'s cells hold (empty lists: none)."""
+    return {key: sorted({getattr(c, key) for c in task_set.cells} & set(values), key=str)
+            for key, values in HELD_OUT_FACTORS.items()}
 
 
 def task_set_from_dict(data: Any, default_name: str = "tasks", where: str = "") -> TaskSet:
@@ -261,13 +316,32 @@ def task_set_from_dict(data: Any, default_name: str = "tasks", where: str = "") 
                 isinstance(v, list) for v in product.values()):
             raise ValueError(f"{where}'product' must be an object of three lists, {list(_CELL_KEYS)} (and optionally "
                              f"'mirrored', a list of true/false, and 'scale', a list of numbers), got {product!r}")
+        seen: set[TaskCell] = set()
         for combo in itertools.product(*(product[k] for k in keys)):
-            cells.append(TaskCell.from_dict(dict(zip(keys, combo)), f"{where}product: "))
+            item = dict(zip(keys, combo))
+            if item.get("trajectory") == "straight":
+                # Mirrored or scaled, the straight line is the straight line: one cell, not several.
+                item.pop("mirrored", None)
+                item.pop("scale", None)
+            cell = TaskCell.from_dict(item, f"{where}product: ")
+            if cell not in seen:
+                seen.add(cell)
+                cells.append(cell)
     name = data.get("name", default_name)
     try:
         return TaskSet(name, tuple(cells), redraw)
     except ValueError as exc:
         raise ValueError(f"{where}{exc}") from None
+
+
+def _refuse_repeated_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object's dict, refusing a key given twice (``json`` would keep the last without a word)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"key {key!r} is given twice in one object ({out[key]!r} and {value!r})")
+        out[key] = value
+    return out
 
 
 def load_task_set(spec: str | Path | TaskSet) -> TaskSet:
@@ -289,7 +363,7 @@ def load_task_set(spec: str | Path | TaskSet) -> TaskSet:
         raise ValueError(f"unknown task set {str(spec)!r}: the presets are {sorted(PRESETS)}, or give the path of a "
                          "JSON file of cells")
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(path.read_text(), object_pairs_hook=_refuse_repeated_keys)
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise ValueError(f"task set file {str(path)!r} cannot be read as JSON: {exc}") from None
     return task_set_from_dict(data, default_name=path.stem, where=f"task set file {str(path)!r}: ")
@@ -339,6 +413,24 @@ def split_count(total: int, n_cells: int) -> list[int]:
     if total < n_cells:
         return [1] * n_cells
     return [total // n_cells + (k < total % n_cells) for k in range(n_cells)]
+
+
+def fleet_counts(task_set: TaskSet, total: int) -> list[int]:
+    """Fleets per cell for a task mixture of ``total`` fleets (:func:`mixture_for`).
+
+    Without ``redraw``: :func:`split_count` over the cells (at least one each).
+    With it: ``total`` spread evenly over the sub-batches (:func:`variant_groups`, at
+    least one each), each group's count on its first cell and 0 on the others, so a
+    set of hundreds of cells in a few groups still steps ``total`` fleets, each
+    episode drawing its cell within its group.
+    """
+    if not task_set.redraw:
+        return split_count(total, len(task_set))
+    groups = variant_groups(task_set)
+    counts = [0] * len(task_set)
+    for group, count in zip(groups, split_count(total, len(groups))):
+        counts[group[0]] = count
+    return counts
 
 
 def variant_groups(task_set: TaskSet) -> list[list[int]]:

@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from .formations import FORMATIONS, formation_slots, validate_slots
+from .formations import FORMATIONS, formation_slots, is_formation_name, validate_slots
 from .slot_reference import slot_feasibility_error
-from .trajectories import TRAJECTORIES, make_trajectory
+from .trajectories import TRAJECTORIES, is_trajectory_name, make_trajectory
 
 __all__ = ["CascadeFormationConfig", "cell_name", "path_name", "parse_path_name", "variants_name"]
 
@@ -63,10 +63,10 @@ def path_name(trajectory: str, mirrored: bool = False, scale: float = 1.0) -> st
 def parse_path_name(name: Any, field_name: str = "path_variants") -> tuple[str, bool, float]:
     """``(trajectory, mirrored, scale)`` of a :func:`path_name`; ``ValueError`` naming ``field_name`` otherwise."""
     what = (f"{field_name}: a path is named <trajectory>[-mirrored][-x<scale>], the trajectory one of "
-            f"{sorted(TRAJECTORIES)}, the scale in [{TRAJECTORY_SCALE_MIN:g}, {TRAJECTORY_SCALE_MAX:g}] "
-            f"(circle-mirrored-x0.6)")
+            f"{sorted(TRAJECTORIES)} or 'turns:<seed>', the scale in [{TRAJECTORY_SCALE_MIN:g}, "
+            f"{TRAJECTORY_SCALE_MAX:g}] (circle-mirrored-x0.6)")
     parts = name.split("-") if isinstance(name, str) else []
-    if not parts or parts[0] not in TRAJECTORIES:
+    if not parts or not is_trajectory_name(parts[0]):
         raise ValueError(f"{what}; got {_short(name)}")
     trajectory, rest = parts[0], parts[1:]
     mirrored = bool(rest) and rest[0] == "mirrored"
@@ -179,13 +179,19 @@ class CascadeFormationConfig:
         n_followers: number of followers N, in ``[1, 4096]``; the leader is extra.
             ``n_followers * max_steps`` is at most ``10**7``: the scenario keeps tables of
             every slot at every step (the slots' reference robots and VR offsets).
-        formation: a name from :data:`~cascade_env.core.formations.FORMATIONS` or a
-            sequence of N slot offsets ``(x_m, y_m)`` in the leader frame (x < 0 behind),
-            each coordinate a finite number in ``[-1e6, 1e6]`` m.
+        formation: a name from :data:`~cascade_env.core.formations.FORMATIONS`, a
+            procedural template ``"random:<seed>"`` (seed in ``[0, 2**31 - 1]``: a random
+            shape, count and spacing of its own, the same for the same seed and team size;
+            :func:`~cascade_env.core.formations.random_formation`), or a sequence of N slot
+            offsets ``(x_m, y_m)`` in the leader frame (x < 0 behind), each coordinate a
+            finite number in ``[-1e6, 1e6]`` m.
         slot_spacing_m: row and neighbour spacing of named formations, in ``(0, 1e6]``;
             their slots are one spacing apart, so it must be more than
             ``2 * clearance_radius_m`` for them. Also the P.O.P plan's back-off.
-        trajectory: leader trajectory name (``straight``, ``circle``, ``lane_change``, ``figure_eight``).
+        trajectory: leader trajectory name (``straight``, ``circle``, ``lane_change``, ``figure_eight``),
+            or a procedural path ``"turns:<seed>"``
+            (:class:`~cascade_env.core.trajectories.RandomTurns`: its turn changes sign and rate,
+            never tighter than a 7.2 m radius times ``trajectory_scale``).
             Every slot must be holdable by a unicycle within ``v_max_m_s`` and
             ``omega_max_rad_s`` on it for the whole episode, or the config is refused.
         mirror_trajectory: reflect the leader's path in the line of its start heading
@@ -258,6 +264,11 @@ class CascadeFormationConfig:
             and being near it (``reward_proximity``), not distance as such: a reward of
             ``-distance`` is unbounded, and under ``terminate_on_collision`` it pays to end
             the episode by a collision (PPO learnt nothing from it in 3 M steps).
+        reward_tolerance_margin: weight of the margin inside the formation tolerance,
+            ``(1 - |e| / formation_tolerance_m)(1 - |theta_e| / formation_tolerance_rad)`` where
+            both are inside it, else 0: 1 at the slot, 0 at the tolerance's edge. Where
+            ``reward_in_formation`` pays the same anywhere inside, this pays for holding the
+            slot with room to spare (an objective for a fine-tune; 0 by default).
         reward_proximity_scale_m, reward_proximity_scale_rad: length and angle scales,
             in ``[1e-6, 1e6]``, of the proximity term ``exp(-|e| / scale_m - |theta_e| / scale_rad)``.
         render_size_px, render_px_per_m: frame size and zoom of ``render()``, in
@@ -313,6 +324,7 @@ class CascadeFormationConfig:
     reward_effort: float = 0.01
     reward_smoothness: float = 0.05
     reward_in_formation: float = 0.5
+    reward_tolerance_margin: float = 0.0
     render_size_px: int = 512
     render_px_per_m: float = 40.0
     dtype: str = "float64"
@@ -340,8 +352,9 @@ class CascadeFormationConfig:
         self._field("v_max_m_s", 0.0, SPEED_MAX_M_S, floor=SPEED_MIN_M_S)
         self._field("omega_max_rad_s", 0.0, TURN_RATE_MAX_RAD_S, floor=TURN_RATE_MIN_RAD_S)
         self._field("leader_speed_m_s", 0.0, self.v_max_m_s, floor=SPEED_MIN_M_S, high_name="v_max_m_s")
-        if not isinstance(self.trajectory, str) or self.trajectory not in TRAJECTORIES:
-            raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)}, got {_short(self.trajectory)}")
+        if not is_trajectory_name(self.trajectory):
+            raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)} or 'turns:<seed>' (a procedural "
+                             f"path, seed in [0, 2**31 - 1]), got {_short(self.trajectory)}")
         self._field("trajectory_scale", TRAJECTORY_SCALE_MIN, TRAJECTORY_SCALE_MAX, low_open=False)
         if self.max_steps is None:
             object.__setattr__(self, "_max_steps_by_rule", True)
@@ -392,10 +405,10 @@ class CascadeFormationConfig:
         if self.spawn_separation_m is not None:
             self._field("spawn_separation_m", 2.0 * self.body_radius_m, LENGTH_MAX_M, low_name="2 * body_radius_m")
         if isinstance(self.formation, str):
-            if self.formation not in FORMATIONS:
+            if not is_formation_name(self.formation):
                 raise ValueError(
-                    f"formation must be one of {list(FORMATIONS)} or a sequence of (x, y) slots, "
-                    f"got {self.formation!r}"
+                    f"formation must be one of {list(FORMATIONS)}, 'random:<seed>' (a procedural template, seed "
+                    f"in [0, 2**31 - 1]) or a sequence of (x, y) slots, got {self.formation!r}"
                 )
             slots = formation_slots(self.formation, self.n_followers, self.slot_spacing_m)
             try:
@@ -424,9 +437,9 @@ class CascadeFormationConfig:
             object.__setattr__(self, name, tuple(value))
         formations = [self.formation if isinstance(self.formation, str) else None]
         for name in self.formation_variants:
-            if not isinstance(name, str) or name not in FORMATIONS:
-                raise ValueError(f"formation_variants must name formations of {list(FORMATIONS)}, got "
-                                 f"{_short(name)}")
+            if not is_formation_name(name):
+                raise ValueError(f"formation_variants must name formations of {list(FORMATIONS)} or "
+                                 f"'random:<seed>', got {_short(name)}")
             if name in formations:
                 raise ValueError(f"formation_variants must be distinct and not the config's formation "
                                  f"{self.formation!r}: {name!r} repeats one")
@@ -450,8 +463,13 @@ class CascadeFormationConfig:
                 f"every slot of every variant at every step), got {n_variants} variants ({len(formations)} "
                 f"formations x {len(paths)} paths) * n_followers={self.n_followers} * max_steps={self.max_steps}; "
                 "draw fewer formation_variants or path_variants")
-        every = [self._slots] + [validate_slots(formation_slots(name, self.n_followers, self.slot_spacing_m),
-                                                self.clearance_radius_m) for name in self.formation_variants]
+        every = [self._slots]
+        for name in self.formation_variants:
+            try:
+                every.append(validate_slots(formation_slots(name, self.n_followers, self.slot_spacing_m),
+                                            self.clearance_radius_m))
+            except ValueError as exc:
+                raise ValueError(f"formation_variants: {name!r} cannot be drawn: {exc}") from None
         formation_slots_all = np.stack(every)
         formation_slots_all.setflags(write=False)
         object.__setattr__(self, "_formation_slots", formation_slots_all)

@@ -14,9 +14,121 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["FORMATIONS", "formation_slots", "validate_slots", "Platoons", "decompose_platoons"]
+__all__ = ["FORMATIONS", "FORMATION_FAMILY", "RANDOM_SHAPES", "is_formation_name", "random_formation_name",
+           "formation_slots", "random_formation", "validate_slots", "Platoons", "decompose_platoons"]
 
 FORMATIONS = ("paper", "wedge", "column", "echelon", "line", "diamond", "grid")
+#: The procedural family: ``"random:<seed>"`` names one random template per seed and team size.
+FORMATION_FAMILY = "random"
+#: The shapes a random template is drawn from (:func:`random_formation`).
+RANDOM_SHAPES = ("rows", "chevron", "arc", "scatter")
+_SEED_MAX = 2**31 - 1
+
+
+def random_formation_name(seed: int) -> str:
+    """The name of the procedural formation drawn from ``seed``: ``"random:<seed>"``."""
+    return f"{FORMATION_FAMILY}:{int(seed)}"
+
+
+def _family_seed(name: object, family: str) -> int | None:
+    """The seed of ``"<family>:<seed>"`` (an integer in ``[0, 2**31 - 1]``), else ``None``."""
+    if not isinstance(name, str) or not name.startswith(family + ":"):
+        return None
+    digits = name[len(family) + 1:]
+    if not digits.isdigit() or digits != str(int(digits)) or int(digits) > _SEED_MAX:
+        return None
+    return int(digits)
+
+
+def is_formation_name(name: object) -> bool:
+    """Whether ``name`` names a formation: one of :data:`FORMATIONS`, or ``"random:<seed>"``, seed in [0, 2**31 - 1]."""
+    return (isinstance(name, str) and name in FORMATIONS) or _family_seed(name, FORMATION_FAMILY) is not None
+
+
+def random_formation(seed: int, n_followers: int, spacing_m: float = 1.0) -> np.ndarray:
+    """Slots ``(n_followers, 2)`` of a random template, the same for the same ``seed`` and team size.
+
+    The shape is drawn from :data:`RANDOM_SHAPES`: ``rows`` (a lattice of 1 to 5
+    columns, its row and column gaps 1 to 1.5 spacings, alternate rows staggered),
+    ``chevron`` (a V whose arms hold a third to two thirds of the team each, each row 1 to 1.4
+    spacings back and 0.5 to 1.2 spacings out), ``arc`` (a bow behind the leader
+    spanning 60 to 180 degrees) or ``scatter`` (random points a spacing apart in a
+    box behind the leader). Every slot lies behind the leader and at least one
+    ``spacing_m`` from every other slot and from the leader, like the named
+    formations (so a config whose spacing keeps those apart keeps these apart), and
+    the template's half-width is at most ``max(2.5, 0.9 sqrt(N))`` spacings, so
+    that it can be held on the turns of the procedural paths
+    (:class:`~cascade_env.core.trajectories.RandomTurns`).
+    """
+    n, d = int(n_followers), float(spacing_m)
+    rng = np.random.default_rng([0x5F0A, int(seed), n])
+    shape = RANDOM_SHAPES[int(rng.integers(len(RANDOM_SHAPES)))]
+    half_width = max(2.5, 0.9 * math.sqrt(n)) * d
+    depth = max(4.0, 1.5 * math.sqrt(n) + 2.0) * d  # of the lattice; a V's arms reach further back
+    k = np.arange(n)
+    if shape == "rows":
+        gap_x, gap_y = rng.uniform(1.0, 1.5, 2) * d
+        cols = max(int(rng.integers(1, min(n, 5) + 1)), math.ceil(n / max(int(depth / gap_x), 1)))
+        gap_y = min(gap_y, max(d, 2.0 * half_width / max(cols, 2)))
+        stagger = rng.uniform(0.0, 0.5) * gap_y
+        row, col = k // cols, k % cols
+        in_row = np.minimum(cols, n - row * cols)  # the last row may be short: centred too
+        y = (col - (in_row - 1) / 2.0) * gap_y + np.where(row % 2 == 1, stagger, 0.0)
+        slots = np.stack((-(row + 1) * gap_x, y), axis=-1)
+    elif shape == "chevron":
+        left = int(rng.integers(n // 3, n - n // 3 + 1))
+        side = np.where(rng.permutation(n) < left, 1.0, -1.0)
+        rank = np.zeros(n)
+        for s in (1.0, -1.0):  # at reset of a config only: a handful of slots
+            members = np.flatnonzero(side == s)
+            rank[members] = np.arange(1, len(members) + 1)
+        gap_x = rng.uniform(1.0, 1.4) * d
+        out = rng.uniform(0.5, 1.2) * d
+        out = min(out, half_width / max(rank.max(), 1.0))
+        slots = np.stack((-rank * gap_x, side * rank * out), axis=-1)
+    elif shape == "arc":
+        # Concentric bows round the leader, front bow first, each as wide as the half-width allows.
+        span = math.radians(rng.uniform(60.0, 180.0))
+        step = rng.uniform(1.1, 1.4) * d
+        radius = rng.uniform(1.5, 3.0) * d
+        rows = []
+        left = n
+        while left > 0:  # a few bows at config time
+            row_span = min(span, 2.0 * math.asin(min(1.0, half_width / radius)))
+            count = min(left, int(row_span * radius / step) + 1)
+            used = row_span * (count - 1) / max(int(row_span * radius / step), 1)
+            phi = np.linspace(-used / 2.0, used / 2.0, count) if count > 1 else np.zeros(1)
+            rows.append(np.stack((-radius * np.cos(phi), radius * np.sin(phi)), axis=-1))
+            left -= count
+            radius += step
+        slots = np.concatenate(rows)
+    else:  # scatter
+        box = max(1.5 * d, 1.1 * d * n / max(2.0 * half_width / d, 1.0))
+        slots = np.empty((0, 2))
+        tries = 0
+        while len(slots) < n:  # dart throwing, at config time only
+            tries += 1
+            if tries % 200 == 0:
+                box += d  # too dense: a deeper box
+            p = np.array([-d - rng.uniform(0.0, box), rng.uniform(-half_width, half_width)])
+            if np.hypot(*p) >= d and (len(slots) == 0 or np.min(np.hypot(*(slots - p).T)) >= d):
+                slots = np.vstack((slots, p))
+    slots = _spread_out(slots, d)
+    # Front to back, then left to right: slot numbers as the named formations give them.
+    order = np.lexsort((-slots[:, 1], -slots[:, 0]))
+    return np.ascontiguousarray(slots[order])
+
+
+def _spread_out(slots: np.ndarray, d: float) -> np.ndarray:
+    """Slots moved back one spacing at a time until each is a spacing from the others and the leader."""
+    slots = np.array(slots, dtype=float)
+    for i in range(len(slots)):  # at config time only
+        for _ in range(4 * len(slots) + 8):
+            others = np.concatenate((np.zeros((1, 2)), slots[:i]))
+            if np.min(np.hypot(*(others - slots[i]).T)) >= d * (1.0 - 1e-9) and slots[i, 0] < 0.0:
+                break
+            slots[i, 0] -= d
+    return slots
 
 
 def formation_slots(name: str, n_followers: int, spacing_m: float = 1.0) -> np.ndarray:
@@ -34,8 +146,13 @@ def formation_slots(name: str, n_followers: int, spacing_m: float = 1.0) -> np.n
     ``diamond``   a rotated square lattice behind the leader, filled row by row
     ``grid``      ceil(sqrt(N)) columns, filled row by row, centred
     ============  ==================================================================
+
+    ``random:<seed>`` is a procedural template (:func:`random_formation`).
     """
     n, d = int(n_followers), float(spacing_m)
+    seed = _family_seed(name, FORMATION_FAMILY)
+    if seed is not None:
+        return random_formation(seed, n, d)
     if name == "paper":
         if n != 4:
             raise ValueError(f"formation 'paper' has 4 followers, got n_followers={n}; use 'grid' for others")
@@ -60,7 +177,8 @@ def formation_slots(name: str, n_followers: int, spacing_m: float = 1.0) -> np.n
         cols = math.ceil(math.sqrt(n))
         row, col = k // cols + 1, k % cols
         return np.stack((-row * d, (col - (cols - 1) / 2.0) * d), axis=-1)
-    raise ValueError(f"formation must be one of {list(FORMATIONS)} or a sequence of (x, y) slots, got {name!r}")
+    raise ValueError(f"formation must be one of {list(FORMATIONS)}, 'random:<seed>' or a sequence of (x, y) slots, "
+                     f"got {name!r}")
 
 
 def validate_slots(slots: np.ndarray, clearance_radius_m: float) -> np.ndarray:

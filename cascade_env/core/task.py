@@ -228,6 +228,10 @@ class FormationTask:
             near = self.pos_err_nb * (-1.0 / cfg.reward_proximity_scale_m)
             near -= self.head_err_nb * (1.0 / cfg.reward_proximity_scale_rad)
             reward += cfg.reward_proximity * np.exp(near, out=near)
+        if cfg.reward_tolerance_margin:
+            margin = np.maximum(1.0 - self.pos_err_nb * (1.0 / cfg.formation_tolerance_m), 0.0)
+            margin *= np.maximum(1.0 - self.head_err_nb * (1.0 / cfg.formation_tolerance_rad), 0.0)
+            reward += cfg.reward_tolerance_margin * margin
         if cfg.reward_formation_per_m:
             reward -= cfg.reward_formation_per_m * self.pos_err_nb
         if cfg.reward_heading_per_rad:

@@ -25,6 +25,10 @@ __all__ = [
     "FigureEight",
     "FunctionTrajectory",
     "Mirrored",
+    "RandomTurns",
+    "PATH_FAMILY",
+    "is_trajectory_name",
+    "random_path_name",
     "LeaderPlan",
     "LeaderPaths",
     "integrate_arcs",
@@ -214,7 +218,65 @@ class Mirrored(LeaderTrajectory):
         return -self.base.initial_heading_rad()
 
 
+@dataclass(frozen=True)
+class RandomTurns(LeaderTrajectory):
+    """A smooth random path whose turn changes sign and rate: ``"turns:<seed>"``.
+
+    ``v = speed_m_s`` and ``omega(t) = (speed_m_s / min_radius_m) (b + sum_i a_i
+    sin(2 pi t / P_i + phi_i))``: a bias ``b`` and three sinusoids of periods
+    ``P_i`` in ``[40, 200]`` s, with ``|b| + sum_i |a_i|`` drawn in ``[0.4, 1]``,
+    so the path never turns tighter than ``min_radius_m`` (12 m times 0.6 by
+    default, the sharpest circle of the training grid) and its turn rate changes
+    smoothly, at a rate of its own, both ways. The same ``seed`` gives the same path.
+    """
+
+    speed_m_s: float = 0.4
+    seed: int = 0
+    min_radius_m: float = 7.2
+    name = "turns"
+
+    def __post_init__(self) -> None:
+        _positive("leader_speed_m_s", self.speed_m_s)
+        _positive("turns min_radius_m", self.min_radius_m)
+        rng = np.random.default_rng([0x7A11, int(self.seed)])
+        weights = rng.dirichlet(np.ones(4)) * rng.uniform(0.4, 1.0)
+        signs = rng.choice((-1.0, 1.0), 4)
+        object.__setattr__(self, "_bias", float(signs[0] * weights[0]))
+        object.__setattr__(self, "_amplitudes", signs[1:] * weights[1:])
+        object.__setattr__(self, "_periods_s", rng.uniform(40.0, 200.0, 3))
+        object.__setattr__(self, "_phases", rng.uniform(0.0, 2.0 * np.pi, 3))
+
+    def velocity(self, t_s):
+        t = np.asarray(t_s, dtype=float)
+        shape = np.full_like(t, self._bias)
+        for a, period, phase in zip(self._amplitudes, self._periods_s, self._phases):  # three terms
+            shape += a * np.sin((2.0 * np.pi / period) * t + phase)
+        return np.full_like(t, self.speed_m_s), (self.speed_m_s / self.min_radius_m) * shape
+
+
 TRAJECTORIES = {"straight": Straight, "circle": Circle, "lane_change": LaneChange, "figure_eight": FigureEight}
+#: The procedural family: ``"turns:<seed>"`` names one :class:`RandomTurns` path per seed.
+PATH_FAMILY = "turns"
+_SEED_MAX = 2**31 - 1
+
+
+def random_path_name(seed: int) -> str:
+    """The name of the procedural path drawn from ``seed``: ``"turns:<seed>"``."""
+    return f"{PATH_FAMILY}:{int(seed)}"
+
+
+def _path_seed(name: object) -> int | None:
+    if not isinstance(name, str) or not name.startswith(PATH_FAMILY + ":"):
+        return None
+    digits = name[len(PATH_FAMILY) + 1:]
+    if not digits.isdigit() or digits != str(int(digits)) or int(digits) > _SEED_MAX:
+        return None
+    return int(digits)
+
+
+def is_trajectory_name(name: object) -> bool:
+    """Whether ``name`` names a leader path: one of :data:`TRAJECTORIES`, or ``"turns:<seed>"`` (seed < 2**31)."""
+    return (isinstance(name, str) and name in TRAJECTORIES) or _path_seed(name) is not None
 
 
 def make_trajectory(name: str, speed_m_s: float = 0.4, mirrored: bool = False, scale: float = 1.0
@@ -226,6 +288,9 @@ def make_trajectory(name: str, speed_m_s: float = 0.4, mirrored: bool = False, s
     speed, so it divides every turn rate: 0.5 turns twice as sharply. For the
     figure-eight, whose speed varies, ``speed_m_s`` is its mean speed to
     within a few percent (the period is chosen from it).
+
+    ``turns:<seed>`` is a procedural path (:class:`RandomTurns`; ``scale`` multiplies its
+    least turn radius, 7.2 m).
 
     The default shapes (circle of radius 12 m, figure-eight of size 25 m) are wide
     enough that every slot of the named formations up to 16 followers can be held
@@ -250,7 +315,10 @@ def _named_trajectory(name: str, speed_m_s: float, scale: float) -> LeaderTrajec
         _positive("leader_speed_m_s", speed_m_s)
         # Gerono's lemniscate of size a has length about 6.1 a.
         return FigureEight(size_m=size, period_s=6.1 * size / speed_m_s)
-    raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)}, got {name!r}")
+    seed = _path_seed(name)
+    if seed is not None:
+        return RandomTurns(speed_m_s, seed, min_radius_m=7.2 * scale)
+    raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)} or 'turns:<seed>', got {name!r}")
 
 
 #: The running heading sums restart from the wrapped heading at every multiple of this
