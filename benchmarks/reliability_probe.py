@@ -757,6 +757,35 @@ def all_cases(work: Path | None = None, surfaces: Iterable[str] = SURFACES) -> l
 
 
 # -- outputs: what a command leaves behind when it cannot finish ------------------------------------
+def record_and_interrupt_twice(target: Path, delay_s: float, cwd: Path, start_timeout_s: float = 120.0
+                               ) -> tuple[int, list[str]]:
+    """``rollout --record target`` in a subprocess, SIGINT once it writes frames and again ``delay_s`` later.
+
+    Returns its exit status and the non-empty lines of its stderr; TimeoutError where it
+    wrote no frame within ``start_timeout_s`` (or ended before).
+    """
+    import signal
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "SDL_VIDEODRIVER": "dummy", "OMP_NUM_THREADS": "1",
+           "PYTHONDONTWRITEBYTECODE": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "training.cli", "rollout", "--episodes", "40", "--record",
+                             str(target)], env=env, cwd=cwd, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while not any(p.stat().st_size > 0 for p in target.parent.glob(f".{target.name}.*")):
+            if time.monotonic() - t0 > start_timeout_s or proc.poll() is not None:
+                raise TimeoutError(f"the recording of {target} did not start")
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        time.sleep(delay_s)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+        proc.wait()
+    return proc.returncode, [line for line in err.strip().splitlines() if line.strip()]
+
+
 CLI_MAIN = "import sys; from training.cli import main; sys.exit(main(sys.argv[1:]))"
 # SIGINT right after model.zip is renamed into place (the moment between the model and its record).
 INTERRUPT_AFTER_SAVE = """
@@ -990,30 +1019,15 @@ def output_cases() -> list[Case]:
 
     def second_interrupt(delay: float) -> Callable[[Path], tuple[str, str]]:
         def run(work: Path) -> tuple[str, str]:
-            import signal
-
             target = work / "x.mp4"
             target.write_bytes(b"the previous video")
-            env = {**os.environ, "PYTHONPATH": str(ROOT), "SDL_VIDEODRIVER": "dummy", "OMP_NUM_THREADS": "1"}
-            proc = subprocess.Popen([sys.executable, "-m", "training.cli", "rollout", "--episodes", "40", "--record",
-                                     str(target)], env=env, cwd=work, stderr=subprocess.PIPE, text=True)
             try:
-                t0 = time.monotonic()
-                while not any(p.stat().st_size > 0 for p in work.glob(".x.mp4.*")):
-                    if time.monotonic() - t0 > 120 or proc.poll() is not None:
-                        return "unclear", "the recording did not start"
-                    time.sleep(0.05)
-                proc.send_signal(signal.SIGINT)
-                time.sleep(delay)
-                proc.send_signal(signal.SIGINT)
-                _, err = proc.communicate(timeout=60)
-            finally:
-                proc.kill()
-                proc.wait()
-            lines = [line for line in err.strip().splitlines() if line.strip()]
+                status, lines = record_and_interrupt_twice(target, delay, cwd=work)
+            except TimeoutError:
+                return "unclear", "the recording did not start"
             wrong = ("the previous video was replaced" if target.read_bytes() != b"the previous video"
                      else f"left {_leftovers(work)}" if _leftovers(work) else None)
-            return _judge(proc.returncode, lines, 130, ("interrupted",), wrong)
+            return _judge(status, lines, 130, ("interrupted",), wrong)
         return run
 
     for delay in (0.01, 0.04, 0.1):

@@ -196,3 +196,21 @@ def test_a_repeated_key_in_a_task_set_file_is_refused(tmp_path):
 def test_formation_variants_error_names_the_variant():
     with pytest.raises(ValueError, match=r"formation_variants: 'paper' cannot be drawn.*4 followers"):
         CascadeFormationConfig(n_followers=5, formation_variants=("paper",))
+
+
+def test_validation_of_a_redraw_set_steps_its_groups_as_one_batch_with_the_same_figures():
+    import dataclasses
+
+    from training.task_evaluation import validation_summary
+    from training.tasks import TaskSet
+
+    cells = tuple(TaskCell(2, f, t) for f in ("grid", "random:5") for t in ("straight", "turns:9"))
+    plain = TaskSet("four", cells)
+    base = CascadeFormationConfig(max_steps=150, observe_plan=True)
+    one_by_one = validation_summary("expert", plain, base, 8, seed=3)
+    grouped = validation_summary("expert", dataclasses.replace(plain, redraw=True), base, 8, seed=3)
+    assert list(grouped["cells"]) == [c.name for c in cells]
+    for name, summary in one_by_one["cells"].items():
+        assert grouped["cells"][name]["success_rate"] == summary["success_rate"]
+        assert grouped["cells"][name]["collision_rate"] == summary["collision_rate"]
+        assert np.isclose(grouped["cells"][name]["mean_return"], summary["mean_return"], rtol=1e-6)

@@ -15,7 +15,6 @@ import signal
 import stat
 import subprocess
 import sys
-import time
 import zipfile
 from pathlib import Path
 
@@ -28,6 +27,19 @@ from cascade_env.io import AtomicSet, atomic_files, check_writable_file, write_j
 from cascade_env.video import RecordingError, VideoWriter, mp4_problem
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load_probe():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("reliability_probe", ROOT / "benchmarks" / "reliability_probe.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault(spec.name, module)  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+_PROBE = _load_probe()  # the probe's interrupting scripts, shared with its outputs surface
 PRETRAINED = ROOT / "training" / "pretrained" / "generalist.zip"
 SHORT = ["--episodes", "1", "--max-steps", "5"]
 
@@ -183,18 +195,8 @@ def test_an_interrupt_during_the_renames_waits_until_the_set_is_whole(tmp_path, 
     assert json.loads((out / "training.json").read_text()) == {"new": True}
 
 
-# SIGINT right after model.zip is renamed into place (the moment between the model and its record).
-INTERRUPT_AFTER_SAVE = """
-import os, signal, sys
-real = os.replace
-def replace(src, dst, *args, **kwargs):
-    real(src, dst, *args, **kwargs)
-    if str(dst).endswith("model.zip") and "checkpoints" not in str(dst):
-        os.kill(os.getpid(), signal.SIGINT)
-os.replace = replace
-from training.cli import main
-sys.exit(main(sys.argv[1:]))
-"""
+# SIGINT right after model.zip is renamed into place (the moment between the model and its record): the probe's.
+INTERRUPT_AFTER_SAVE = _PROBE.INTERRUPT_AFTER_SAVE
 
 
 @pytest.mark.parametrize("algo, budget", [
@@ -267,20 +269,8 @@ needs_minari = pytest.mark.skipif(not all(__import__("importlib").util.find_spec
 
 DATASET = ["dataset", "--episodes", "2", "--max-steps", "30", "--observe-plan", "--no-last-action"]
 
-# Minari has made the dataset's folder (in the child that writes it): then SIGINT to the command.
-INTERRUPT_AFTER_MINARI = """
-import os, signal, sys, time
-import minari
-real = minari.DataCollector.create_dataset
-def create_dataset(self, *args, **kwargs):
-    data = real(self, *args, **kwargs)
-    os.kill(os.getppid(), signal.SIGINT)
-    time.sleep(60)
-    return data
-minari.DataCollector.create_dataset = create_dataset
-from training.cli import main
-sys.exit(main(sys.argv[1:]))
-"""
+# Minari has made the dataset's folder (in the child that writes it): then SIGINT to the command (the probe's).
+INTERRUPT_AFTER_MINARI = _PROBE.INTERRUPT_AFTER_MINARI
 
 
 @needs_minari
@@ -365,21 +355,8 @@ def test_an_incomplete_mp4_is_named_and_never_renamed_into_place(tmp_path):
 def test_a_second_ctrl_c_while_recording_is_quiet_and_leaves_nothing(tmp_path, delay):
     target = tmp_path / "x.mp4"
     target.write_bytes(b"the previous video")
-    proc = subprocess.Popen([sys.executable, "-m", "training.cli", "rollout", "--episodes", "40", "--record",
-                             str(target)], env=_env(), cwd=ROOT, stderr=subprocess.PIPE)
-    try:
-        t0 = time.monotonic()
-        while not any(p.stat().st_size > 0 for p in tmp_path.glob(".x.mp4.*")):
-            assert time.monotonic() - t0 < 120
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
-        time.sleep(delay)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        proc.kill()
-    lines = err.decode().strip().splitlines()
-    assert proc.returncode == 130 and len(lines) == 1 and "interrupted" in lines[0], lines
+    status, lines = _PROBE.record_and_interrupt_twice(target, delay, cwd=ROOT)
+    assert status == 130 and len(lines) == 1 and "interrupted" in lines[0], lines
     assert target.read_bytes() == b"the previous video" and _leftovers(tmp_path) == []
 
 

@@ -15,6 +15,7 @@ import difflib
 import io
 import json
 import math
+import os
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -710,7 +711,8 @@ def save_model(model, path: str | Path) -> Path:
     return path
 
 
-def save_run(out: str | Path, model, record: Mapping[str, Any], curve: list[dict] | None = None) -> Path:
+def save_run(out: str | Path, model, record: Mapping[str, Any], curve: list[dict] | None = None,
+             logs: str | Path | None = None) -> Path:
     """A run's outputs as one set, whole or not at all: ``out/training.json``, ``out/curve.csv``, ``out/model.zip``.
 
     Every file is written to a temporary first and then all are renamed in one
@@ -720,6 +722,8 @@ def save_run(out: str | Path, model, record: Mapping[str, Any], curve: list[dict
     learning curve; without one, a ``curve.csv`` an earlier run left in ``out``
     is removed in the same step (it describes another model). The model is
     renamed last: it carries its own record (:func:`attach_training_record`).
+    ``logs``: a folder (on ``out``'s file system) whose files, SB3's ``progress.csv`` and
+    TensorBoard events, join the set; an earlier run's events in ``out`` leave in the same step.
     Returns the model's path.
     """
     from cascade_env.io import atomic_files
@@ -731,6 +735,12 @@ def save_run(out: str | Path, model, record: Mapping[str, Any], curve: list[dict
             files.write_csv(out / "curve.csv", curve)
         else:
             files.remove(out / "curve.csv")
+        if logs is not None:
+            for old in out.glob("events.out.tfevents*"):
+                files.remove(old)
+            for log in sorted(Path(logs).iterdir()):
+                if log.is_file():
+                    os.replace(log, files.path(out / log.name))
         model.save(files.path(out / "model.zip"))
     return out / "model.zip"
 

@@ -9,7 +9,11 @@ TensorBoard (``out/tb``), checkpoints to ``out/checkpoints``.
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -182,41 +186,55 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
                              init=None if init is None else str(init), **residual)
     attach_training_record(model, record)  # in the model and every checkpoint
     out.mkdir(parents=True, exist_ok=True)
-    model.set_logger(configure(str(out), ["csv", "tensorboard"]))
-    callbacks = [atomic_checkpoint_callback(save_freq=max(hp.checkpoint_every_steps // venv.num_envs, 1),
-                                            save_path=out / "checkpoints", name_prefix="ppo")]
-    if init is not None and steps:
-        from .expert_imitation import ExpertImitation
+    # SB3's logs (progress.csv, the TensorBoard events) go to a hidden folder of this run, published with
+    # the model and its record (save_run): an interrupted run leaves the previous run's set as it was.
+    with _staged_logs(out) as logs:
+        model.set_logger(configure(str(logs), ["csv", "tensorboard"]))
+        callbacks = [atomic_checkpoint_callback(save_freq=max(hp.checkpoint_every_steps // venv.num_envs, 1),
+                                                save_path=out / "checkpoints", name_prefix="ppo")]
+        if init is not None and steps:
+            from .expert_imitation import ExpertImitation
 
-        imitation = ExpertImitation(train_config, steps, batch, hp.finetune_imitation_learning_rate, seed)
-        callbacks.append(imitation)
-    callback = CallbackList(callbacks)
-    warmup = int(hp.finetune_value_warmup_fraction * timesteps) if init is not None else 0
-    if warmup:
-        fit_critic(model, warmup, hp.finetune_value_warmup_epochs, hp.finetune_value_warmup_learning_rate,
-                   callback=callback, progress_bar=progress_bar)
-    model.learn(total_timesteps=timesteps - warmup, callback=callback, progress_bar=progress_bar,
-                reset_num_timesteps=init is None and not warmup)
-    wall = time.perf_counter() - t0
-    save_run(out, model, record)  # the model and its record: whole or not at all
-    result = {"view": view, "timesteps": int(model.num_timesteps), "value_warmup_timesteps": warmup,
-              "train_wall_s": wall, "model": str(out / "model.zip"),
-              "train_terminate_on_collision": train_config.terminate_on_collision,
-              "hard_starts": 0 if hard is None else hard,
-              "hard_start_fraction": hard_fraction if hard else 0.0,
-              "imitation_samples": 0 if imitation is None else imitation.samples}
-    if tasks is not None:
-        result["tasks"] = tasks.name
-    if eval_episodes:
-        if tasks is None:
-            from .evaluation import evaluate_batched
+            imitation = ExpertImitation(train_config, steps, batch, hp.finetune_imitation_learning_rate, seed)
+            callbacks.append(imitation)
+        callback = CallbackList(callbacks)
+        warmup = int(hp.finetune_value_warmup_fraction * timesteps) if init is not None else 0
+        if warmup:
+            fit_critic(model, warmup, hp.finetune_value_warmup_epochs, hp.finetune_value_warmup_learning_rate,
+                       callback=callback, progress_bar=progress_bar)
+        model.learn(total_timesteps=timesteps - warmup, callback=callback, progress_bar=progress_bar,
+                    reset_num_timesteps=init is None and not warmup)
+        wall = time.perf_counter() - t0
+        model.logger.close()
+        save_run(out, model, record, logs=logs)  # the model, its record and its logs: whole or not at all
+        result = {"view": view, "timesteps": int(model.num_timesteps), "value_warmup_timesteps": warmup,
+                  "train_wall_s": wall, "model": str(out / "model.zip"),
+                  "train_terminate_on_collision": train_config.terminate_on_collision,
+                  "hard_starts": 0 if hard is None else hard,
+                  "hard_start_fraction": hard_fraction if hard else 0.0,
+                  "imitation_samples": 0 if imitation is None else imitation.samples}
+        if tasks is not None:
+            result["tasks"] = tasks.name
+        if eval_episodes:
+            if tasks is None:
+                from .evaluation import evaluate_batched
 
-            result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
-        else:
-            from .task_evaluation import validation_summary
+                result["evaluation"] = evaluate_batched(config, model, eval_episodes, seed=10_000 + seed)["summary"]
+            else:
+                from .task_evaluation import validation_summary
 
-            result["evaluation"] = validation_summary(model, tasks, config, eval_episodes, 10_000 + seed)
-    return result
+                result["evaluation"] = validation_summary(model, tasks, config, eval_episodes, 10_000 + seed)
+        return result
+
+
+@contextmanager
+def _staged_logs(out: Path) -> Iterator[Path]:
+    """A hidden folder in ``out`` for a run's logs until they are published; removed whatever happens."""
+    logs = Path(tempfile.mkdtemp(prefix=".logs.", suffix=".tmp", dir=out))
+    try:
+        yield logs
+    finally:
+        shutil.rmtree(logs, ignore_errors=True)
 
 
 def _model_encoder(model) -> dict[str, Any]:

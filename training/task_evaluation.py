@@ -247,12 +247,22 @@ def validation_summary(policy: Any, task_set: TaskSet, base_config: CascadeForma
     has); ``cells`` holds each cell's summary by name. What training scores
     its iterates with on a task set (no expert runs).
     """
-    from .evaluation import evaluate_batched
-    from .tasks import split_count
+    from .evaluation import evaluate_batched, evaluate_cells_batched
+    from .tasks import group_config, split_count, variant_groups
 
     counts = split_count(episodes, len(task_set))
-    summaries = {cell.name: evaluate_batched(config_for(cell, base_config), policy, n, seed)["summary"]
-                 for cell, n in zip(task_set.cells, counts)}
+    summaries: dict[str, dict] = {}
+    # A redraw group whose cells have as many episodes each is stepped as one batch (the same episodes).
+    for group in variant_groups(task_set):
+        cells = [task_set.cells[k] for k in group]
+        if len(group) > 1 and len({counts[k] for k in group}) == 1:
+            results = evaluate_cells_batched([config_for(c, base_config) for c in cells],
+                                             group_config(cells, base_config), policy, counts[group[0]], seed)
+            summaries.update({c.name: r["summary"] for c, r in zip(cells, results)})
+        else:
+            summaries.update({c.name: evaluate_batched(config_for(c, base_config), policy, counts[k], seed)["summary"]
+                              for c, k in zip(cells, group)})
+    summaries = {c.name: summaries[c.name] for c in task_set.cells}  # in the set's order
     out: dict[str, Any] = {}
     first = next(iter(summaries.values()))
     for key in first:

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .families import family_seed, member_name
+
 __all__ = ["FORMATIONS", "FORMATION_FAMILY", "RANDOM_SHAPES", "is_formation_name", "random_formation_name",
            "formation_slots", "random_formation", "validate_slots", "Platoons", "decompose_platoons"]
 
@@ -22,27 +24,16 @@ FORMATIONS = ("paper", "wedge", "column", "echelon", "line", "diamond", "grid")
 FORMATION_FAMILY = "random"
 #: The shapes a random template is drawn from (:func:`random_formation`).
 RANDOM_SHAPES = ("rows", "chevron", "arc", "scatter")
-_SEED_MAX = 2**31 - 1
 
 
 def random_formation_name(seed: int) -> str:
     """The name of the procedural formation drawn from ``seed``: ``"random:<seed>"``."""
-    return f"{FORMATION_FAMILY}:{int(seed)}"
-
-
-def _family_seed(name: object, family: str) -> int | None:
-    """The seed of ``"<family>:<seed>"`` (an integer in ``[0, 2**31 - 1]``), else ``None``."""
-    if not isinstance(name, str) or not name.startswith(family + ":"):
-        return None
-    digits = name[len(family) + 1:]
-    if not digits.isdigit() or digits != str(int(digits)) or int(digits) > _SEED_MAX:
-        return None
-    return int(digits)
+    return member_name(FORMATION_FAMILY, seed)
 
 
 def is_formation_name(name: object) -> bool:
     """Whether ``name`` names a formation: one of :data:`FORMATIONS`, or ``"random:<seed>"``, seed in [0, 2**31 - 1]."""
-    return (isinstance(name, str) and name in FORMATIONS) or _family_seed(name, FORMATION_FAMILY) is not None
+    return (isinstance(name, str) and name in FORMATIONS) or family_seed(name, FORMATION_FAMILY) is not None
 
 
 def random_formation(seed: int, n_followers: int, spacing_m: float = 1.0) -> np.ndarray:
@@ -150,7 +141,7 @@ def formation_slots(name: str, n_followers: int, spacing_m: float = 1.0) -> np.n
     ``random:<seed>`` is a procedural template (:func:`random_formation`).
     """
     n, d = int(n_followers), float(spacing_m)
-    seed = _family_seed(name, FORMATION_FAMILY)
+    seed = family_seed(name, FORMATION_FAMILY)
     if seed is not None:
         return random_formation(seed, n, d)
     if name == "paper":

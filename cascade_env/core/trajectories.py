@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .families import family_seed, member_name
 from .kinematics import wrap_angle
 
 __all__ = [
@@ -257,26 +258,16 @@ class RandomTurns(LeaderTrajectory):
 TRAJECTORIES = {"straight": Straight, "circle": Circle, "lane_change": LaneChange, "figure_eight": FigureEight}
 #: The procedural family: ``"turns:<seed>"`` names one :class:`RandomTurns` path per seed.
 PATH_FAMILY = "turns"
-_SEED_MAX = 2**31 - 1
 
 
 def random_path_name(seed: int) -> str:
     """The name of the procedural path drawn from ``seed``: ``"turns:<seed>"``."""
-    return f"{PATH_FAMILY}:{int(seed)}"
-
-
-def _path_seed(name: object) -> int | None:
-    if not isinstance(name, str) or not name.startswith(PATH_FAMILY + ":"):
-        return None
-    digits = name[len(PATH_FAMILY) + 1:]
-    if not digits.isdigit() or digits != str(int(digits)) or int(digits) > _SEED_MAX:
-        return None
-    return int(digits)
+    return member_name(PATH_FAMILY, seed)
 
 
 def is_trajectory_name(name: object) -> bool:
     """Whether ``name`` names a leader path: one of :data:`TRAJECTORIES`, or ``"turns:<seed>"`` (seed < 2**31)."""
-    return (isinstance(name, str) and name in TRAJECTORIES) or _path_seed(name) is not None
+    return (isinstance(name, str) and name in TRAJECTORIES) or family_seed(name, PATH_FAMILY) is not None
 
 
 def make_trajectory(name: str, speed_m_s: float = 0.4, mirrored: bool = False, scale: float = 1.0
@@ -315,7 +306,7 @@ def _named_trajectory(name: str, speed_m_s: float, scale: float) -> LeaderTrajec
         _positive("leader_speed_m_s", speed_m_s)
         # Gerono's lemniscate of size a has length about 6.1 a.
         return FigureEight(size_m=size, period_s=6.1 * size / speed_m_s)
-    seed = _path_seed(name)
+    seed = family_seed(name, PATH_FAMILY)
     if seed is not None:
         return RandomTurns(speed_m_s, seed, min_radius_m=7.2 * scale)
     raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)} or 'turns:<seed>', got {name!r}")
