@@ -31,7 +31,9 @@ __all__ = ["StrategyPolicy", "expert_policy", "find_task"]
 
 
 def find_task(env: Any) -> FormationTask:
-    """The :class:`FormationTask` behind any env of this project (wrapped or not)."""
+    """The :class:`FormationTask` behind any env of this project (wrapped or not), or ``env`` if it is one."""
+    if isinstance(env, FormationTask):
+        return env
     for candidate in (env, getattr(env, "unwrapped", None)):
         task = getattr(candidate, "task", None)
         if isinstance(task, FormationTask):
@@ -46,7 +48,8 @@ class StrategyPolicy:
     """A batched strategy (``cascade``, ``hybrid`` or ``vr``) driving an env of this project.
 
     Args:
-        env: the env it drives: the PettingZoo parallel env, the gym env, or a vector env.
+        env: the env it drives: the PettingZoo parallel env, the gym env, a vector env, or a bare
+            :class:`~cascade_env.core.task.FormationTask`.
         strategy: ``"cascade"`` (the expert), ``"hybrid"`` or ``"vr"``.
         **strategy_kwargs: passed to the strategy's constructor (gains, P.O.P settings).
     """

@@ -218,7 +218,7 @@ def main() -> None:
             continue
         splits = [("train", train_eval), ("held_out", held)] + list(reported.items())
         for split, task_set in splits:
-            if learner == "dagger" and split != "held_out" and split != "train":
+            if learner == "dagger" and split not in ("train", "held_out"):
                 continue  # the extrapolation and one-factor tables: of the shipped stage only
             t0 = time.perf_counter()
             table = evaluate_tasks(str(model), task_set, config, episodes=args.eval_episodes, seed=EVAL_SEED,

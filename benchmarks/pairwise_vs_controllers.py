@@ -14,7 +14,6 @@ import numpy as np
 
 from baselines.policies import StrategyPolicy
 from cascade_env import CascadeFormationConfig, FormationTask
-from training.evaluation import _TaskEnv
 
 
 def _time(fn, reps: int = 10) -> float:
@@ -33,7 +32,7 @@ def main() -> None:
                                      spawn_x_range_m=(-side, 0.0), spawn_y_range_m=(-side / 2, side / 2))
         task = FormationTask(cfg, b)
         task.reset(seeds=list(range(b)))
-        policy = StrategyPolicy(_TaskEnv(task))
+        policy = StrategyPolicy(task)
         for _ in range(20):  # past the first phase changes
             task.step(policy.actions())
         fleet = task.fleet

@@ -55,7 +55,7 @@ def test_a_zero_correction_acts_exactly_as_the_vr_law(encoder):
     task.reset(seeds=seeds)
     twin.reset(seeds=seeds)
     learned = ModelPolicy(model, CONFIG, task.obs_dim, task=task)
-    law = StrategyPolicy(type("V", (), {"task": twin})(), "vr")
+    law = StrategyPolicy(twin, "vr")
     for _ in range(60):
         mine = learned(task.observe().reshape(4, -1)).reshape(4, CONFIG.n_followers, 2)
         vr = law.actions()

@@ -177,13 +177,6 @@ def _evaluate_at_once(config: CascadeFormationConfig, policy: str, episodes: int
             "trajectory_episode0": np.array(trajectory), "slots_end_episode0": slots}
 
 
-class _TaskEnv:
-    """Just enough of an env for a :class:`StrategyPolicy` to drive a bare task."""
-
-    def __init__(self, task):
-        self.task = task
-
-
 def evaluate_strategy_batched(config: CascadeFormationConfig, policy: str, episodes: int = 200,
                               seed: int = 0) -> dict[str, Any]:
     """:func:`evaluate` for ``expert``/``hybrid``/``vr``, all episodes at once on one batched task.
@@ -284,7 +277,7 @@ def _run_batched(task, policy: Any, seed: int, label: str | None,
         if policy not in _STRATEGY_OF:
             raise ValueError(f"batched evaluation takes one of {sorted(_STRATEGY_OF) + ['random']} or a model, "
                              f"got {policy!r}")
-        strategy = StrategyPolicy(_TaskEnv(task), _STRATEGY_OF[policy])
+        strategy = StrategyPolicy(task, _STRATEGY_OF[policy])
         act_fn = lambda: strategy.actions()  # noqa: E731
         label = label or policy
     else:

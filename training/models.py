@@ -815,13 +815,6 @@ def model_view(model, config: CascadeFormationConfig, obs_dim: int) -> str:
                      f"fleet ({config.n_followers * obs_dim},) of this config: train and evaluate with the same config")
 
 
-class _TaskView:
-    """A bare holder of a :class:`~cascade_env.core.task.FormationTask`, for ``StrategyPolicy(view, ...)``."""
-
-    def __init__(self, task) -> None:
-        self.task = task
-
-
 class ModelPolicy:
     """A saved or live model acting on the centralized gym env (``(N D,)`` observations).
 
@@ -863,7 +856,7 @@ class ModelPolicy:
                                  "task it acts on: ModelPolicy(..., task=task)")
             from baselines.policies import StrategyPolicy
 
-            self._vr = StrategyPolicy(_TaskView(task), "vr")
+            self._vr = StrategyPolicy(task, "vr")
         self.n, self.obs_dim = config.n_followers, obs_dim
         self.action_filter_alpha = (record_action_filter_alpha(model) if action_filter_alpha is None
                                     else check_action_filter_alpha(action_filter_alpha))
