@@ -7,6 +7,7 @@ from .controllers import (
     VirtualRobotTracking,
     saturate,
 )
+from .state import CascadeState, FollowerState
 from .strategies import (
     AVOIDANCE_MODES,
     STRATEGIES,
@@ -21,5 +22,5 @@ from .strategies import (
 __all__ = [
     "KanayamaTracking", "SeparationBearingControl", "SeparationSeparationControl", "VirtualRobotTracking", "saturate",
     "AVOIDANCE_MODES", "STRATEGIES", "CascadeStrategy", "FormationStrategy", "HybridStrategy", "Mode",
-    "VROnlyStrategy", "make_strategy",
+    "VROnlyStrategy", "make_strategy", "FollowerState", "CascadeState",
 ]

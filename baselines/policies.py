@@ -8,10 +8,14 @@ sees only through its observation. A :class:`StrategyPolicy` is therefore built
 :meth:`StrategyPolicy.predict` is accepted for SB3 compatibility and ignored.
 
 Its per-episode plan (the cascade's platoons and P.O.P's) is made when it sees a
-new episode (``fleet.episode_id`` changed), and its modes advance once per env
-step: calling it twice on the same step returns the same actions, so it can
-label states visited by another policy (DAgger) as long as it is asked once per
-step along that trajectory. Actions are in the env's normalized action space:
+new episode (``fleet.episode_id`` changed): the P.O.P's are the task's plan,
+handed over by :meth:`~cascade_env.core.task.FormationTask.plan` (the one a learner
+observes with ``observe_plan``), and kept by the strategy; the policy writes
+nothing into the task but what the renderer shows (:meth:`FormationTask.show
+<cascade_env.core.task.FormationTask.show>`: the modes and the P.O.P spots).
+Its modes advance once per env step: calling it twice on the same step returns
+the same actions, so it can label states visited by another policy (DAgger) as
+long as it is asked once per step along that trajectory. Actions are in the env's normalized action space:
 :meth:`StrategyPolicy.actions` in the core's dtype (float64 by default), with which
 the env reproduces the core's trajectory to rounding; ``predict`` and ``__call__``
 in the action space's float32.
@@ -23,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from cascade_env.core.modes import mode_name
 from cascade_env.core.task import FormationTask
 
 from .strategies import CascadeStrategy, make_strategy
@@ -60,8 +65,8 @@ class StrategyPolicy:
         self._vector = hasattr(env, "num_envs")
         self.name = strategy
         self.strategy = make_strategy(strategy, self.task.config, **strategy_kwargs)
-        if isinstance(self.strategy, CascadeStrategy) and self.strategy.plans_as_task:
-            self.task.enable_plan()
+        # The cascade with the default P.O.P settings follows the task's plan; other settings plan their own.
+        self._task_plan = isinstance(self.strategy, CascadeStrategy) and self.strategy.plans_as_task
         b = self.task.batch_size
         self._seen_episode = np.zeros(b, dtype=np.int64)
         self._key: tuple | None = None
@@ -74,9 +79,9 @@ class StrategyPolicy:
         fleet = self.task.fleet
         fresh = fleet.episode_id != self._seen_episode
         if fresh.any():
-            if isinstance(self.strategy, CascadeStrategy) and self.strategy.plans_as_task:
+            if self._task_plan:
                 # The task's own plan, the one it observes: the expert follows what a learner sees.
-                self.strategy.reset(fleet, fresh, pop_xy=self.task.pop_xy[fresh])
+                self.strategy.reset(fleet, fresh, pop_xy=self.task.plan(fresh))
             else:
                 self.strategy.reset(fleet, fresh)
             self._seen_episode = fleet.episode_id.copy()
@@ -85,13 +90,29 @@ class StrategyPolicy:
         if key != self._key:
             self._action = self.strategy.act(fleet) / self._limit
             self._key = key
-            self.task.display_mode[:] = self.strategy.mode  # for the renderer's colours
+            self.task.show(self.strategy.display_mode, getattr(self.strategy, "pop_xy", None))
         return self._action.copy()
 
     @property
     def mode(self) -> np.ndarray:
-        """Each follower's current mode ``(B, N)`` (values of :class:`~baselines.strategies.Mode`)."""
+        """Each follower's current mode ``(B, N)``: the law that made its action (``modes.RECORDED_MODES``)."""
         return self.strategy.mode
+
+    @property
+    def display_mode(self) -> np.ndarray:
+        """``(B, N)``: :attr:`mode` refined by its sub-state (turning round, approach, detour, squeeze)."""
+        return self.strategy.display_mode
+
+    def info(self, b: int = 0) -> dict[str, np.ndarray | tuple[str, ...]]:
+        """What the expert is doing in env ``b``, for an env's ``info``: ``mode`` ``(N,)`` int8 and its names.
+
+        ``mode`` is :attr:`display_mode` (every sub-state a mode of its own), ``mode_name``
+        the name of each (:func:`~cascade_env.core.modes.mode_name`, ``"none"`` before the
+        policy has acted).
+        """
+        shown = self.strategy.display_mode
+        mode = shown[b].copy() if len(shown) else np.full(self.task.config.n_followers, -1, dtype=np.int8)
+        return {"mode": mode, "mode_name": tuple(mode_name(m) for m in mode)}
 
     def predict(self, observation: Any = None, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, None]:

@@ -4,13 +4,13 @@
         [--tasks train-grid] [--alphas 0,0.5,0.8] [--episodes 10] [--seed 50000] [--json FILE]
 
 Each follower applies ``u_t = alpha u_(t-1) + (1 - alpha) pi(o_t)`` (``u_(-1) = 0``,
-normalized actions; :class:`training.models.ModelPolicy`), so ``alpha = 0`` is the
+normalized actions; :class:`training.model_policy.ModelPolicy`), so ``alpha = 0`` is the
 policy as trained, whatever filter its record holds. The policy never sees the
 filter (it does not observe its own last action), so this measures what the
 filter costs and saves at deployment, without retraining. For every cell of
 the task set and every ``alpha``: success, collision, time to formation and the
 control total variation of the applied actions, with the TV's ratio to the
-expert's on the same seeded episodes (issue 17's target: <= 2x).
+expert's on the same seeded episodes (the target: <= 2x).
 """
 
 from __future__ import annotations
@@ -23,7 +23,9 @@ import numpy as np
 
 from cascade_env.io import write_json_atomic
 from training.evaluation import evaluate_batched, evaluate_strategy_batched
-from training.models import config_from_dict, load_model, model_record
+from training.records import config_from_dict
+from training.registry import model_record
+from training.sb3_models import load_model
 from training.tasks import config_for, load_task_set
 
 

@@ -15,7 +15,8 @@ import time
 
 from cascade_env import CascadeFormationConfig
 from training.evaluation import evaluate
-from training.models import config_from_dict, model_record
+from training.records import config_from_dict
+from training.registry import model_record
 
 
 def main() -> None:

@@ -11,8 +11,8 @@ success, collision rate, mean time to formation and mean final error. A cell who
 slots no unicycle can hold within the limits is refused by the config; it is listed
 as refused, with the limit it breaks. ``--mirror`` and ``--scale`` run every
 cell on the mirrored path (turning right) or the path's lengths times the scale
-(the config's ``mirror_trajectory`` and ``trajectory_scale``). Target (issue 16): the expert's success
->= 0.98 with no collision in every cell that is not refused.
+(the config's ``mirror_trajectory`` and ``trajectory_scale``). Target: the expert's
+success >= 0.98 with no collision in every cell that is not refused.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/expert_success.py [--episodes 200] [--seed 0] [--json FILE]
 
-Target (issue 3): expert success rate >= 98 % and no collision over 200 episodes.
+Target: expert success rate >= 98 % and no collision over 200 episodes.
 Episode i starts as ``reset(seed=seed + i)`` of ``CascadeFormation-v0``.
 """
 

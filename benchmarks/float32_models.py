@@ -17,7 +17,7 @@ from pathlib import Path
 
 from cascade_env import CascadeFormationConfig
 from training.evaluation import evaluate_batched
-from training.models import load_model
+from training.sb3_models import load_model
 
 DEFAULT_MODELS = ("runs/learning_v4/dagger/model.zip", "runs/learning_v4/ppo_finetune/model.zip")
 

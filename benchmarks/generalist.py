@@ -6,7 +6,8 @@
         [--encoder mlp|attention] [--encoder-width 64] [--n-neighbours K] [--design pure|residual]
         [--residual-scale 1.0] [--dart 0.0] [--iterations 4] [--episodes-per-iteration 256]
         [--epochs-per-iteration 2] [--beta-decay 0.5] [--net-arch 256,256] [--finetune-timesteps 6000000]
-        [--finetune-fleets 256] [--smoothness 0.5] [--tolerance-margin 0.0] [--finetune-env reward_NAME=VALUE ...]
+        [--finetune-fleets 256] [--init MODEL] [--value-warmup 0.3] [--smoothness 0.5] [--tolerance-margin 0.0]
+        [--finetune-env reward_NAME=VALUE ...]
         [--action-filter 0.8] [--eval-episodes 20] [--redraw] [--observe-slot-motion] [--seed 0]
         [--skip dagger finetune]
 
@@ -28,7 +29,7 @@ The whole pipeline, each stage timed:
    for room inside the 5 cm / 5 degree tolerance (``reward_tolerance_margin``);
    the fine-tuned model's record then holds the deployment low-pass
    ``--action-filter`` (``u = alpha u_prev + (1 - alpha) pi(o)``,
-   :class:`training.models.ModelPolicy`), with which it is scored and shipped;
+   :class:`training.model_policy.ModelPolicy`), with which it is scored and shipped;
 3. the per-cell tables (:func:`training.task_evaluation.evaluate_tasks`) of both
    learners and the expert on the same seeded episodes (seeds 50000+) of the
    training cells (``--train-eval``: the training set where it is the named grid,
@@ -57,8 +58,8 @@ import numpy as np
 
 from cascade_env import CascadeFormationConfig
 from cascade_env.io import write_json_atomic
-from training.imitation import train_dagger
-from training.models import check_action_filter_alpha, write_action_filter
+from training.dagger import train_dagger
+from training.model_policy import check_action_filter_alpha, write_action_filter
 from training.ppo import train_ppo
 from training.task_evaluation import (
     axis_table,
@@ -124,6 +125,12 @@ def main() -> None:
     parser.add_argument("--net-arch", default="256,256")
     parser.add_argument("--finetune-timesteps", type=int, default=6_000_000)
     parser.add_argument("--finetune-lr", type=float, default=3e-5)
+    parser.add_argument("--init", default=None, metavar="MODEL",
+                        help="the model the fine-tune starts from (default: this run's DAgger's last iterate, "
+                             "OUT/dagger/last.zip); another run's fine-tuned model continues its fine-tune")
+    parser.add_argument("--value-warmup", type=float, default=None, metavar="FRACTION",
+                        help="the fine-tune's steps spent on the critic alone (finetune_value_warmup_fraction; "
+                             "default the settings', 0.3; 0 for a model whose critic is trained already)")
     parser.add_argument("--finetune-fleets", type=int, default=256,
                         help="the fine-tune's fleets, spread over the training cells")
     parser.add_argument("--smoothness", type=float, default=0.5,
@@ -200,8 +207,9 @@ def main() -> None:
                                                     "selected_iteration": dagger["selected_iteration"]})
     if "finetune" not in args.skip:
         t0 = time.perf_counter()
-        tuned = train_ppo(config.replace(**finetune_env), out / "finetune",
-                          args.finetune_timesteps, seed=args.seed, init=str(out / "dagger" / "last.zip"),
+        warmup = {} if args.value_warmup is None else {"finetune_value_warmup_fraction": args.value_warmup}
+        tuned = train_ppo(config.replace(**finetune_env), out / "finetune", args.finetune_timesteps,
+                          seed=args.seed, init=args.init or str(out / "dagger" / "last.zip"), **warmup,
                           progress_bar=False, eval_episodes=0, learning_rate=args.finetune_lr, tasks=train,
                           finetune_hard_start_probe_episodes=min(10 * len(train), 1000),
                           finetune_imitation_steps=0, n_fleets=args.finetune_fleets)

@@ -11,7 +11,7 @@ with the cascade plan (``observe_plan=True``; ``--no-plan`` drops it) and withou
 one's own last action (``observe_last_action=False``; ``--last-action`` keeps
 it). PPO from scratch runs on the env's default config, as it comes. Scores each on the same seeded episodes as the
 expert (success also at a 0.1 m tolerance), prints a table and writes
-``results.json`` and learning curves (``curves_dagger.png``, ``curves_ppo.png``). Targets (issue 5): BC >= 80 % of the
+``results.json`` and learning curves (``curves_dagger.png``, ``curves_ppo.png``). Targets: BC >= 80 % of the
 expert's success rate; DAgger >= 95 % of it with collision rate <= 1 %; PPO from
 scratch >= 70 % success; PPO fine-tuned >= the expert's success with a shorter
 mean time to formation.
@@ -27,11 +27,12 @@ from pathlib import Path
 
 from cascade_env import CascadeFormationConfig
 from cascade_env.io import write_json_atomic
+from training.bc import train_bc
+from training.dagger import train_dagger
 from training.evaluation import evaluate_batched
 from training.figures import plot_learning_curves
-from training.imitation import train_bc, train_dagger
-from training.models import load_model
 from training.ppo import train_ppo
+from training.sb3_models import load_model
 
 _RESULT_OF = {"bc": "bc", "dagger": "dagger", "ppo": "ppo", "finetune": "ppo_finetune"}
 
@@ -46,7 +47,7 @@ def main() -> None:
     parser.add_argument("--out", default="runs/learning")
     parser.add_argument("--ppo-timesteps", type=int, default=3_000_000)
     parser.add_argument("--finetune-timesteps", type=int, default=2_000_000,
-                        help="the fine-tune's budget, its critic's warm-up included (1 M: 0.990-0.995 success)")
+                        help="the fine-tune's budget, its critic's warm-up included")
     parser.add_argument("--finetune-lr", type=float, default=3e-5,
                         help="PPO learning rate of the fine-tune (1e-4 lost the 0.05 m precision)")
     parser.add_argument("--eval-episodes", type=int, default=200)
@@ -111,7 +112,7 @@ def main() -> None:
         t0 = time.perf_counter()
         # From DAgger's last iterate, not its best validated one: an early iterate, fitted
         # mostly on the expert's own states, can score best and still come apart under
-        # PPO's exploration (release 6: iterate 2, 1.000 held out, fine-tuned to 0.290).
+        # PPO's exploration.
         tuned = train_ppo(config, out / "ppo_finetune", args.finetune_timesteps, seed=args.seed,
                           init=str(out / "dagger" / "last.zip"), progress_bar=False, eval_episodes=0,
                           learning_rate=args.finetune_lr)

@@ -1,4 +1,4 @@
-"""This project's envs against the issue's peers, on the same machine in the same minutes.
+"""This project's envs against its peers (VMAS, PettingZoo MPE), on the same machine in the same minutes.
 
     python3 -m venv .venv-peers
     .venv-peers/bin/pip install torch==2.13.0 vmas mpe2 && .venv-peers/bin/pip install -e .
@@ -8,7 +8,7 @@ The peers are optional and live in their own venv (VMAS pulls in the old
 ``gym`` package): VMAS ``simple_spread`` (torch on the CPU, continuous actions)
 at 4096 envs and at one, and PettingZoo MPE's ``simple_spread_v3`` (the ``mpe2``
 package) as a parallel env, both with 5 agents; this project's parallel env and
-vector env at N = 4 (the issue's targets) and N = 5 (the peers' agent count).
+vector env at N = 4 (the default, the throughput targets') and N = 5 (the peers' agent count).
 Random actions drawn beforehand, not timed; an agent-step is one agent's step.
 Each figure is the median of 5 timed runs after a warm-up, in rounds that
 alternate the envs, then the median over rounds. A peer that is not installed

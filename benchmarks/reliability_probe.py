@@ -1,4 +1,4 @@
-"""Reliability probe (issue 19): bad and edge inputs on every surface a user touches, each one classified.
+"""Reliability probe: bad and edge inputs on every surface a user touches, each one classified.
 
     .venv/bin/python benchmarks/reliability_probe.py [--surface config options ...] [--no-cli]
         [--timeout 10] [--json FILE]

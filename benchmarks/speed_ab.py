@@ -2,8 +2,8 @@
 
     .venv/bin/python benchmarks/speed_ab.py --baseline REV [--rounds 3]
 
-Runs of ``cascade-formation bench`` minutes apart differ by 10-20 % on a shared
-2-core machine, more than most single changes gain. This checks the baseline
+Runs of ``cascade-formation bench`` minutes apart on a shared machine differ by
+more than most single changes gain. This checks the baseline
 revision out into a temporary ``git worktree`` and runs a subset of the
 benchmark (``training.bench`` functions, the command's step counts) in a fresh
 interpreter on each tree in turn, ``--rounds`` times, with ``PYTHONPATH`` on the

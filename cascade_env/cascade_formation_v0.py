@@ -98,8 +98,8 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
     episode to the distance closed, and the proximity term (scales
     ``reward_proximity_scale_m``, ``reward_proximity_scale_rad``) is what pays for
     the last centimetres. The heading term's slope is the same at every angle, where
-    the proximity term's vanishes far from the slot's heading: without it PPO settled
-    on reversing into the slots (179 degrees off). A distance penalty alone,
+    the proximity term's vanishes far from the slot's heading: without it PPO can settle
+    on reversing into the slots. A distance penalty alone,
     unbounded and negative, makes ending the episode by a collision pay.
 
     With ``team_reward=True`` every agent gets the mean over agents.

@@ -20,19 +20,26 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 import pygame  # noqa: E402
 
 from .core.config import CascadeFormationConfig  # noqa: E402
+from .core.modes import Mode  # noqa: E402
 
 __all__ = ["FleetRenderer", "MODE_RGB"]
 
-#: Colours by follower mode (values of ``cascade_env.core.modes.Mode``); -1: no expert driving.
+#: Colours by follower mode (every :class:`~cascade_env.core.modes.Mode`, sub-states included); -1: no expert
+#: driving. The slot's sub-states (turn-around, approach) in greens beside following the leader's, l-phi's
+#: (detour, squeeze) in gold and light orange beside its orange.
 MODE_RGB = {
     -1: (120, 120, 120),
-    0: (148, 103, 189),  # turning to its P.O.P
-    1: (31, 119, 180),  # going to its P.O.P
-    2: (23, 190, 207),  # following its predecessor
-    3: (44, 160, 44),  # following the leader
-    4: (255, 127, 14),  # l-phi
-    5: (214, 39, 40),  # l-l
-    6: (227, 119, 194),  # yielding
+    Mode.TURN_TO_POP: (148, 103, 189),
+    Mode.GO_TO_POP: (31, 119, 180),
+    Mode.FOLLOW_PREDECESSOR: (23, 190, 207),
+    Mode.FOLLOW_LEADER: (44, 160, 44),
+    Mode.L_PHI: (255, 127, 14),
+    Mode.L_L: (214, 39, 40),
+    Mode.YIELD: (227, 119, 194),
+    Mode.TURN_AROUND: (188, 189, 34),
+    Mode.APPROACH: (152, 223, 138),
+    Mode.DETOUR: (255, 215, 0),
+    Mode.SQUEEZE: (255, 187, 120),
 }
 LEADER_RGB = (20, 20, 20)
 
@@ -42,8 +49,9 @@ class FleetRenderer:
 
     The view follows the fleet's centroid at ``render_px_per_m``. Drawn: trails,
     formation slots (small squares), clearance circles, robots as oriented
-    triangles coloured by mode (the leader black), P.O.P spots (crosses) when
-    known, and a heads-up line with the time, mean formation error and collisions.
+    triangles coloured by mode (the leader black; :data:`MODE_RGB`), the P.O.P
+    spots (crosses) a driving policy shows (``FormationTask.show``), and a
+    heads-up line with the time, mean formation error and collisions.
     """
 
     def __init__(self, config: CascadeFormationConfig, render_fps: int = 20) -> None:
@@ -73,8 +81,9 @@ class FleetRenderer:
                 pygame.draw.lines(surf, (200, 200, 200) if r else (90, 90, 90), False, pts[:, r].tolist(), 1)
         for sx, sy in self._to_px(fleet.scenario.slot_positions(pose[0], variant=fleet.variant[b]), centre):
             pygame.draw.rect(surf, (180, 180, 220), pygame.Rect(int(sx) - 3, int(sy) - 3, 7, 7), 1)
-        if np.any(task.display_mode[b] >= 0) and np.any(task.pop_xy[b] != 0):
-            for px, py in self._to_px(task.pop_xy[b], centre):
+        spots = task.display_pop_xy[b]
+        if np.any(task.display_mode[b] >= 0) and np.all(np.isfinite(spots)):
+            for px, py in self._to_px(spots, centre):
                 pygame.draw.line(surf, (140, 86, 75), (px - 4, py - 4), (px + 4, py + 4), 2)
                 pygame.draw.line(surf, (140, 86, 75), (px - 4, py + 4), (px + 4, py - 4), 2)
         body = max(2.0, cfg.body_radius_m * scale)

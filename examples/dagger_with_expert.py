@@ -5,7 +5,7 @@
 
 Each iteration drives fleets with the expert (with probability ``beta``, decaying)
 or the learner, labels every visited state with the expert's action, and refits
-the policy on all the data so far (:func:`training.imitation.train_dagger`).
+the policy on all the data so far (:func:`training.dagger.train_dagger`).
 The learner is then scored against the expert on the same seeded episodes.
 """
 
@@ -14,9 +14,9 @@ from __future__ import annotations
 import argparse
 
 from cascade_env import CascadeFormationConfig
+from training.dagger import train_dagger
 from training.evaluation import evaluate_batched
-from training.imitation import train_dagger
-from training.models import load_model
+from training.sb3_models import load_model
 
 
 def main() -> None:

@@ -11,18 +11,9 @@ from cascade_env import CascadeFormationConfig  # noqa: E402
 from cascade_env.core.metrics import EpisodeTally, episode_rows, summarize  # noqa: E402
 from cascade_env.core.task import FormationTask  # noqa: E402
 from training.evaluation import evaluate_batched, make_env, make_policy  # noqa: E402
-from training.models import (  # noqa: E402
-    ModelPolicy,
-    attach_training_record,
-    load_model,
-    make_model,
-    make_vec_env,
-    read_training_record,
-    save_model,
-    training_record,
-    write_action_filter,
-    write_training_record,
-)
+from training.model_policy import ModelPolicy, write_action_filter
+from training.records import attach_training_record, read_training_record, training_record, write_training_record
+from training.sb3_models import load_model, make_model, make_vec_env, save_model
 from training.task_evaluation import evaluate_tasks  # noqa: E402
 
 CONFIG = CascadeFormationConfig(n_followers=3, max_steps=30)

@@ -92,7 +92,7 @@ def test_train_killed_mid_save_leaves_the_previous_model_loadable(tmp_path):
     from stable_baselines3 import PPO
 
     from cascade_env import CascadeFormationConfig
-    from training.models import make_model, make_vec_env, save_model
+    from training.sb3_models import make_model, make_vec_env, save_model
 
     cfg = CascadeFormationConfig(max_steps=20, observe_plan=True, observe_last_action=False)
     out = tmp_path / "bc"
@@ -109,10 +109,11 @@ def test_train_killed_mid_save_leaves_the_previous_model_loadable(tmp_path):
     assert loaded.policy.mlp_extractor.policy_net[0].out_features == 8  # the previous model, whole
 
 
+@pytest.mark.slow
 def test_dagger_publishes_each_iteration_as_one_set(tmp_path, monkeypatch):
     # Each iteration's last and best models, curve and record: temporaries renamed in one step (AtomicSet).
     from cascade_env import io
-    from training import imitation
+    from training import dagger
 
     sets = []
     real = io.AtomicSet.commit
@@ -125,8 +126,8 @@ def test_dagger_publishes_each_iteration_as_one_set(tmp_path, monkeypatch):
     from cascade_env import CascadeFormationConfig
 
     cfg = CascadeFormationConfig(max_steps=20, observe_plan=True, observe_last_action=False)
-    imitation.train_dagger(cfg, tmp_path, iterations=2, episodes_per_iteration=1, epochs_per_iteration=1,
-                           eval_episodes=1, net_arch=[8])
+    dagger.train_dagger(cfg, tmp_path, iterations=2, episodes_per_iteration=1, epochs_per_iteration=1,
+                        eval_episodes=1, net_arch=[8])
     assert len(sets) == 2 and all({"last.zip", "curve.csv", "training.json"} <= set(s) for s in sets)
     assert "model.zip" in sets[0]
     assert _leftovers(tmp_path) == [] and (tmp_path / "curve.csv").read_text().count("\n") == 3
@@ -252,11 +253,12 @@ def test_output_checks_name_what_is_wrong(tmp_path):
     assert "is a file" in check_writable_dir(afile)
 
 
+@pytest.mark.slow
 def test_ppo_checkpoints_are_saved_whole(tmp_path):
     from stable_baselines3 import PPO
 
     from cascade_env import CascadeFormationConfig
-    from training.models import atomic_checkpoint_callback, make_model, make_vec_env
+    from training.sb3_models import atomic_checkpoint_callback, make_model, make_vec_env
 
     model = make_model(make_vec_env(CascadeFormationConfig(max_steps=20), "shared", 1), seed=0, net_arch=[8],
                        n_steps=16, batch_size=16, n_epochs=1)
@@ -268,7 +270,7 @@ def test_ppo_checkpoints_are_saved_whole(tmp_path):
 
 
 def test_an_interrupt_that_c_code_swallowed_is_raised_again_but_never_during_the_clean_up():
-    from training import cli
+    from training import interrupts as cli
 
     cli._pending[:] = [cli._Terminated]
     try:

@@ -22,6 +22,7 @@ def _example():
     return module
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ["mappo", "ippo"])
 def test_one_iteration_of_the_benchmarl_example(tmp_path, algorithm):
     example = _example()

@@ -105,6 +105,7 @@ def test_the_task_refuses_a_bad_config_naming_the_field():
         _task(info_keys=["no_such_info"])
 
 
+@pytest.mark.slow
 def test_render_callback_draws_env_0(tmp_path):
     task = _task(**TINY, render=True, render_size_px=64)
     env = task.get_env_fun(num_envs=2, continuous_actions=True, seed=0, device="cpu")()
@@ -154,6 +155,7 @@ def _scalars(folder: Path) -> dict[str, list[float]]:
     return out
 
 
+@pytest.mark.slow
 def test_a_mappo_experiment_runs_two_iterations_with_evaluation_and_logs_the_infos(tmp_path):
     task = _task(**TINY, render_size_px=32)
     experiment = Experiment(task=task, algorithm_config=MappoConfig.get_from_yaml(),
@@ -173,6 +175,7 @@ def test_a_mappo_experiment_runs_two_iterations_with_evaluation_and_logs_the_inf
     assert len(scalars["eval_reward_episode_reward_mean"]) == 2  # an evaluation after each
 
 
+@pytest.mark.slow
 def test_the_hydra_route_runs_one_iteration(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     register()

@@ -15,14 +15,14 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture
 def no_work(monkeypatch):
     """Fail the test if a command gets as far as its work."""
+    import training.bc
     import training.evaluation
-    import training.imitation
     import training.reproduce
 
     def refuse(*args, **kwargs):
         raise AssertionError("the command started its work before checking its arguments")
 
-    for module, name in ((training.evaluation, "evaluate"), (training.imitation, "train_bc"),
+    for module, name in ((training.evaluation, "evaluate"), (training.bc, "train_bc"),
                          (training.reproduce, "reproduce")):
         monkeypatch.setattr(module, name, refuse)
 

@@ -28,7 +28,7 @@ def test_the_dataset_is_minaris_with_the_config_in_its_metadata(dataset_root, mo
     import minari
 
     from cascade_env import CascadeFormationConfig
-    from training.models import config_from_dict
+    from training.records import config_from_dict
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(dataset_root))
     data = minari.load_dataset(NAME)
@@ -43,12 +43,13 @@ def test_the_dataset_is_minaris_with_the_config_in_its_metadata(dataset_root, mo
     assert episode.actions.dtype == np.float32 and episode.infos["time_to_formation_s"].dtype == np.float64
 
 
+@pytest.mark.slow
 def test_bc_from_the_dataset_is_bc_from_live_rollouts_of_the_same_episodes(dataset_root, tmp_path, run_cli):
     import torch
     from stable_baselines3 import PPO
 
     from cascade_env import CascadeFormationConfig
-    from training.imitation import train_bc
+    from training.bc import train_bc
 
     status, _, err = run_cli(["train", "bc", "--dataset", NAME, "--root", str(dataset_root), "--seed", "5",
                               "--out", str(tmp_path / "from_data"), *TINY])

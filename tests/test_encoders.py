@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from cascade_env import CascadeFormationConfig
 from cascade_env.core.task import NEIGHBOUR_FEATURES, observation_layout
 from training.encoders import NeighbourAttentionExtractor, encoder_kwargs
-from training.models import RECORD_ATTRIBUTE, load_model, make_model, make_vec_env, read_training_record, save_model
+from training.records import RECORD_ATTRIBUTE, read_training_record
+from training.sb3_models import load_model, make_model, make_vec_env, save_model
 
 # Imitation needs the expert's plan observed; K = 8 neighbours, more than the 4 other robots: padding blocks.
 CONFIG = CascadeFormationConfig(max_steps=20, observe_plan=True, observe_last_action=True, n_neighbours=8)
@@ -202,8 +203,8 @@ def test_mlp_builds_todays_network_bitwise():
 
 
 def test_an_unknown_encoder_or_one_without_its_view_is_refused_naming_the_setting(tmp_path):
-    from training.imitation import train_bc
-    from training.models import settings_for
+    from training.bc import train_bc
+    from training.settings import settings_for
 
     venv = make_vec_env(CONFIG, "shared", 1)
     with pytest.raises(ValueError, match=r"encoder must be one of \['mlp', 'attention'\], got 'transformer'"):
@@ -222,17 +223,18 @@ def test_an_unknown_encoder_or_one_without_its_view_is_refused_naming_the_settin
     assert not any(tmp_path.iterdir())  # refused before any output
 
 
+@pytest.mark.slow
 def test_a_bc_model_with_attention_saves_loads_and_acts_the_same(tmp_path, monkeypatch):
-    import training.imitation
-    from training.imitation import train_bc
+    import training.bc
+    from training.bc import train_bc
 
-    trained, fit = [], training.imitation.bc_fit
+    trained, fit = [], training.bc.bc_fit
 
     def keep(model, *args, **kwargs):  # the fit as it is, keeping the model it trains
         trained.append(model)
         return fit(model, *args, **kwargs)
 
-    monkeypatch.setattr(training.imitation, "bc_fit", keep)
+    monkeypatch.setattr(training.bc, "bc_fit", keep)
     result = train_bc(CONFIG, tmp_path / "bc", episodes=1, epochs=1, eval_episodes=0, net_arch=[16],
                       encoder="attention", encoder_width=8)
     loaded = load_model(result["model"])
@@ -252,8 +254,9 @@ def test_a_bc_model_with_attention_saves_loads_and_acts_the_same(tmp_path, monke
     assert beside["settings"]["encoder"] == "attention"
 
 
+@pytest.mark.slow
 def test_dagger_and_ppo_train_an_attention_policy(tmp_path):
-    from training.imitation import train_dagger
+    from training.dagger import train_dagger
     from training.ppo import train_ppo
 
     dagger = train_dagger(CONFIG, tmp_path / "dagger", iterations=1, episodes_per_iteration=1,
@@ -268,12 +271,12 @@ def test_dagger_and_ppo_train_an_attention_policy(tmp_path):
 
 
 def test_the_command_line_takes_the_encoder_as_a_setting_and_refuses_others(run_cli, monkeypatch):
-    import training.imitation
+    import training.bc
 
     def refuse(*args, **kwargs):
         raise AssertionError("the command started its work before checking its arguments")
 
-    monkeypatch.setattr(training.imitation, "train_bc", refuse)
+    monkeypatch.setattr(training.bc, "train_bc", refuse)
     status, _, err = run_cli(["train", "bc", "--set", "encoder=transformer"])
     assert status != 0 and any("encoder must be one of ['mlp', 'attention']" in line for line in err)
     status, _, err = run_cli(["train", "bc", "--view", "central", "--set", "encoder=attention"])

@@ -114,15 +114,68 @@ def test_gym_make_truncates_at_the_configs_max_steps_whatever_it_is():
     assert _episode_length(cut, np.zeros(8)) == (10, True)
 
 
-def test_envs_pickle_with_cloudpickle_and_keep_running():
-    for env in (gym.make("CascadeFormation-v0"), cascade_formation_v0.parallel_env()):
-        env.reset(seed=3)
-        clone = cloudpickle.loads(cloudpickle.dumps(env))
-        clone.reset(seed=3)
-        if isinstance(clone, gym.Env):
-            clone.step(clone.action_space.sample())
-        else:
-            clone.step({a: clone.action_space(a).sample() for a in clone.agents})
+def _pickled_five_steps_in(env):
+    """``env`` five random steps into a seeded episode, its cloudpickle clone, and a draw of actions for both."""
+    rng = np.random.default_rng(0)
+    if isinstance(env, gym.Env):
+        def draw():
+            return rng.uniform(-1, 1, env.action_space.shape)
+    else:
+        def draw():
+            return {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents}
+    env.reset(seed=3)
+    for _ in range(5):
+        env.step(draw())
+    return env, cloudpickle.loads(cloudpickle.dumps(env)), draw
+
+
+PICKLED = [lambda: gym.make("CascadeFormation-v0", observe_plan=True),
+           lambda: cascade_formation_v0.parallel_env(observe_plan=True)]
+
+
+@pytest.mark.parametrize("make", PICKLED, ids=["gym", "parallel"])
+def test_envs_pickle_with_cloudpickle_and_keep_running(make):
+    env, clone, draw = _pickled_five_steps_in(make())
+    base, twin = env.unwrapped, clone.unwrapped
+    assert twin is not base and twin.config == base.config and twin.task is not base.task
+    if isinstance(env, gym.Env):
+        assert clone.observation_space == env.observation_space and clone.action_space == env.action_space
+    else:
+        assert clone.agents == env.agents and clone.possible_agents == env.possible_agents
+        for a in env.possible_agents:
+            assert clone.observation_space(a) == env.observation_space(a)
+            assert clone.action_space(a) == env.action_space(a)
+        assert clone.state_space == env.state_space
+    # The clone goes on with the episode where the env was: the same actions, the same steps.
+    for _ in range(20):
+        action = draw()
+        np.testing.assert_equal(clone.step(action)[:4], env.step(action)[:4])
+        np.testing.assert_array_equal(twin.state(), base.state())
+        np.testing.assert_array_equal(twin.task.fleet.pose, base.task.fleet.pose)
+    # Its state is its own: stepping it leaves the env where it was, and the env catches up on the same actions.
+    before, pose = base.state().copy(), base.task.fleet.pose.copy()
+    actions = [draw() for _ in range(3)]
+    for action in actions:
+        clone.step(action)
+    np.testing.assert_array_equal(base.state(), before)
+    np.testing.assert_array_equal(base.task.fleet.pose, pose)
+    for action in actions:
+        env.step(action)
+    np.testing.assert_array_equal(twin.state(), base.state())
+    # The same seeded reset and actions give the same episode.
+    np.testing.assert_equal(clone.reset(seed=11)[0], env.reset(seed=11)[0])
+    for _ in range(10):
+        action = draw()
+        np.testing.assert_equal(clone.step(action)[:4], env.step(action)[:4])
+
+
+@pytest.mark.parametrize("make", PICKLED, ids=["gym", "parallel"])
+def test_a_pickled_env_reports_the_infos_the_env_reports(make):
+    env, clone, draw = _pickled_five_steps_in(make())
+    for _ in range(5):
+        action = draw()
+        np.testing.assert_equal(clone.step(action)[4], env.step(action)[4])
+    np.testing.assert_equal(clone.reset(seed=11)[1], env.reset(seed=11)[1])
 
 
 def test_runs_in_sb3_subproc_vec_env():

@@ -102,13 +102,43 @@ def test_expert_predict_is_sb3_style_and_succeeds_on_the_gym_env():
     assert info["success"] and not info["collided"]
 
 
-def test_hybrid_and_vr_policies_drive_the_env():
+def _strategy_episode(name: str, seed: int):
+    """50 steps of strategy ``name`` on the gym env from ``reset(seed)``: ``(env, start poses, reset info, steps)``."""
     env = gym.make("CascadeFormation-v0", max_steps=50)
-    for name in ("hybrid", "vr"):
-        policy = StrategyPolicy(env, name)
-        obs, _ = env.reset(seed=1)
-        for _ in range(50):
-            obs, *_ = env.step(policy.predict(obs)[0])
+    policy = StrategyPolicy(env, name)
+    obs, info = env.reset(seed=seed)
+    start = env.unwrapped.task.fleet.follower_pose[0].copy()
+    steps = []
+    for _ in range(50):
+        action = policy.predict(obs)[0]
+        assert env.action_space.contains(action)
+        obs, reward, term, trunc, step_info = env.step(action)
+        steps.append((obs, reward, term, trunc, step_info))
+    return env, start, info, steps
+
+
+@pytest.mark.parametrize("name", ["hybrid", "vr"])
+def test_hybrid_and_vr_policies_drive_the_env(name):
+    env, start, first, steps = _strategy_episode(name, seed=1)
+    cfg = env.unwrapped.config
+    for t, (obs, reward, term, trunc, info) in enumerate(steps, start=1):
+        assert env.observation_space.contains(obs) and np.all(np.isfinite(obs))
+        assert isinstance(reward, float) and np.isfinite(reward)
+        assert term is False and trunc is (t == 50)  # no collision; truncated at max_steps, not before
+        assert info.keys() == first.keys() and all(np.all(np.isfinite(v)) for v in info.values())
+        assert np.all(info["formation_error_m"] >= 0)
+        assert np.all((info["heading_error_rad"] >= 0) & (info["heading_error_rad"] <= np.pi))
+        assert np.isclose(info["time_s"], t * cfg.dt_s)
+        assert info["min_pair_distance_m"] > 2 * cfg.body_radius_m and not info["collided"]
+    # Every follower drove, within its speed limit, and the fleet closed on its slots.
+    travelled = np.hypot(*(env.unwrapped.task.fleet.follower_pose[0, :, :2] - start[:, :2]).T)
+    assert np.all(travelled > 0.3) and np.all(travelled <= 50 * cfg.dt_s * cfg.v_max_m_s + 1e-9)
+    assert info["mean_formation_error_m"] < first["mean_formation_error_m"] - 0.5
+    # The same seed, the same episode.
+    _, start_again, first_again, again = _strategy_episode(name, seed=1)
+    np.testing.assert_array_equal(start_again, start)
+    np.testing.assert_equal(first_again, first)
+    np.testing.assert_equal(again, steps)
 
 
 def test_same_seed_same_trajectory_and_frames():
@@ -331,8 +361,8 @@ def test_fine_slot_error_and_vr_error_match_the_expert_plan():
         np.testing.assert_allclose(o[[names.index("slot_x_fine"), names.index("slot_y_fine")]],
                                    np.tanh(task.slot_error[0, j] / fine), atol=1e-6)
         # The expert's own VR target for this follower: its predecessor (robot index) and offset.
-        pred = strategy._pred_robot[0, j] + 1 if not strategy._is_head[0, j] else 0
-        offset = strategy._pred_offset[0, j] if not strategy._is_head[0, j] else task.scenario.slots[
+        pred = strategy.state.pred_robot[0, j] + 1 if not strategy.state.is_head[0, j] else 0
+        offset = strategy.state.pred_offset[0, j] if not strategy.state.is_head[0, j] else task.scenario.slots[
             task.fleet.slot_of[0, j]]
         np.testing.assert_allclose(o[[names.index("pred_slot_dx"), names.index("pred_slot_dy")]], offset / scale,
                                    atol=1e-6)

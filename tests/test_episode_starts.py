@@ -7,7 +7,7 @@ from cascade_env import CascadeFormationConfig
 from cascade_env.core import Scenario
 from cascade_env.sb3 import EpisodeHooks, FollowerVecEnv
 from training.episode_starts import StaggeredFirstEpisodes, StartPool
-from training.models import make_vec_env
+from training.sb3_models import make_vec_env
 
 
 def test_sb3_view_staggers_the_first_episodes_then_runs_full_ones():

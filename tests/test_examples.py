@@ -36,6 +36,7 @@ def test_record_video_writes_a_gif(tmp_path):
         assert image.n_frames == 9  # 41 frames (reset + 40 steps), every 5th kept
 
 
+@pytest.mark.slow
 def test_train_ppo_trains_saves_reloads_and_scores(tmp_path):
     out = _run(str(EXAMPLES / "train_ppo.py"), "--timesteps", "256", "--n-fleets", "2", "--n-steps", "32",
                "--max-steps", "40", "--episodes", "2", "--out", str(tmp_path))
@@ -43,6 +44,7 @@ def test_train_ppo_trains_saves_reloads_and_scores(tmp_path):
     assert "256 agent-steps; over 2 episodes success rate" in out
 
 
+@pytest.mark.slow
 def test_dagger_with_expert_trains_and_scores_against_the_expert(tmp_path):
     out = _run(str(EXAMPLES / "dagger_with_expert.py"), "--iterations", "2", "--episodes-per-iteration", "1",
                "--epochs-per-iteration", "1", "--net-arch", "16", "--max-steps", "40", "--episodes", "2",

@@ -198,21 +198,21 @@ def test_task_owns_the_plan_and_the_expert_follows_it():
     task.reset(seeds=[1, 2, 3])
     assert not task.plans_pops  # nobody reads the plan: no planning at reset
     expert = StrategyPolicy(_Env(task), "cascade")
-    assert task.plans_pops
-    plan = task.pop_xy.copy()
+    assert not task.plans_pops  # the plan is handed to the expert (task.plan()), not planned into the task
+    plan = task.plan()
     assert np.all(plan != 0.0)
     expert.actions()
     np.testing.assert_array_equal(expert.strategy.pop_xy, plan)
-    np.testing.assert_array_equal(task.pop_xy, plan)  # the expert does not write into the task
-    # Later episodes: the task plans at reset, the expert follows.
+    np.testing.assert_array_equal(task.pop_xy, 0.0)  # the expert does not write into the task
+    # Later episodes: the task hands the new plan over, the expert follows.
     task.reset(seeds=[4, 5, 6])
-    assert not np.array_equal(task.pop_xy, plan)
+    assert not np.array_equal(task.plan(), plan)
     expert.actions()
-    np.testing.assert_array_equal(expert.strategy.pop_xy, task.pop_xy)
+    np.testing.assert_array_equal(expert.strategy.pop_xy, task.plan())
     # The observed plan is the same plan.
     observed = FormationTask(config.replace(observe_plan=True), 3)
     observed.reset(seeds=[4, 5, 6])
-    np.testing.assert_array_equal(observed.pop_xy, task.pop_xy)
+    np.testing.assert_array_equal(observed.pop_xy, task.plan())
     # A strategy with its own P.O.P settings plans its own.
     own = StrategyPolicy(_Env(task), "cascade", pop_back_off_m=2.5)
     own.actions()

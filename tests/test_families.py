@@ -131,8 +131,10 @@ def test_every_training_family_group_is_holdable():
 @given(seed=st.integers(0, 10**6), path_seed=st.integers(0, 10**6), n=st.sampled_from(FAMILY_SIZES))
 def test_random_formations_hold_on_random_paths_and_training_circles(seed, path_seed, n):
     # The families' sizes: every template on every procedural path and the sharpest training circle.
-    CascadeFormationConfig(n_followers=n, formation=f"random:{seed}", trajectory=f"turns:{path_seed}",
-                           path_variants=("circle-x0.6", "circle-mirrored-x0.6"))
+    config = CascadeFormationConfig(n_followers=n, formation=f"random:{seed}", trajectory=f"turns:{path_seed}",
+                                    path_variants=("circle-x0.6", "circle-mirrored-x0.6"))  # raises if unholdable
+    assert config.n_variants == 3
+    np.testing.assert_array_equal(config.slots, random_formation(seed, n))
 
 
 def test_no_training_preset_holds_a_held_out_factor():

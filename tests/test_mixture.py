@@ -75,6 +75,7 @@ def test_slots_tasks_and_attributes():
         "N4-custom-straight"
 
 
+@pytest.mark.slow
 def test_sb3_ppo_with_vec_monitor_and_vec_normalize_trains_on_a_mixture():
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize

@@ -10,7 +10,8 @@ from baselines.policies import StrategyPolicy
 from cascade_env import CascadeFormationConfig
 from cascade_env.core.task import FormationTask
 from cascade_env.sb3 import FollowerVecEnv
-from training.models import ModelPolicy, attach_training_record, make_model
+from training.model_policy import ModelPolicy
+from training.records import attach_training_record
 from training.residual import (
     ResidualVecEnv,
     apply_correction,
@@ -19,6 +20,7 @@ from training.residual import (
     residual_labels,
     zero_correction,
 )
+from training.sb3_models import make_model
 
 CONFIG = CascadeFormationConfig(n_followers=3, formation="wedge", trajectory="circle", observe_plan=True,
                                 observe_last_action=False, max_steps=120)
@@ -91,9 +93,10 @@ def test_a_residual_model_needs_its_task_and_records_its_design():
 
 @pytest.mark.slow
 def test_dagger_residual_with_dart_trains_and_evaluates(tmp_path):
+    from training.dagger import train_dagger
     from training.evaluation import evaluate_batched
-    from training.imitation import train_dagger
-    from training.models import load_model, read_training_record
+    from training.records import read_training_record
+    from training.sb3_models import load_model
 
     config = CONFIG.replace(max_steps=60)
     result = train_dagger(config, tmp_path / "d", iterations=2, eval_episodes=2, design="residual",
@@ -109,15 +112,16 @@ def test_dagger_residual_with_dart_trains_and_evaluates(tmp_path):
         train_dagger(config, tmp_path / "e", iterations=1, design="hybrid")
 
 
+@pytest.mark.slow
 def test_dart_noise_changes_the_expert_fleets_states_not_the_labels(tmp_path, monkeypatch):
-    from training import imitation
+    from training import dagger
 
     fits = []
-    monkeypatch.setattr(imitation, "bc_fit", lambda model, obs, act, *a, **k: fits.append((obs, act)) or [0.0])
+    monkeypatch.setattr(dagger, "bc_fit", lambda model, obs, act, *a, **k: fits.append((obs, act)) or [0.0])
     config = CONFIG.replace(max_steps=30)
     for noise in (0.0, 0.5):
-        imitation.train_dagger(config, tmp_path / str(noise), iterations=1, eval_episodes=0, episodes_per_iteration=2,
-                               beta_decay=1.0, action_noise_std=noise, net_arch=[8])
+        dagger.train_dagger(config, tmp_path / str(noise), iterations=1, eval_episodes=0, episodes_per_iteration=2,
+                            beta_decay=1.0, action_noise_std=noise, net_arch=[8])
     (obs_clean, act_clean), (obs_noisy, act_noisy) = fits
     assert not np.array_equal(obs_clean, obs_noisy)  # the noisy expert went elsewhere
     assert np.abs(act_noisy).max() <= 1.0  # ... and was labelled with its own clean, bounded actions

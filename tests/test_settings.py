@@ -6,29 +6,23 @@ import zipfile
 
 import pytest
 
-from training.models import (
-    HYPERPARAMETERS,
-    RECORD_NAME,
-    BCSettings,
-    DAggerSettings,
-    PPOSettings,
-    read_training_record,
-    settings_for,
-)
+from training.records import RECORD_NAME, read_training_record
+from training.settings import HYPERPARAMETERS, BCSettings, DAggerSettings, PPOSettings, settings_for
 
 
 @pytest.fixture
 def no_work(monkeypatch):
     """Fail the test if a command gets as far as its work."""
+    import training.bc
+    import training.dagger
     import training.evaluation
-    import training.imitation
     import training.ppo
 
     def refuse(*args, **kwargs):
         raise AssertionError("the command started its work before checking its arguments")
 
-    for module, name in ((training.evaluation, "evaluate"), (training.imitation, "train_bc"),
-                         (training.imitation, "train_dagger"), (training.ppo, "train_ppo")):
+    for module, name in ((training.evaluation, "evaluate"), (training.bc, "train_bc"),
+                         (training.dagger, "train_dagger"), (training.ppo, "train_ppo")):
         monkeypatch.setattr(module, name, refuse)
 
 
@@ -42,13 +36,13 @@ def test_every_algorithms_defaults_load_validated_from_hyperparameters_json():
 
 
 def test_a_misspelled_key_in_hyperparameters_json_is_refused_naming_it(tmp_path, monkeypatch):
-    import training.models
+    import training.settings
 
     table = json.loads(HYPERPARAMETERS.read_text())
     table["bc"]["learnig_rate"] = table["bc"].pop("learning_rate")
     bad = tmp_path / "hyperparameters.json"
     bad.write_text(json.dumps(table))
-    monkeypatch.setattr(training.models, "HYPERPARAMETERS", bad)
+    monkeypatch.setattr(training.settings, "HYPERPARAMETERS", bad)
     with pytest.raises(ValueError, match=r"'learnig_rate' \(did you mean 'learning_rate'\?\)"):
         settings_for("bc")
     assert isinstance(settings_for("ppo"), PPOSettings)  # the other sections are fine
@@ -56,7 +50,8 @@ def test_a_misspelled_key_in_hyperparameters_json_is_refused_naming_it(tmp_path,
 
 def test_keywords_are_settings_checked_by_name_and_range(tmp_path):
     from cascade_env import CascadeFormationConfig
-    from training.imitation import train_bc, train_dagger
+    from training.bc import train_bc
+    from training.dagger import train_dagger
     from training.ppo import train_ppo
 
     cfg = CascadeFormationConfig(max_steps=20, observe_plan=True, observe_last_action=False)
@@ -95,6 +90,7 @@ def _train_tiny_bc(out, run_cli, *flags):
     return out / "model.zip"
 
 
+@pytest.mark.slow
 def test_a_model_carries_its_config_and_is_evaluated_on_it_without_the_flags(tmp_path, run_cli):
     model = _train_tiny_bc(tmp_path / "bc", run_cli, "--observe-plan", "--no-last-action")
     record, where = read_training_record(model)
@@ -121,6 +117,7 @@ def test_a_model_carries_its_config_and_is_evaluated_on_it_without_the_flags(tmp
     assert status == 0, err  # a scenario option changes the scenario it is evaluated on
 
 
+@pytest.mark.slow
 def test_a_conflicting_observation_flag_is_refused_naming_both_sides(tmp_path, run_cli):
     trained = _train_tiny_bc(tmp_path / "default", run_cli)  # plan not observed, last action observed
     status, _, err = run_cli(["evaluate", "--policy", str(trained), "--observe-plan"])
@@ -132,9 +129,10 @@ def test_a_conflicting_observation_flag_is_refused_naming_both_sides(tmp_path, r
     assert status == 2 and "--observe-plan" in err[0] and "observe_plan=False" in err[0]
 
 
+@pytest.mark.slow
 def test_ppo_and_dagger_models_and_checkpoints_carry_their_record(tmp_path):
     from cascade_env import CascadeFormationConfig
-    from training.imitation import train_dagger
+    from training.dagger import train_dagger
     from training.ppo import train_ppo
 
     cfg = CascadeFormationConfig(max_steps=20, observe_plan=True, observe_last_action=False)
@@ -155,3 +153,18 @@ def test_ppo_and_dagger_models_and_checkpoints_carry_their_record(tmp_path):
         train_ppo(cfg.replace(observe_plan=False), tmp_path / "bad", 64, init=dagger["model"])
     with pytest.raises(ValueError, match="view='central', but the model to fine-tune .* is a shared policy"):
         train_ppo(cfg, tmp_path / "bad", 64, init=dagger["model"], view="central")
+
+
+@pytest.mark.parametrize("algo", ["ppo", "bc", "dagger"])
+def test_train_help_lists_every_setting_with_its_declared_help_and_rule(algo, capsys):
+    from training.cli import build_parser
+    from training.settings import SETTINGS, rule_text
+
+    with pytest.raises(SystemExit) as exit_:
+        build_parser().parse_args(["train", algo, "--help"])
+    assert exit_.value.code == 0
+    shown = capsys.readouterr().out
+    for f in dataclasses.fields(SETTINGS[algo]):
+        # One line a setting, its help and rule as declared on the field (argparse keeps the epilog's lines).
+        assert f"{f.name}: {f.metadata['help']}" in shown
+        assert rule_text(f.metadata["rule"]) in shown.split(f"{f.name}: ", 1)[1].splitlines()[0]

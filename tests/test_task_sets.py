@@ -167,7 +167,7 @@ def test_task_set_files_load_and_bad_ones_say_what_is_wrong(tmp_path):
 
 def test_evaluate_tasks_reports_every_cell_and_writes_the_table_and_heat_map(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from training.models import make_model, make_vec_env
+    from training.sb3_models import make_model, make_vec_env
     from training.task_evaluation import (
         METRICS,
         draw_task_heatmap,
@@ -266,7 +266,7 @@ def test_a_redraw_task_set_round_trips_and_its_mixture_batches_each_team_size_on
 def test_cells_batched_as_one_group_score_as_they_do_one_by_one():
     pytest.importorskip("stable_baselines3")
     from training.evaluation import evaluate_batched, evaluate_cells_batched
-    from training.models import make_model, make_vec_env
+    from training.sb3_models import make_model, make_vec_env
     from training.task_evaluation import evaluate_tasks
     from training.tasks import group_config
 
@@ -299,8 +299,8 @@ def test_cells_batched_as_one_group_score_as_they_do_one_by_one():
 
 def test_a_groups_hard_starts_are_its_cells_own():
     pytest.importorskip("stable_baselines3")
-    from training.models import make_model, make_vec_env
     from training.ppo import hard_starts, hard_starts_of_cells
+    from training.sb3_models import make_model, make_vec_env
     from training.tasks import group_config
 
     base = CascadeFormationConfig(max_steps=30, observe_plan=True, observe_last_action=False)

@@ -13,10 +13,14 @@ pytest.importorskip("stable_baselines3")
 
 from cascade_env import CascadeFormationConfig  # noqa: E402
 from cascade_env.core.task import observation_layout  # noqa: E402
-from training import models  # noqa: E402
-from training.imitation import collect_expert, train_bc, train_dagger  # noqa: E402
-from training.models import ModelPolicy, load_model, read_training_record, record_task_set  # noqa: E402
+from training import registry as models  # noqa: E402
+from training.bc import train_bc  # noqa: E402
+from training.dagger import train_dagger  # noqa: E402
+from training.demonstrations import collect_expert  # noqa: E402
+from training.model_policy import ModelPolicy  # noqa: E402
 from training.ppo import train_ppo  # noqa: E402
+from training.records import read_training_record, record_task_set  # noqa: E402
+from training.sb3_models import load_model  # noqa: E402
 from training.tasks import PRESETS, TaskCell, TaskSet, config_for, split_count  # noqa: E402
 
 # Imitation's observations; short episodes (explicit max_steps: every cell the same length).
@@ -46,6 +50,7 @@ def test_expert_data_over_a_task_set_is_each_cells_own_and_one_episode_per_fleet
     assert np.abs(act).max() <= 1.0
 
 
+@pytest.mark.slow
 def test_a_mixed_team_size_policy_trains_reloads_and_records_its_task_set(tmp_path):
     result = train_dagger(BASE, tmp_path / "dagger", iterations=2, seed=0, eval_episodes=4, tasks=SMOKE, **TINY)
     assert result["tasks"] == "smoke" and set(result["evaluation"]) >= {"success_rate", "collision_rate"}
@@ -95,6 +100,7 @@ def smoke_model(tmp_path_factory):
     return out / "model.zip"
 
 
+@pytest.mark.slow
 def test_evaluate_uses_the_recorded_task_set_unless_told_otherwise(run_cli, smoke_model, tmp_path):
     status, out, err = run_cli(["evaluate", "--policy", str(smoke_model), "--episodes", "1",
                                 "--json", str(tmp_path / "t.json"), "--figure", str(tmp_path / "t.png")])
@@ -113,6 +119,7 @@ def test_evaluate_uses_the_recorded_task_set_unless_told_otherwise(run_cli, smok
     assert "task set" not in out and "summary (" in out and "against the expert on the same episodes" in out
 
 
+@pytest.mark.slow
 def test_evaluate_refuses_observations_other_than_the_models(run_cli, smoke_model, tmp_path):
     from training.cli import main
     from training.task_evaluation import evaluate_tasks
@@ -145,6 +152,7 @@ def test_task_set_options_are_checked_before_any_work(run_cli, argv, why):
     assert status == 2 and why in err[-1], err
 
 
+@pytest.mark.slow
 def test_pretrained_models_load_by_name(run_cli, smoke_model, tmp_path, monkeypatch):
     from training.evaluation import make_env, make_policy
 
@@ -188,6 +196,7 @@ def test_shipped_models_are_package_data():
     assert any(fnmatch.fnmatch("pretrained/generalist.json", p) for p in patterns)
 
 
+@pytest.mark.slow
 def test_learners_train_on_a_redraw_task_set_and_record_it(tmp_path):
     import dataclasses
 
@@ -209,6 +218,7 @@ def test_learners_train_on_a_redraw_task_set_and_record_it(tmp_path):
     assert again["curve"][0]["samples"] == result["curve"][0]["samples"]
 
 
+@pytest.mark.slow
 def test_train_redraw_on_the_command_line(run_cli, tmp_path):
     cells = {"name": "two-by-two", "product": {"n_followers": [2], "formation": ["column", "wedge"],
                                                "trajectory": ["straight", "circle"]}}

@@ -6,11 +6,14 @@ import numpy as np
 import pytest
 
 from cascade_env import CascadeFormationConfig
+from training.bc import bc_fit, train_bc
 from training.cli import main
+from training.dagger import train_dagger
+from training.demonstrations import collect_expert
 from training.evaluation import evaluate, evaluate_batched
-from training.imitation import action_error, bc_fit, collect_expert, train_bc, train_dagger
-from training.models import ModelPolicy, load_model, make_model, make_vec_env
+from training.model_policy import ModelPolicy
 from training.ppo import train_ppo
+from training.sb3_models import load_model, make_model, make_vec_env
 
 # Imitation needs the expert's plan observed, and does better without one's own last action.
 SHORT = CascadeFormationConfig(max_steps=150, observe_plan=True, observe_last_action=False)
@@ -19,12 +22,20 @@ CROWDED = SHORT.replace(n_followers=3, spawn_x_range_m=(-2.5, 0.0), spawn_y_rang
                         terminate_on_collision=False)
 
 
+@pytest.mark.slow
 def test_imitation_without_the_plan_observed_warns(tmp_path):
     with pytest.warns(UserWarning, match="observe_plan"):
         train_bc(CascadeFormationConfig(max_steps=20), tmp_path / "bc", episodes=1, epochs=1, eval_episodes=0,
                  net_arch=[8])
 
 
+def action_error(model, obs: np.ndarray, act: np.ndarray) -> float:
+    """Mean squared error of the model's deterministic actions (clipped to [-1, 1]) to ``act``."""
+    pred, _ = model.predict(obs, deterministic=True)
+    return float(np.mean((np.clip(pred, -1, 1) - act) ** 2))
+
+
+@pytest.mark.slow
 def test_bc_lowers_action_error_on_held_out_expert_states():
     train_obs, train_act = collect_expert(SHORT, "shared", episodes=16, seed=0)
     test_obs, test_act = collect_expert(SHORT, "shared", episodes=3, seed=100)
@@ -36,6 +47,7 @@ def test_bc_lowers_action_error_on_held_out_expert_states():
     assert after < 0.5 * before
 
 
+@pytest.mark.slow
 def test_each_trainer_runs_and_saves_a_ppo_model(tmp_path):
     from stable_baselines3 import PPO
 
@@ -88,6 +100,7 @@ def test_hard_starts_are_the_starts_of_the_failed_episodes():
     assert hard_starts("expert", CascadeFormationConfig(max_steps=1200), 2, seed=500).shape == (0, 4, 3)
 
 
+@pytest.mark.slow
 def test_central_view_trains_and_evaluates(tmp_path):
     result = train_bc(SHORT, tmp_path / "bc", episodes=2, epochs=1, eval_episodes=2, view="central",
                       net_arch=[32, 32])
@@ -95,8 +108,16 @@ def test_central_view_trains_and_evaluates(tmp_path):
     from cascade_env.core.task import observation_layout
 
     assert ModelPolicy(model, SHORT, len(observation_layout(SHORT))).view == "central"
+    assert result["evaluation"]["episodes"] == 2 and np.isfinite(result["evaluation"]["mean_return"])
+    # The central model plays the same episodes one at a time as in the batch.
+    single = evaluate(SHORT, result["model"], episodes=2, seed=3, batched=False)
+    batched = evaluate(SHORT, result["model"], episodes=2, seed=3)
+    for a, b in zip(single["episodes"], batched["episodes"], strict=True):
+        assert a["success"] == b["success"] and a["length"] == b["length"]
+        assert np.isclose(a["return"], b["return"], rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_saved_model_reloads_and_evaluates_the_same_on_both_paths(tmp_path):
     result = train_bc(SHORT, tmp_path / "bc", episodes=2, epochs=2, eval_episodes=0, net_arch=[32, 32])
     single = evaluate(SHORT, result["model"], episodes=2, seed=3, batched=False)
@@ -111,6 +132,7 @@ def test_saved_model_reloads_and_evaluates_the_same_on_both_paths(tmp_path):
         evaluate(SHORT, "random", episodes=1, batched=True)
 
 
+@pytest.mark.slow
 def test_a_model_trained_on_the_float32_core_runs_on_either(tmp_path, capsys):
     result = train_bc(SHORT.replace(dtype="float32"), tmp_path / "bc", episodes=2, epochs=2, eval_episodes=0,
                       net_arch=[32, 32])
@@ -121,6 +143,7 @@ def test_a_model_trained_on_the_float32_core_runs_on_either(tmp_path, capsys):
     assert "expert" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_model_for_another_config_is_a_clear_error(tmp_path):
     result = train_bc(SHORT, tmp_path / "bc", episodes=1, epochs=1, eval_episodes=0, net_arch=[16])
     other = CascadeFormationConfig(max_steps=150, n_neighbours=2)
@@ -147,6 +170,7 @@ def test_train_command_rejects_the_wrong_budget(capsys):
     assert "train bc takes --episodes" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_dagger_keeps_the_best_validated_iterate(tmp_path):
     import torch
 
@@ -161,6 +185,7 @@ def test_dagger_keeps_the_best_validated_iterate(tmp_path):
     assert same == (result["selected_iteration"] == 3)
 
 
+@pytest.mark.slow
 def test_bc_fit_weights_pull_the_fit_toward_heavier_samples():
     model = make_model(make_vec_env(SHORT, "shared", 1), seed=0, net_arch=[16])
     d = model.observation_space.shape[0]
@@ -172,22 +197,24 @@ def test_bc_fit_weights_pull_the_fit_toward_heavier_samples():
     np.testing.assert_allclose(pred[0], [0.4, 0.4], atol=0.05)  # the weighted mean of the labels
 
 
+@pytest.mark.slow
 def test_dagger_learning_rate_decays_across_iterations(tmp_path, monkeypatch):
-    import training.imitation as imitation
+    import training.dagger as dagger
 
     rates = []
-    real_fit = imitation.bc_fit
+    real_fit = dagger.bc_fit
 
     def spy(model, obs, act, epochs, batch_size, learning_rate, *args, **kwargs):
         rates.append(learning_rate)
         return real_fit(model, obs, act, epochs, batch_size, learning_rate, *args, **kwargs)
 
-    monkeypatch.setattr(imitation, "bc_fit", spy)
+    monkeypatch.setattr(dagger, "bc_fit", spy)
     train_dagger(SHORT, tmp_path / "dagger", iterations=3, episodes_per_iteration=1, epochs_per_iteration=1,
                  eval_episodes=0, net_arch=[8], learning_rate=1e-3, lr_decay=0.5)
     np.testing.assert_allclose(rates, [1e-3, 5e-4, 2.5e-4])
 
 
+@pytest.mark.slow
 def test_bc_fit_anneals_the_learning_rate_to_the_final_fraction(monkeypatch):
     import torch
 
@@ -226,17 +253,20 @@ def test_expert_data_with_action_noise_keeps_the_experts_labels():
         collect_expert(SHORT, "shared", episodes=1, seed=0, action_noise_std=-0.1)
 
 
+@pytest.mark.slow
 def test_dagger_collects_through_collisions_on_request(tmp_path, monkeypatch):
-    import training.imitation as imitation
+    import training.bc as bc
+    import training.demonstrations as demonstrations
 
     seen = []
-    real = imitation.make_vec_env
+    real = demonstrations.make_vec_env
 
     def spy(config, view, n_fleets):
         seen.append(config.terminate_on_collision)
         return real(config, view, n_fleets)
 
-    monkeypatch.setattr(imitation, "make_vec_env", spy)
+    monkeypatch.setattr(bc, "make_vec_env", spy)  # the model's env
+    monkeypatch.setattr(demonstrations, "make_vec_env", spy)  # the data fleets'
     for through in (True, False):
         seen.clear()
         train_dagger(SHORT, tmp_path / f"d{through}", iterations=2, episodes_per_iteration=1, epochs_per_iteration=1,
@@ -260,6 +290,7 @@ def test_return_normalized_between_random_actions_and_the_expert():
     assert normalize_by_expert(expert, random, expert)["return_vs_expert"] is None  # "expert" no better than random
 
 
+@pytest.mark.slow
 def test_fit_critic_moves_only_the_value_function(tmp_path):
     import torch
 
@@ -275,6 +306,7 @@ def test_fit_critic_moves_only_the_value_function(tmp_path):
     assert type(model).__name__ == "PPO"  # PPO's own train() again
 
 
+@pytest.mark.slow
 def test_the_critic_warm_up_is_ppos_update_with_the_actor_frozen():
     import torch
     from stable_baselines3 import PPO
@@ -296,9 +328,10 @@ def test_the_critic_warm_up_is_ppos_update_with_the_actor_frozen():
     assert all(torch.equal(through_ppo[k], critic_only[k]) for k in through_ppo)
 
 
+@pytest.mark.slow
 def test_a_checkpoint_taken_during_the_critic_warm_up_saves_and_loads(tmp_path):
-    from training.models import atomic_checkpoint_callback
     from training.ppo import fit_critic
+    from training.sb3_models import atomic_checkpoint_callback
 
     model = make_model(make_vec_env(SHORT, "shared", 2), 0, [16, 16], n_steps=32, batch_size=64)
     fit_critic(model, 128, n_epochs=1, learning_rate=1e-3,
@@ -320,12 +353,13 @@ def test_fine_tune_follows_its_seed(tmp_path):
     assert not all(torch.equal(params[0][k], params[2][k]) for k in params[0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("view", ["shared", "central"])
 def test_expert_imitation_labels_the_visited_near_contact_states_with_the_expert(view):
     """Replaying the rollout's actions on a fresh env, a fresh expert asked once per step gives the kept labels."""
     from baselines.policies import expert_policy
+    from training.demonstrations import near_contact
     from training.expert_imitation import ExpertImitation
-    from training.imitation import near_contact
 
     cfg = CROWDED
     venv = make_vec_env(cfg, view, 4)
@@ -355,6 +389,7 @@ def test_expert_imitation_labels_the_visited_near_contact_states_with_the_expert
     np.testing.assert_array_equal(imitation._act[:imitation.samples], kept_act)
 
 
+@pytest.mark.slow
 def test_expert_imitation_fits_the_actor_only_and_not_while_it_is_frozen():
     import torch
 
@@ -390,6 +425,7 @@ def test_expert_imitation_fits_the_actor_only_and_not_while_it_is_frozen():
     assert all(torch.equal(snapshot[k], moved[k]) for k in moved if k not in actor)
 
 
+@pytest.mark.slow
 def test_fine_tune_with_expert_imitation_reports_its_samples_and_checks_its_settings(tmp_path):
     dagger = train_dagger(CROWDED, tmp_path / "dagger", iterations=1, episodes_per_iteration=2,
                           epochs_per_iteration=1, eval_episodes=0, net_arch=[16])

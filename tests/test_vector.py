@@ -131,6 +131,7 @@ def test_bad_input_to_the_vector_env():
         CascadeFormationVectorEnv(2, autoreset_mode="Disabled")
 
 
+@pytest.mark.slow
 def test_sb3_vec_envs_and_ppo_on_them():
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor

@@ -33,7 +33,7 @@ from torch import nn
 from cascade_env.core.config import CascadeFormationConfig
 from cascade_env.core.task import NEIGHBOUR_FEATURES, observation_layout
 
-from .models import ENCODERS
+from .settings import ENCODERS
 
 __all__ = ["ENCODERS", "POOLS", "NeighbourAttentionExtractor", "encoder_kwargs", "default_heads"]
 

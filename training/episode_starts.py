@@ -2,8 +2,8 @@
 
 Both are :class:`~cascade_env.sb3.EpisodeHooks`, given to
 :class:`~cascade_env.sb3.FollowerVecEnv` or :class:`~cascade_env.sb3.FormationVecEnv`
-as ``episode_hooks=[...]`` (:func:`~training.models.make_vec_env` builds them from
-:class:`~training.models.PPOSettings`):
+as ``episode_hooks=[...]`` (:func:`~training.sb3_models.make_vec_env` builds them from
+:class:`~training.settings.PPOSettings`):
 
 * :class:`StaggeredFirstEpisodes` truncates fleet ``b``'s first episode after
   ``round(max_steps (b + 1) / B)`` steps, so that the fleets' episodes, which would

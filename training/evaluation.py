@@ -46,7 +46,7 @@ def make_policy(spec: str, env: gym.Env, seed: int = 0,
     model shipped in the package as ``training/pretrained/NAME.zip``. Anything
     else is loaded as a stable-baselines3 model (``PPO.load``), acting
     deterministically. A model's actions are low-passed with
-    ``action_filter_alpha`` (:class:`~training.models.ModelPolicy`; ``None``: its
+    ``action_filter_alpha`` (:class:`~training.model_policy.ModelPolicy`; ``None``: its
     training record's, 0 without); for a built-in it must be ``None``.
     """
     if action_filter_alpha is not None and (spec in _STRATEGY_OF or spec == "random"):
@@ -69,7 +69,9 @@ def make_policy(spec: str, env: gym.Env, seed: int = 0,
         if action_filter_alpha is not None:
             raise ValueError("action_filter_alpha applies to an SB3 model's actions, not to an RLlib checkpoint's")
         return load_rllib_policy(spec[len("rllib:"):], task.config, task.obs_dim)
-    from .models import PRETRAINED_PREFIX, ModelPolicy, load_model
+    from .model_policy import ModelPolicy
+    from .registry import PRETRAINED_PREFIX
+    from .sb3_models import load_model
 
     path = Path(spec)
     if not (spec.startswith(PRETRAINED_PREFIX) or path.exists() or path.with_suffix(".zip").exists()):
@@ -195,11 +197,11 @@ def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int 
     """Score a strategy (``expert``/``hybrid``/``vr``), ``random`` or an SB3 model on a batch of seeded episodes.
 
     The same episodes and figures as :func:`evaluate`; a model acts on each
-    fleet's centralized observation through :class:`~training.models.ModelPolicy`.
+    fleet's centralized observation through :class:`~training.model_policy.ModelPolicy`.
     ``random`` draws uniform actions from one generator seeded ``seed`` (not the
     per-env action spaces of :func:`evaluate`, so its actions differ from that one's).
     ``action_filter_alpha``: a model's deployment low-pass
-    (:class:`~training.models.ModelPolicy`; ``None``: its training record's);
+    (:class:`~training.model_policy.ModelPolicy`; ``None``: its training record's);
     refused for a strategy or ``random``.
     """
     from cascade_env.core.task import FormationTask
@@ -281,7 +283,7 @@ def _run_batched(task, policy: Any, seed: int, label: str | None,
         act_fn = lambda: strategy.actions()  # noqa: E731
         label = label or policy
     else:
-        from .models import ModelPolicy
+        from .model_policy import ModelPolicy
 
         model_policy = ModelPolicy(policy, config, task.obs_dim, action_filter_alpha=action_filter_alpha, task=task)
         act_fn = lambda: model_policy(task.observe().reshape(episodes, -1)).reshape(  # noqa: E731

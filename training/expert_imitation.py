@@ -19,7 +19,7 @@ from baselines.policies import expert_policy
 from cascade_env.core.config import CascadeFormationConfig
 from cascade_env.core.task import observation_layout
 
-from .imitation import near_contact
+from .demonstrations import near_contact
 
 __all__ = ["ExpertImitation"]
 
@@ -31,8 +31,8 @@ class ExpertImitation(BaseCallback):
     for its action on the state the policy acts on. It is asked once per step
     along the policy's trajectory, so its phase (turning, going to the P.O.P,
     following, avoiding) advances from the states the policy visits, and it
-    re-plans at each new episode, as in DAgger (:mod:`training.imitation`).
-    The followers' states that :func:`~training.imitation.near_contact` marks
+    re-plans at each new episode, as in DAgger (:mod:`training.dagger`).
+    The followers' states that :func:`~training.demonstrations.near_contact` marks
     (for the central view: the fleets with such a follower) are aggregated over
     the run. At the start of each rollout after the first (that is, after each
     PPO update) ``steps`` Adam steps of ``batch_size`` samples drawn from the

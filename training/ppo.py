@@ -21,18 +21,10 @@ import numpy as np
 
 from cascade_env.core.config import CascadeFormationConfig
 
-from .models import (
-    PPOSettings,
-    atomic_checkpoint_callback,
-    attach_training_record,
-    check_model_config,
-    load_model,
-    make_model,
-    make_vec_env,
-    model_record,
-    save_run,
-    training_record,
-)
+from .records import attach_training_record, check_model_config, training_record
+from .registry import model_record
+from .sb3_models import atomic_checkpoint_callback, load_model, make_model, make_vec_env, save_run
+from .settings import PPOSettings
 from .tasks import TaskSet, configs_for, fleet_counts, group_config, mixture_for, split_count, variant_groups
 
 __all__ = ["train_ppo", "fit_critic", "hard_starts"]
@@ -48,10 +40,10 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     """Train (or, with ``init``, fine-tune) PPO for ``timesteps``; saves ``out/model.zip``.
 
     ``settings`` (default: ``hyperparameters.json``'s) with ``overrides``, any
-    field of :class:`~training.models.PPOSettings` as a keyword: an unknown name
+    field of :class:`~training.settings.PPOSettings` as a keyword: an unknown name
     or a value out of range raises ``ValueError`` naming it. The model, its
     checkpoints and ``out/training.json`` carry ``config`` and the settings
-    (:func:`~training.models.training_record`), so ``evaluate`` and ``rollout``
+    (:func:`~training.records.training_record`), so ``evaluate`` and ``rollout``
     use them; a fine-tune's ``init`` must have been trained on the same
     observations (checked against its record where it has one).
 
@@ -86,11 +78,10 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     from stable_baselines3.common.vec_env import VecMonitor
 
     from .residual import (
-        DESIGN_KEY,
         DESIGNS,
-        SCALE_KEY,
         ResidualVecEnv,
         check_residual_scale,
+        design_entries,
         record_design,
         zero_correction,
     )
@@ -115,7 +106,7 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     ppo_kwargs = {k: getattr(hp, k) for k in _PPO_KEYS}
     if init is not None and "learning_rate" not in overrides:
         # A fine-tune starts from a policy precise to centimetres; at the from-scratch
-        # rate (3e-4), and even at 1e-4, PPO's first updates undo that precision.
+        # rate PPO's first updates undo that precision.
         ppo_kwargs["learning_rate"] = hp.finetune_learning_rate
     # Training episodes go on through collisions (each step of overlap still costs
     # reward_collision): the near misses and the formation after them are the states
@@ -130,7 +121,7 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
         # The saved model decides the view (shared or central) by its observation shape.
         from cascade_env.core.task import observation_layout
 
-        from .models import model_view
+        from .sb3_models import model_view
 
         found = model_record(init)
         if found is not None:
@@ -150,8 +141,8 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
             configs_for(tasks, config, view)  # a central model: one team size
         pools = None
         if hard_fraction and probe_episodes:
-            # The starting model's failures are a percent of episodes or less: a fine-tune
-            # of 2 M steps sees a handful, too few to learn from, unless it replays them
+            # The starting model's failures are rare: a fine-tune sees a handful, too few
+            # to learn from, unless it replays them
             # (training.episode_starts.StartPool).
             counts = [probe_episodes] if tasks is None else split_count(probe_episodes, len(tasks))
             if tasks is None:
@@ -181,9 +172,9 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     if design == "residual" and steps and init is not None:
         raise ValueError(f"finetune_imitation_steps={steps}: the fine-tune's expert imitation fits whole actions, "
                          "and a residual model's are corrections; set it to 0")
-    residual = {DESIGN_KEY: design, SCALE_KEY: residual_scale} if design == "residual" else {}
     record = training_record("ppo", config, hp, tasks=tasks, seed=seed, timesteps=timesteps,
-                             init=None if init is None else str(init), **residual)
+                             init=None if init is None else str(init),
+                             **design_entries(design or "pure", residual_scale))
     attach_training_record(model, record)  # in the model and every checkpoint
     out.mkdir(parents=True, exist_ok=True)
     # SB3's logs (progress.csv, the TensorBoard events) go to a hidden folder of this run, published with
@@ -324,8 +315,8 @@ def fit_critic(model, timesteps: int, n_epochs: int, learning_rate: float, **lea
 
     A model from behaviour cloning or DAgger has a fitted actor and an untrained
     critic; PPO's advantages from that critic are noise, and its first updates
-    moved the imitation's policy for the worse (explained variance near 0 through
-    a 1 M-step fine-tune; 0.99 after this warm-up). The rollouts are the imitation
+    move the imitation's policy for the worse; after this warm-up the critic
+    explains the returns and PPO improves the policy. The rollouts are the imitation
     policy's own, so they count as training steps. ``n_epochs`` and
     ``learning_rate`` apply to the warm-up only.
 

@@ -14,7 +14,7 @@ training record, :data:`DESIGN_KEY`).
   (one batched view or a task mixture) so that PPO steps corrections;
 * imitation: :func:`residual_labels` turns the expert's actions into the
   corrections that give them;
-* deployment: :class:`~training.models.ModelPolicy` adds the VR law where the
+* deployment: :class:`~training.model_policy.ModelPolicy` adds the VR law where the
   record says ``design: residual`` (:func:`record_design`).
 """
 
@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-__all__ = ["DESIGNS", "DESIGN_KEY", "SCALE_KEY", "check_residual_scale", "record_design", "residual_labels",
-           "apply_correction", "zero_correction", "VRBase", "ResidualVecEnv"]
+__all__ = ["DESIGNS", "DESIGN_KEY", "SCALE_KEY", "check_residual_scale", "design_entries", "record_design",
+           "residual_labels", "apply_correction", "zero_correction", "VRBase", "ResidualVecEnv"]
 
 #: The designs of a learned policy: ``pure`` (the action is the command) or ``residual``.
 DESIGNS = ("pure", "residual")
@@ -43,6 +43,11 @@ def check_residual_scale(scale: Any, name: str = "residual_scale") -> float:
         raise ValueError(f"{name} must be a number in (0, 2] (the correction's bound, in normalized action units), "
                          f"got {scale!r}")
     return float(scale)
+
+
+def design_entries(design: str, scale: float) -> dict[str, Any]:
+    """What a training record says of its design: ``{"design": "pure"}``, or the residual's with its scale."""
+    return {DESIGN_KEY: design, SCALE_KEY: scale} if design == "residual" else {DESIGN_KEY: "pure"}
 
 
 def record_design(record: Mapping[str, Any] | None) -> tuple[str, float]:
@@ -81,7 +86,7 @@ class VRBase:
     """The VR law's actions on every task of an SB3 view (one batched view or a task mixture), in its slot order.
 
     ``actions()`` is ``(num_envs, action size)`` float32 in the view's action layout,
-    as :class:`~training.imitation._Experts` gives the expert's.
+    as :class:`~training.demonstrations._Experts` gives the expert's.
     """
 
     def __init__(self, venv) -> None:

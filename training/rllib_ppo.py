@@ -105,7 +105,7 @@ def train_rllib(config: CascadeFormationConfig, out: str | Path, timesteps: int,
             algo.save_to_path(str(tmp.resolve()))
         checkpoint = (out / "checkpoint").resolve()
         # Beside the checkpoint: evaluate --policy rllib:out/checkpoint reads the config from it.
-        from .models import training_record, write_training_record
+        from .records import training_record, write_training_record
 
         write_training_record(out, training_record(
             "rllib", config, {"env_runners": env_runners, "learners": learners, **ppo}, seed=seed,

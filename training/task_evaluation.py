@@ -58,7 +58,9 @@ def resolve_policy(policy: Any) -> tuple[Any, str, tuple[dict, str] | None]:
     its training record; a live SB3 model brings the record attached to it.
     """
     from .evaluation import BUILTIN_POLICIES
-    from .models import RECORD_ATTRIBUTE, load_model, model_record
+    from .records import RECORD_ATTRIBUTE
+    from .registry import model_record
+    from .sb3_models import load_model
 
     if isinstance(policy, str) and policy in BUILTIN_POLICIES:
         return policy, policy, None
@@ -97,7 +99,7 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
             expert again (they would be the same: every episode is seeded); another
             table is refused, naming what differs.
         action_filter_alpha: a model's deployment low-pass on its actions
-            (:class:`~training.models.ModelPolicy`); ``None``: the model's
+            (:class:`~training.model_policy.ModelPolicy`); ``None``: the model's
             training record's (0 without one). Refused for a built-in policy.
         batch_cells: step the cells of one team size that are every combination of
             their formations and paths (:func:`~training.tasks.variant_groups`) as one
@@ -118,15 +120,9 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
     model's record names (``None``: one config, or no record).
     """
     from .evaluation import evaluate_batched
-    from .models import (
-        check_action_filter_alpha,
-        check_model_config,
-        config_from_dict,
-        config_to_dict,
-        model_view,
-        record_action_filter_alpha,
-        record_task_set,
-    )
+    from .model_policy import check_action_filter_alpha, record_action_filter_alpha
+    from .records import check_model_config, config_from_dict, config_to_dict, record_task_set
+    from .sb3_models import model_view
     from .tasks import TaskCell
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
@@ -204,7 +200,7 @@ def evaluate_tasks(policy: Any, task_set: TaskSet | str | None = None,
 def _reused_experts(table: Mapping[str, Any], task_set: TaskSet, base: CascadeFormationConfig, episodes: int,
                     seed: int) -> dict[str, dict]:
     """The expert summaries of ``table`` by cell, where it scored the same episodes; ValueError otherwise."""
-    from .models import config_to_dict
+    from .records import config_to_dict
 
     wanted = {"task_set": task_set.to_dict(), "base_config": config_to_dict(base), "episodes": episodes, "seed": seed}
     differ = [k for k, v in wanted.items() if table.get(k) != v]

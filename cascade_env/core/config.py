@@ -15,10 +15,11 @@ from typing import Any
 import numpy as np
 
 from .formations import FORMATIONS, formation_slots, is_formation_name, validate_slots
+from .options import attributes_doc, observed_fields, option
 from .slot_reference import slot_feasibility_error
 from .trajectories import TRAJECTORIES, is_trajectory_name, make_trajectory
 
-__all__ = ["CascadeFormationConfig", "cell_name", "path_name", "parse_path_name", "variants_name"]
+__all__ = ["CascadeFormationConfig", "observation_fields", "cell_name", "path_name", "parse_path_name", "variants_name"]
 
 
 #: Bounds of the physical quantities (documented in the config's docstring). They are
@@ -164,170 +165,157 @@ def _custom_slots(formation: Any, n_followers: int) -> np.ndarray:
     return slots
 
 
+def _weight(default: float, help: str, unit: str | None = None) -> Any:
+    """A reward term's weight: an option of the ``reward`` group in ``[0, 1e6]`` (``WEIGHT_MAX``, checked at build)."""
+    return option(default, "reward", f"{help}; in [0, 1e6]", unit)
+
+
 @dataclass(frozen=True)
 class CascadeFormationConfig:
     """Scenario, robot and episode parameters shared by the core, the envs and the experts.
 
+    Every field is declared once, with its group, help and unit in its metadata
+    (:func:`~cascade_env.core.options.option`): the command line's flags, the
+    fields a trained model records (:func:`observation_fields`), the
+    ``Attributes`` below and ``docs/config.md`` are generated from
+    :func:`dataclasses.fields`.
+
     Numbers are Python or numpy ints and floats (not bools, strings or complex
     numbers) and are kept as Python ints and floats. Every one has a bound, given
-    below as ``[low, high]`` (``(0, high]`` where only > 0 is asked): the bounds
-    are generous for any ground robot, and inside them no accepted config gives a
-    NaN or an inf anywhere (the geometry's squares, the plan's times in steps, the
-    reward), nor tables too large to build.
+    in its help as ``[low, high]`` (``(0, high]`` where only > 0 is asked): the
+    bounds are generous for any ground robot, and inside them no accepted config
+    gives a NaN or an inf anywhere (the geometry's squares, the plan's times in
+    steps, the reward), nor tables too large to build.
 
-    Attributes:
-        n_followers: number of followers N, in ``[1, 4096]``; the leader is extra.
-            ``n_followers * max_steps`` is at most ``10**7``: the scenario keeps tables of
-            every slot at every step (the slots' reference robots and VR offsets).
-        formation: a name from :data:`~cascade_env.core.formations.FORMATIONS`, a
-            procedural template ``"random:<seed>"`` (seed in ``[0, 2**31 - 1]``: a random
-            shape, count and spacing of its own, the same for the same seed and team size;
-            :func:`~cascade_env.core.formations.random_formation`), or a sequence of N slot
-            offsets ``(x_m, y_m)`` in the leader frame (x < 0 behind), each coordinate a
-            finite number in ``[-1e6, 1e6]`` m.
-        slot_spacing_m: row and neighbour spacing of named formations, in ``(0, 1e6]``;
-            their slots are one spacing apart, so it must be more than
-            ``2 * clearance_radius_m`` for them. Also the P.O.P plan's back-off.
-        trajectory: leader trajectory name (``straight``, ``circle``, ``lane_change``, ``figure_eight``),
-            or a procedural path ``"turns:<seed>"``
-            (:class:`~cascade_env.core.trajectories.RandomTurns`: its turn changes sign and rate,
-            never tighter than a 7.2 m radius times ``trajectory_scale``).
-            Every slot must be holdable by a unicycle within ``v_max_m_s`` and
-            ``omega_max_rad_s`` on it for the whole episode, or the config is refused.
-        mirror_trajectory: reflect the leader's path in the line of its start heading
-            (:class:`~cascade_env.core.trajectories.Mirrored`): every turn rate negated, so
-            the circle turns clockwise and the lane change and figure-eight go right first.
-            The straight line is its own mirror image.
-        trajectory_scale: the path's lengths (circle radius 12 m, lane change amplitude
-            3 m and wavelength 30 m, figure-eight size 25 m) times this, at the same speed:
-            every turn rate divided by it. In ``[0.01, 100]``; no effect on the straight line.
-        formation_variants: further named formations an episode may take (distinct, none
-            the ``formation`` itself). With any, or with ``path_variants``, every reset draws
-            the episode's *variant*, a (formation, path) pair, uniformly from ``(formation,
-            *formation_variants)`` times ``(the config's path, *path_variants)``, from the
-            env's own generator: one batch of one team size holds episodes of several
-            formations and paths, stepped whole-array. Variant ``v`` is formation
-            ``v // P`` and path ``v % P`` (``P`` paths); variant 0 is the config's own.
-            Every pair must be holdable, and ``variants * n_followers * max_steps`` at most
-            ``10**7``. Empty (the default): every episode is the config's own task, drawn
-            as before.
-        path_variants: further leader paths an episode may take, each named
-            ``<trajectory>[-mirrored][-x<scale>]`` (``"circle-mirrored-x0.6"``: the circle
-            mirrored at ``trajectory_scale`` 0.6), distinct, none the config's own.
-        leader_speed_m_s: leader cruise speed, in ``[1e-3, v_max_m_s]``.
-        dt_s: control period, in ``[1e-4, 1]`` s; commands are held over it (zero-order hold).
-        body_radius_m: physical radius, in ``[1e-6, 1e6]``; bodies overlapping is a collision (a failure).
-        clearance_radius_m: the paper's clearance circle, in ``[1e-6, 1e6]`` and more than
-            ``body_radius_m``; two circles touching is a detection, which triggers avoidance
-            but is not a failure.
-        v_max_m_s, omega_max_rad_s: robot limits, ``|v| <= v_max``, ``|omega| <= omega_max``,
-            each in ``[1e-3, 1e3]`` (m/s, rad/s).
-        spawn_x_range_m, spawn_y_range_m: rectangle in the leader's initial frame from
-            which followers' initial positions are drawn (headings uniform): each a pair
-            ``(low, high)``, ``low < high``, within ``[-1e6, 1e6]`` m.
-        spawn_separation_m: least distance between initial positions (robots and
-            leader), in ``(2 * body_radius_m, 1e6]``; ``None`` means ``2 * clearance_radius_m``
-            (no detection at start).
-        max_steps: episode length in steps (truncation), in ``[1, 10**6]``. ``None`` (the
-            default) applies the episode-budget rule :meth:`default_max_steps`: 60 s for up
-            to 4 followers and 5 s more per follower past 4, so larger teams, which organize
-            more platoons over a larger area, keep the same margin.
-        slot_assignment: which follower holds which slot, fixed at reset: ``"optimal"``
-            (least total squared distance from the initial positions, then, within each
-            platoon, the higher priority (lower index) in front, as the cascade expert
-            plans) or ``"index"`` (follower j holds slot j, as the earlier hybrid work).
-        formation_tolerance_m, formation_tolerance_rad: a follower is in formation when
-            within both of its slot (position, and heading relative to the slot's reference
-            robot, the leader's heading on a straight path: core.slot_reference);
-            in ``(0, 1e6]`` m and ``(0, pi]`` rad.
-        n_neighbours: K, the nearest robots (leader included) each agent observes, in ``[0, 64]``.
-        obs_distance_scale_m: observed distances are divided by it (then clipped to +-10);
-            in ``[1e-6, 1e6]``.
-        obs_fine_scale_m: the slot error is observed a second time as
-            ``tanh(error / obs_fine_scale_m)``: resolution at the centimetres that
-            decide success, which the coarse copy (``error / obs_distance_scale_m``)
-            leaves to the last digits of a network's input. In ``[1e-6, 1e6]``.
-        observe_plan: add the cascade plan (P.O.P, platoon role, predecessor's pose and
-            velocity) to observations; imitating the cascade expert needs it.
-        observe_last_action: observe one's own last action. A policy that sees it can
-            copy it (behaviour cloning's "copycat" shortcut), so imitation is better off
-            without; the smoothness reward term depends on it.
-        observe_slot_motion: add the own slot's reference motion (its reference robot's
-            speed over ``v_max_m_s`` and turn rate over ``omega_max_rad_s``, this step; see
-            :mod:`~cascade_env.core.slot_reference`): the feed-forward the expert holds its
-            slot with. Without it a policy learns of a change in the leader's turn only from
-            the slot error it leaves.
-        terminate_on_collision: end the episode when two bodies overlap.
-        team_reward: every agent gets the mean of the agents' rewards.
-        reward_*: weights of the reward terms (see the env's docstring), each in ``[0, 1e6]``.
-            The default reward is bounded and rewards closing on the slot (``reward_progress``)
-            and being near it (``reward_proximity``), not distance as such: a reward of
-            ``-distance`` is unbounded, and under ``terminate_on_collision`` it pays to end
-            the episode by a collision (PPO learnt nothing from it in 3 M steps).
-        reward_tolerance_margin: weight of the margin inside the formation tolerance,
-            ``(1 - |e| / formation_tolerance_m)(1 - |theta_e| / formation_tolerance_rad)`` where
-            both are inside it, else 0: 1 at the slot, 0 at the tolerance's edge. Where
-            ``reward_in_formation`` pays the same anywhere inside, this pays for holding the
-            slot with room to spare (an objective for a fine-tune; 0 by default).
-        reward_proximity_scale_m, reward_proximity_scale_rad: length and angle scales,
-            in ``[1e-6, 1e6]``, of the proximity term ``exp(-|e| / scale_m - |theta_e| / scale_rad)``.
-        render_size_px, render_px_per_m: frame size and zoom of ``render()``, in
-            ``[16, 4096]`` px and ``[1e-3, 1e4]`` px/m.
-        dtype: floating-point type of the simulation's state and per-step arrays,
-            ``"float64"`` (the default, in which the published figures are measured)
-            or ``"float32"``: faster at large batches (half the memory traffic, twice
-            the SIMD lanes; no gain for one env), at float32's rounding (its accuracy
-            and speed against float64 are in docs/results.md). Observations are
-            float32 either way.
+    The default reward (the env's docstring tables its terms) is bounded and
+    rewards closing on the slot (``reward_progress``) and being near it
+    (``reward_proximity``), not distance as such: a reward of ``-distance`` is
+    unbounded, and under ``terminate_on_collision`` it pays to end the episode by
+    a collision.
 
     Invalid values raise ``ValueError`` naming the field, its accepted range and the
     value given; unknown fields (in :meth:`replace` and :meth:`from_kwargs`) ``TypeError``.
     """
 
-    n_followers: int = 4
-    formation: str | tuple = "grid"
-    slot_spacing_m: float = 1.0
-    trajectory: str = "straight"
-    mirror_trajectory: bool = False
-    trajectory_scale: float = 1.0
-    formation_variants: tuple[str, ...] = ()
-    path_variants: tuple[str, ...] = ()
-    leader_speed_m_s: float = 0.4
-    dt_s: float = 0.05
-    body_radius_m: float = 0.1
-    clearance_radius_m: float = 0.3
-    v_max_m_s: float = 1.0
-    omega_max_rad_s: float = 2.0
-    spawn_x_range_m: tuple[float, float] = (-8.0, 0.0)
-    spawn_y_range_m: tuple[float, float] = (-4.0, 4.0)
-    spawn_separation_m: float | None = None
-    max_steps: int | None = None
-    slot_assignment: str = "optimal"
-    formation_tolerance_m: float = 0.05
-    formation_tolerance_rad: float = math.radians(5.0)
-    n_neighbours: int = 3
-    obs_distance_scale_m: float = 5.0
-    obs_fine_scale_m: float = 0.25
-    observe_plan: bool = False
-    observe_last_action: bool = True
-    observe_slot_motion: bool = False
-    terminate_on_collision: bool = True
-    team_reward: bool = False
-    reward_progress: float = 1.0
-    reward_proximity: float = 1.0
-    reward_proximity_scale_m: float = 0.2
-    reward_proximity_scale_rad: float = 0.2
-    reward_formation_per_m: float = 0.0
-    reward_heading_per_rad: float = 0.2
-    reward_clearance: float = 2.0
-    reward_collision: float = 10.0
-    reward_effort: float = 0.01
-    reward_smoothness: float = 0.05
-    reward_in_formation: float = 0.5
-    reward_tolerance_margin: float = 0.0
-    render_size_px: int = 512
-    render_px_per_m: float = 40.0
-    dtype: str = "float64"
+    n_followers: int = option(
+        4, "cell", "number of followers N, in [1, 4096]; the leader is extra. n_followers * max_steps "
+        "is at most 10**7: the scenario keeps tables of every slot at every step (the slots' "
+        "reference robots and VR offsets)", "followers", flag=True)
+    formation: str | tuple = option(
+        "grid", "cell", f"the slots' template: a name of {list(FORMATIONS)} (grid is the paper's for N = 4), a "
+        "procedural template 'random:<seed>' (seed in [0, 2**31 - 1]: a random shape, count and spacing of its "
+        "own, the same for the same seed and team size; core.formations.random_formation), or a sequence of N "
+        "slot offsets (x_m, y_m) in the leader frame, x < 0 behind, each coordinate a finite number in [-1e6, 1e6] "
+        "m (on the command line as JSON: [[-1, 0.5], [-1, -0.5]])", flag=True)
+    slot_spacing_m: float = option(
+        1.0, "scenario", "row and neighbour spacing of named formations, in (0, 1e6]; their slots are one spacing "
+        "apart, so it must be more than 2 * clearance_radius_m for them. Also the P.O.P plan's back-off", "m")
+    trajectory: str = option(
+        "straight", "cell", f"the leader's path: one of {sorted(TRAJECTORIES)}, or a procedural path 'turns:<seed>' "
+        "(core.trajectories.RandomTurns: its turn changes sign and rate, never tighter than a 7.2 m radius times "
+        "trajectory_scale). Every slot must be holdable by a unicycle within v_max_m_s and omega_max_rad_s on it "
+        "for the whole episode, or the config is refused", flag=True)
+    mirror_trajectory: bool = option(
+        False, "cell", "reflect the leader's path in the line of its start heading (core.trajectories.Mirrored): "
+        "every turn rate negated, so the circle turns clockwise and the lane change and figure-eight go right "
+        "first. The straight line is its own mirror image", flag=True)
+    trajectory_scale: float = option(
+        1.0, "cell", "the path's lengths (circle radius 12 m, lane change amplitude 3 m and wavelength 30 m, "
+        "figure-eight size 25 m) times this, at the same speed: every turn rate divided by it. In "
+        "[0.01, 100]; no effect on the straight line", flag=True)
+    formation_variants: tuple[str, ...] = option(
+        (), "cell", "further named formations an episode may take (distinct, none the formation itself). With any, "
+        "or with path_variants, every reset draws the episode's variant, a (formation, path) pair, uniformly from "
+        "(formation, *formation_variants) times (the config's path, *path_variants), from the env's own generator: "
+        "one batch of one team size holds episodes of several formations and paths, stepped whole-array. Variant v "
+        "is formation v // P and path v % P (P paths); variant 0 is the config's own. Every pair must be holdable, "
+        "and variants * n_followers * max_steps at most 10**7. Empty: every episode is the "
+        "config's own task", flag=True)
+    path_variants: tuple[str, ...] = option(
+        (), "cell", "further leader paths an episode may take (see formation_variants), each named "
+        "<trajectory>[-mirrored][-x<scale>] ('circle-mirrored-x0.6': the circle mirrored at trajectory_scale 0.6), "
+        "distinct, none the config's own", flag=True)
+    leader_speed_m_s: float = option(0.4, "scenario", "the leader's cruise speed, in [1e-3, v_max_m_s]", "m/s")
+    dt_s: float = option(0.05, "robot", "control period, in [1e-4, 1]; commands are held over it (zero-order hold)",
+                         "s", observed=True)
+    body_radius_m: float = option(
+        0.1, "robot", "physical radius, in [1e-6, 1e6]; bodies overlapping is a collision (a failure)", "m")
+    clearance_radius_m: float = option(
+        0.3, "robot", "the paper's clearance circle, in [1e-6, 1e6] and more than body_radius_m; two circles "
+        "touching is a detection, which triggers avoidance but is not a failure", "m")
+    v_max_m_s: float = option(1.0, "robot", "speed limit, |v| <= v_max_m_s, in [1e-3, 1e3]; observed speeds are "
+                              "scaled by it", "m/s", observed=True)
+    omega_max_rad_s: float = option(2.0, "robot", "turn-rate limit, |omega| <= omega_max_rad_s, in [1e-3, 1e3]; "
+                                    "observed turn rates are scaled by it", "rad/s", observed=True)
+    spawn_x_range_m: tuple[float, float] = option(
+        (-8.0, 0.0), "scenario", "x range (low, high), low < high, within [-1e6, 1e6], of the rectangle in the "
+        "leader's initial frame from which followers' initial positions are drawn (headings uniform)", "m")
+    spawn_y_range_m: tuple[float, float] = option(
+        (-4.0, 4.0), "scenario", "y range (low, high) of that rectangle, as spawn_x_range_m", "m")
+    spawn_separation_m: float | None = option(
+        None, "scenario", "least distance between initial positions (robots and leader), in (2 * body_radius_m, "
+        "1e6]; None means 2 * clearance_radius_m (no detection at start)", "m")
+    max_steps: int | None = option(
+        None, "scenario", "episode length in steps (truncation), in [1, 10**6]. None applies the episode-budget "
+        "rule (default_max_steps): 60 s for up to 4 followers and 5 s more per follower past 4, so larger teams, "
+        "which organize more platoons over a larger area, keep the same margin", "steps", flag=True)
+    slot_assignment: str = option(
+        "optimal", "scenario", "which follower holds which slot, fixed at reset: 'optimal' (least total squared "
+        "distance from the initial positions, then, within each platoon, the higher priority (lower index) in "
+        "front, as the cascade expert plans) or 'index' (follower j holds slot j, as the earlier hybrid work)")
+    formation_tolerance_m: float = option(
+        0.05, "scenario", "a follower is in formation when within this of its slot's position, and within "
+        "formation_tolerance_rad of its heading (relative to the slot's reference robot, the leader's heading on a "
+        "straight path: core.slot_reference); in (0, 1e6]", "m")
+    formation_tolerance_rad: float = option(
+        math.radians(5.0), "scenario", "the heading half of the formation tolerance (5 degrees); in (0, pi]", "rad")
+    n_neighbours: int = option(
+        3, "observation", "K, the nearest robots (leader included) each agent observes, in [0, 64]", "robots")
+    obs_distance_scale_m: float = option(
+        5.0, "observation", "observed distances are divided by it (then clipped to +-10); in [1e-6, 1e6]", "m")
+    obs_fine_scale_m: float = option(
+        0.25, "observation", "the slot error is observed a second time as tanh(error / obs_fine_scale_m): "
+        "resolution at the centimetres that decide success, which the coarse copy (error / obs_distance_scale_m) "
+        "leaves to the last digits of a network's input. In [1e-6, 1e6]", "m")
+    observe_plan: bool = option(
+        False, "observation", "add the cascade plan (P.O.P, platoon role, predecessor's pose and velocity) to "
+        "observations; imitating the cascade expert needs it", flag=True)
+    observe_last_action: bool = option(
+        True, "observation", "observe one's own last action. A policy that sees it can copy it (behaviour "
+        "cloning's 'copycat' shortcut), so imitation is better off without; the smoothness reward term depends on "
+        "it", flag="--no-last-action")
+    observe_slot_motion: bool = option(
+        False, "observation", "add the own slot's reference motion (its reference robot's speed over v_max_m_s "
+        "and turn rate over omega_max_rad_s, this step; core.slot_reference): the feed-forward the expert holds "
+        "its slot with. Without it a policy learns of a change in the leader's turn only from the slot error it "
+        "leaves", flag=True)
+    terminate_on_collision: bool = option(True, "scenario", "end the episode when two bodies overlap")
+    team_reward: bool = option(False, "reward", "every agent gets the mean of the agents' rewards")
+    reward_progress: float = _weight(1.0, "weight of closing on the slot, (|e_before| - |e|) / (v_max dt)")
+    reward_proximity: float = _weight(1.0, "weight of being near the slot, exp(-|e| / reward_proximity_scale_m "
+                                      "- |theta_e| / reward_proximity_scale_rad)")
+    reward_proximity_scale_m: float = option(0.2, "reward", "length scale of the proximity term, in [1e-6, 1e6]", "m")
+    reward_proximity_scale_rad: float = option(
+        0.2, "reward", "angle scale of the proximity term, in [1e-6, 1e6]", "rad")
+    reward_formation_per_m: float = _weight(0.0, "penalty per metre of slot position error |e|", "1/m")
+    reward_heading_per_rad: float = _weight(0.2, "penalty per radian of heading error |theta_e|", "1/rad")
+    reward_clearance: float = _weight(2.0, "weight of the clearance intrusion, sum over the others of "
+                                      "clip((2 r_c - d) / (2 (r_c - r_b)), 0, 1)")
+    reward_collision: float = _weight(10.0, "penalty of a step whose body overlaps another's")
+    reward_effort: float = _weight(0.01, "weight of the effort |a|^2")
+    reward_smoothness: float = _weight(0.05, "weight of the action change |a - a_prev|^2")
+    reward_in_formation: float = _weight(0.5, "pay of a step within the formation tolerance of its slot")
+    reward_tolerance_margin: float = _weight(
+        0.0, "weight of the margin inside the formation tolerance, (1 - |e| / formation_tolerance_m)(1 - |theta_e| "
+        "/ formation_tolerance_rad) where both are inside it, else 0: 1 at the slot, 0 at the tolerance's edge. "
+        "Where reward_in_formation pays the same anywhere inside, this pays for holding the slot with room to "
+        "spare (an objective for a fine-tune)")
+    render_size_px: int = option(512, "render", "frame size of render(), in [16, 4096]", "px")
+    render_px_per_m: float = option(40.0, "render", "zoom of render(), in [1e-3, 1e4]", "px/m")
+    dtype: str = option(
+        "float64", "simulation", "floating-point type of the simulation's state and per-step arrays, 'float64' or "
+        "'float32' (faster at large batches: half the memory traffic, twice the SIMD lanes; at float32's rounding, "
+        "docs/results.md compares the two). Observations are float32 either way", flag=True)
     _slots: np.ndarray = field(init=False, repr=False, compare=False)
     _max_steps_by_rule: bool = field(init=False, repr=False, compare=False, default=False)
     _formation_slots: np.ndarray = field(init=False, repr=False, compare=False)
@@ -567,10 +555,6 @@ class CascadeFormationConfig:
     def min_spawn_separation_m(self) -> float:
         return 2.0 * self.clearance_radius_m if self.spawn_separation_m is None else float(self.spawn_separation_m)
 
-    @property
-    def episode_duration_s(self) -> float:
-        return self.max_steps * self.dt_s
-
     def replace(self, **changes: Any) -> CascadeFormationConfig:
         """A copy with ``changes`` applied and validated again."""
         names = {f.name for f in fields(self) if f.init}
@@ -595,3 +579,19 @@ class CascadeFormationConfig:
         if not isinstance(config, cls):
             raise TypeError(f"config must be a {cls.__name__}, got {type(config).__name__}")
         return config.replace(**kwargs) if kwargs else config
+
+
+CascadeFormationConfig.__doc__ = (f"{CascadeFormationConfig.__doc__.rstrip()}\n\n"
+                                  f"{attributes_doc(CascadeFormationConfig)}\n")
+
+
+def observation_fields() -> tuple[str, ...]:
+    """The config's fields a trained model must be run with as it was trained, in declaration order.
+
+    The ``observation`` group (what an agent observes) and the fields that scale
+    what it observes and how it acts (``dt_s``, ``v_max_m_s``,
+    ``omega_max_rad_s``): their metadata's ``observed``. A model's training
+    record keeps them (``training.records.OBSERVATION_FIELDS``), and a config that
+    differs in any is refused for it.
+    """
+    return observed_fields(CascadeFormationConfig)

@@ -349,6 +349,17 @@ class Fleet:
         self._work = np.empty((r, n, b), dtype=f)
         self._self_robot, self._self_follower = np.arange(1, r), np.arange(n)
 
+    def __getstate__(self) -> dict:
+        # A copy of a view is an array of its own: ``pose`` and ``command`` are made views again.
+        state = self.__dict__.copy()
+        del state["pose"], state["command"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.pose = self.pose_rb.transpose(2, 1, 0)
+        self.command = self.command_rb.transpose(2, 1, 0)
+
     @property
     def follower_pose(self) -> np.ndarray:
         """``(B, N, 3)`` view."""

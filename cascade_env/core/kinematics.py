@@ -10,8 +10,8 @@ import numpy as np
 
 from ._numpy import as_float
 
-__all__ = ["wrap_angle", "unicycle_arc", "unicycle_step", "heading_vector", "into_frame", "heading_difference",
-           "to_local", "compose"]
+__all__ = ["wrap_angle", "unicycle_arc", "unicycle_step", "into_frame", "heading_difference", "to_local",
+           "compose"]
 
 _TWO_PI = 2.0 * np.pi
 _INV_TWO_PI = 1.0 / _TWO_PI
@@ -35,11 +35,6 @@ def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
         np.subtract(wrapped, _TWO_PI, out=wrapped, where=wrapped > np.pi)
         np.add(wrapped, _TWO_PI, out=wrapped, where=wrapped <= -np.pi)
     return wrapped
-
-
-def heading_vector(theta_rad: np.ndarray) -> np.ndarray:
-    """``e(theta) = (cos theta, sin theta)`` with a trailing axis of 2."""
-    return np.stack((np.cos(theta_rad), np.sin(theta_rad)), axis=-1)
 
 
 def unicycle_arc(x_m: np.ndarray, y_m: np.ndarray, theta_rad: np.ndarray, v_m_s: np.ndarray,

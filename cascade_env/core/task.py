@@ -19,13 +19,15 @@ from .kinematics import heading_difference, into_frame, to_local, wrap_angle
 from .planning import PopPlan
 
 __all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "SLOT_MOTION_FEATURES",
-           "observation_layout"]
+           "ROBOT_STATE_FEATURES", "observation_layout", "state_layout"]
 
 OBS_CLIP = 10.0
 NEIGHBOUR_FEATURES = ("present", "dx", "dy", "sin_dtheta", "cos_dtheta", "vx", "vy", "omega", "contact",
                       "gap_ahead")
 _NEIGHBOUR_FEATURE = {name: i for i, name in enumerate(NEIGHBOUR_FEATURES)}
 SLOT_MOTION_FEATURES = ("slot_v", "slot_omega")
+#: Each robot's entries of the global state (:meth:`FormationTask.state`), the leader first.
+ROBOT_STATE_FEATURES = ("x", "y", "sin_dtheta", "cos_dtheta", "v", "omega")
 PLAN_FEATURES = ("pop_dx", "pop_dy", "is_sub_leader", "pred_dx", "pred_dy", "pred_sin_dtheta", "pred_cos_dtheta",
                  "pred_vx", "pred_vy", "pred_slot_dx", "pred_slot_dy", "vr_x_fine", "vr_y_fine")
 
@@ -46,6 +48,12 @@ def observation_layout(config: CascadeFormationConfig) -> list[str]:
     return names
 
 
+def state_layout(config: CascadeFormationConfig) -> list[str]:
+    """Name of every entry of the global state (:meth:`FormationTask.state`), in order."""
+    names = [f"robot{r}_{f}" for r in range(config.n_robots) for f in ROBOT_STATE_FEATURES]
+    return names + ["leader_v", "leader_omega", "time_fraction"]
+
+
 class FormationTask:
     """A batch of ``batch_size`` formation episodes sharing one config.
 
@@ -59,10 +67,12 @@ class FormationTask:
         collided: ``(B,)`` whether two bodies overlapped in this episode so far.
         formed_since: ``(B,)`` step from which every follower has stayed in formation, -1 if not now.
         pop_xy: ``(B, N, 2)`` the cascade plan's P.O.P spots, planned at each reset
-            (:class:`~cascade_env.core.planning.PopPlan`) with ``observe_plan`` or once a
-            cascade expert drives the task (:meth:`enable_plan`): what the observation
-            shows, and what the expert follows.
-        display_mode: ``(B, N)`` modes the renderer colours by, ``-1`` when unknown (the expert sets them).
+            (:class:`~cascade_env.core.planning.PopPlan`) with ``observe_plan`` (or after
+            :meth:`enable_plan`): what the observation shows. :meth:`plan` gives the same
+            plan to whoever asks (the expert follows it), without the task keeping it.
+        display_mode: ``(B, N)`` modes the renderer colours by, ``-1`` when unknown; set by a
+            driving policy through :meth:`show`, read by nothing but the renderer.
+        display_pop_xy: ``(B, N, 2)`` the P.O.P spots the renderer draws, NaN when none (:meth:`show`).
         slot_error: ``(B, N, 2)`` slot minus robot in the robot's frame, m.
         slot_heading_error: ``(B, N)`` the slot reference's heading minus the robot's, wrapped, rad
             (the leader's heading on a straight path; see :mod:`~cascade_env.core.slot_reference`).
@@ -85,14 +95,18 @@ class FormationTask:
         self.formed_since = np.full(b, -1, dtype=np.int64)
         self.pop_xy = np.zeros((b, n, 2), dtype=f)
         self.display_mode = np.full((b, n), -1, dtype=np.int8)
+        self.display_pop_xy = np.full((b, n, 2), np.nan, dtype=f)
+        # Each episode's initial follower poses as given (float64): the plan's input, kept
+        # so that the plan can be made for whoever asks (plan()) without planning at reset.
+        self._start_pose = np.zeros((b, n, 3))
         self._rngs: list[np.random.Generator | None] = [None] * b
         self._limit = np.array([config.v_max_m_s, config.omega_max_rad_s], dtype=f)
         self._pop_plan = PopPlan(self.scenario)
-        # The P.O.P plan is made at each reset for those who read it: the observation
-        # (observe_plan) or a cascade expert (enable_plan).
+        # The P.O.P plan is made at each reset where the observation reads it (observe_plan,
+        # or a client's enable_plan); anyone else asks plan() for it.
         self.plans_pops = bool(config.observe_plan)
         self.obs_dim = len(observation_layout(config))
-        self.state_dim = 6 * config.n_robots + 3
+        self.state_dim = len(state_layout(config))
         self._k = min(config.n_neighbours, n)
         self.slot_error_nb = np.zeros((2, n, b), dtype=f)
         self.slot_heading_error_nb = np.zeros((n, b), dtype=f)
@@ -104,19 +118,14 @@ class FormationTask:
         self.clearance_contacts_nb = np.zeros((n, b), dtype=np.int64)
         self.body_contact_nb = np.zeros((n, b), dtype=bool)
         self.in_formation_nb = np.zeros((n, b), dtype=bool)
-        self.slot_error = self.slot_error_nb.transpose(2, 1, 0)
-        self.slot_heading_error = self.slot_heading_error_nb.T
-        self.pos_err_m, self.head_err_rad = self.pos_err_nb.T, self.head_err_nb.T
-        self.min_dist_m, self.intrusion = self.min_dist_nb.T, self.intrusion_nb.T
-        self.clearance_contacts, self.body_contact = self.clearance_contacts_nb.T, self.body_contact_nb.T
-        self.in_formation = self.in_formation_nb.T
+        self._make_views()
         self._neighbour_key_bits = max(int(config.n_robots - 1).bit_length(), 1)
         # Buffers of the per-step path. Fresh arrays of this size cost as much in page
         # faults as the arithmetic on them (glibc returns freed blocks to the system).
         r, k = config.n_robots, self._k
         # The staging rows are padded to 8 floats past a multiple of 16: with B a power
         # of two, the transposing copy's feature-to-feature stride would map every
-        # element of an output row to one cache set (measured: twice as slow at B = 4096).
+        # element of an output row to one cache set.
         row = -(-b // 16) * 16 + 8
         self._obs_columns = np.empty((self.obs_dim, n, row), dtype=np.float32)[:, :, :b]
         # Rows that never change, written once: each observed neighbour's "present" = 1,
@@ -142,6 +151,28 @@ class FormationTask:
         self._pair_base, self._robot_base = np.arange(n * b).reshape(n, b), np.arange(b)
         self._neighbour_work = np.empty((9, k, n, b), dtype=f)
         self._ahead = np.empty((k, n, b), dtype=bool)
+
+    #: The ``(B, N)`` views of the follower-major ``(N, B)`` buffers, by the buffer they show.
+    _VIEWS = {"slot_heading_error": "slot_heading_error_nb", "pos_err_m": "pos_err_nb", "head_err_rad": "head_err_nb",
+              "min_dist_m": "min_dist_nb", "intrusion": "intrusion_nb", "clearance_contacts": "clearance_contacts_nb",
+              "body_contact": "body_contact_nb", "in_formation": "in_formation_nb"}
+
+    def _make_views(self) -> None:
+        self.slot_error = self.slot_error_nb.transpose(2, 1, 0)
+        for view, buffer in self._VIEWS.items():
+            setattr(self, view, getattr(self, buffer).T)
+
+    def __getstate__(self) -> dict:
+        # A pickled or deep-copied view is an array of its own, which the step (writing the
+        # buffers) would leave behind: the copy makes them views of its buffers again.
+        state = self.__dict__.copy()
+        for view in ("slot_error", *self._VIEWS):
+            del state[view]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._make_views()
 
     # -- episodes -------------------------------------------------------------------
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None, seeds: Sequence[int | None] | None = None,
@@ -178,6 +209,8 @@ class FormationTask:
         self.collided[ids] = False
         self.formed_since[ids] = -1
         self.display_mode[ids] = -1
+        self.display_pop_xy[ids] = np.nan
+        self._start_pose[ids] = poses
         if self.plans_pops:
             self.pop_xy[ids] = self._pop_plan(poses, self.fleet.slot_of[ids], variants)
         self._update_status(ids)
@@ -195,10 +228,36 @@ class FormationTask:
         return values.astype(np.int64)
 
     def enable_plan(self) -> None:
-        """Plan the P.O.P's (:attr:`pop_xy`) at every reset from now on, and now from where the fleets stand."""
+        """Plan the P.O.P's into :attr:`pop_xy` at every reset from now on, and now from where the fleets stand.
+
+        For a client that reads :attr:`pop_xy` itself; a policy that follows the plan asks :meth:`plan`.
+        """
         if not self.plans_pops:
             self.plans_pops = True
             self.pop_xy[:] = self._pop_plan(self.fleet.follower_pose, self.fleet.slot_of, self.fleet.variant)
+
+    def plan(self, env_ids: np.ndarray | None = None) -> np.ndarray:
+        """The P.O.P plan ``(k, N, 2)`` of envs ``env_ids`` (indices or a mask; all when ``None``), world m.
+
+        What :attr:`pop_xy` holds where the task plans (``observe_plan``): the same
+        :class:`~cascade_env.core.planning.PopPlan` of each episode's initial poses.
+        Elsewhere it is made on demand, from those poses as they were given at reset,
+        and written nowhere: the plan a learner would see, handed to whoever follows it.
+        """
+        ids = slice(None) if env_ids is None else np.asarray(env_ids)
+        if self.plans_pops:
+            return self.pop_xy[ids].copy()
+        fleet = self.fleet
+        return self._pop_plan(self._start_pose[ids], fleet.slot_of[ids], fleet.variant[ids])
+
+    def show(self, mode: np.ndarray, pop_xy: np.ndarray | None = None) -> None:
+        """What a driving policy shows in the renderer: the followers' modes ``(B, N)`` and P.O.P spots ``(B, N, 2)``.
+
+        For display alone (:attr:`display_mode`, :attr:`display_pop_xy`): nothing the task
+        computes, observes or rewards reads them. ``pop_xy`` ``None`` leaves no spots drawn.
+        """
+        self.display_mode[:] = mode
+        self.display_pop_xy[:] = np.nan if pop_xy is None else pop_xy
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Apply normalized actions ``(B, N, 2)`` (clipped to ``[-1, 1]``).
@@ -310,8 +369,8 @@ class FormationTask:
         non-negative floats), so the swaps need no index bookkeeping; the change
         to the distance is a few ulp, and ties go to the lower index. Past ~64
         comparators ``np.partition`` along the leading axis is cheaper; up to 128
-        envs one ``np.sort`` of the keys is (the network's ~30 calls cost a
-        microsecond each at any batch). The keys are distinct, so all three
+        envs one ``np.sort`` of the keys is (the network's calls cost a fixed
+        overhead each, whatever the batch). The keys are distinct, so all three
         give the same robots in the same order.
         """
         dist = self.fleet.dist_rnb
@@ -387,7 +446,7 @@ class FormationTask:
             np.multiply(cs, gdx, out=t1)
             t1 += np.multiply(ss, gdy, out=t2)
             # gap_ahead (below) is 1 but for a neighbour ahead inside clearance contact, a
-            # few per cent of them: its arithmetic runs on those alone.
+            # rare case: its arithmetic runs on those alone.
             dist = fleet.dist_rnb.reshape(-1).take(pair, out=dk, mode="clip")
             ahead = np.less(dist, 2.0 * cfg.clearance_radius_m, out=self._ahead)
             ahead &= t1 > 0.0
@@ -481,11 +540,12 @@ class FormationTask:
         return np.ascontiguousarray(cols.transpose(2, 1, 0))
 
     def state(self) -> np.ndarray:
-        """Global state ``(B, 6 R + 3)`` float32 for centralized critics.
+        """Global state ``(B, state_dim)`` float32 for centralized critics; see :func:`state_layout`.
 
-        Per robot (leader first): position in the leader's frame (scaled), sin and
-        cos of heading relative to the leader, last command over the limits; then
-        the leader's command over the limits and the elapsed fraction of the episode.
+        Per robot (leader first, :data:`ROBOT_STATE_FEATURES`): position in the leader's
+        frame (scaled), sin and cos of heading relative to the leader, last command over
+        the limits; then the leader's command over the limits and the elapsed fraction of
+        the episode.
         """
         cfg, fleet = self.config, self.fleet
         leader = fleet.leader_pose
