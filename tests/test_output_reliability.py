@@ -185,11 +185,17 @@ def test_an_interrupt_during_the_renames_waits_until_the_set_is_whole(tmp_path, 
         os.kill(os.getpid(), signal.SIGINT)  # held: lands after the last rename
 
     monkeypatch.setattr(os, "replace", replace_then_interrupt)
-    with pytest.raises(KeyboardInterrupt):
-        with atomic_files() as files:
-            files.write_json(out / "training.json", {"new": True})
-            files.write_text(out / "curve.csv", "new\n")
-            files.write_text(out / "model.zip", "new model")
+    # Python's own SIGINT handler, whatever the runner left (a shell without job control starts a
+    # background job with SIGINT ignored).
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with atomic_files() as files:
+                files.write_json(out / "training.json", {"new": True})
+                files.write_text(out / "curve.csv", "new\n")
+                files.write_text(out / "model.zip", "new model")
+    finally:
+        signal.signal(signal.SIGINT, previous)
     monkeypatch.setattr(os, "replace", real_replace)
     assert (out / "model.zip").read_text() == "new model" and (out / "curve.csv").read_text() == "new\n"
     assert json.loads((out / "training.json").read_text()) == {"new": True}
@@ -199,6 +205,7 @@ def test_an_interrupt_during_the_renames_waits_until_the_set_is_whole(tmp_path, 
 INTERRUPT_AFTER_SAVE = _PROBE.INTERRUPT_AFTER_SAVE
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo, budget", [
     ("bc", ["--episodes", "1", "--set", "epochs=1", "--observe-plan", "--no-last-action"]),
     ("ppo", ["--timesteps", "64", "--set", "n_fleets=1", "--set", "n_steps=16", "--set", "batch_size=64",
@@ -235,6 +242,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow
 def test_train_interrupted_while_the_model_is_written_keeps_the_previous_run(tmp_path):
     out = tmp_path / "run"
     previous = _previous_set(out)
@@ -244,6 +252,7 @@ def test_train_interrupted_while_the_model_is_written_keeps_the_previous_run(tmp
     assert _same(out, previous) and _leftovers(out) == []
 
 
+@pytest.mark.slow
 def test_train_bc_on_a_full_disk_leaves_no_model_without_its_record(tmp_path, small_disk):
     disk = small_disk(256)  # the [256, 256] model with its optimizer is ~1 MB
     out = disk / "bc"
@@ -254,6 +263,7 @@ def test_train_bc_on_a_full_disk_leaves_no_model_without_its_record(tmp_path, sm
     assert _leftovers(disk) == []
 
 
+@pytest.mark.slow
 def test_train_bc_past_a_file_size_limit_keeps_the_previous_set(tmp_path):
     out = tmp_path / "bc"
     previous = _previous_set(out)
@@ -282,7 +292,7 @@ def test_dataset_interrupted_after_minari_made_its_folder_leaves_nothing_and_the
     assert not root.exists() or not any(p.name.startswith(".") for p in root.iterdir())
     status, out, err = _cli([*DATASET, "--out", "cf/x-v0", "--root", root], tmp_path)
     assert status == 0, err  # the name is free
-    from training.imitation import dataset_config
+    from training.datasets import dataset_config
 
     config, _ = dataset_config("cf/x-v0", root)  # with the project's metadata
     assert config.max_steps == 30
@@ -414,8 +424,13 @@ def test_every_bad_model_file_is_one_line_naming_it(tmp_path, run_cli):
 def test_a_model_without_a_record_on_other_observations_is_refused_naming_its_size(tmp_path, run_cli):
     path = dict((p.name if p.parent == tmp_path else p.parent.name, p) for p, _ in _bad_models(tmp_path))["no_record"]
     status, _, err = run_cli(["evaluate", *SHORT, "--policy", str(path)])
-    assert status == 2 and "takes observations of shape (51,)" in err[0] and "no training record" in err[0]
-    status, _, err = run_cli(["rollout", *SHORT, "--policy", str(path), "--observe-plan", "--no-last-action"])
+    with zipfile.ZipFile(PRETRAINED) as archive:  # the shipped model's own observation size and options
+        record = json.loads(archive.read("data"))["cascade_formation_training"]
+    assert status == 2 and f"takes observations of shape ({record['observation_dim']},)" in err[0]
+    assert "no training record" in err[0]
+    trained_with = ["--observe-plan", "--no-last-action",
+                    "--config", f"n_neighbours={record['observation']['n_neighbours']}"]
+    status, _, err = run_cli(["rollout", *SHORT, "--policy", str(path), *trained_with])
     assert status == 0, err  # the options it was trained with
 
 
