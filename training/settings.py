@@ -2,8 +2,8 @@
 
 Each field of :class:`PPOSettings`, :class:`BCSettings` and :class:`DAggerSettings`
 declares once, in its metadata (:func:`setting`), the rule its value must meet and
-its help (and unit where it has one); :meth:`TrainingSettings.rules` and
-:func:`settings_help` are read from there. The values are only in
+its help (and unit where it has one); the validation and :func:`settings_help`
+read them from there. The values are only in
 ``training/hyperparameters.json``.
 """
 
@@ -93,8 +93,8 @@ def _check_value(name: str, value: Any, rule: tuple) -> Any:
 def setting(rule: tuple, help: str, unit: str = "") -> Any:
     """A required field of a :class:`TrainingSettings`: its value ``rule`` and its ``help`` (and ``unit``), once.
 
-    In the field's metadata (``rule``, ``help``, ``unit``), where
-    :meth:`TrainingSettings.rules` and :func:`settings_help` read them.
+    In the field's metadata (``rule``, ``help``, ``unit``), where the validation
+    and :func:`settings_help` read them.
     """
     return field(metadata={"rule": rule, "help": help, "unit": unit})
 
@@ -144,11 +144,6 @@ class TrainingSettings:
     @classmethod
     def names(cls) -> list[str]:
         return [f.name for f in fields(cls)]
-
-    @classmethod
-    def rules(cls) -> dict[str, tuple]:
-        """Each field's value rule (:func:`rule_text` says it in words), from the fields' metadata."""
-        return {f.name: f.metadata["rule"] for f in fields(cls)}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "") -> TrainingSettings:
