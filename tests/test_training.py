@@ -87,6 +87,32 @@ def test_each_trainer_runs_and_saves_a_ppo_model(tmp_path):
         train_ppo(SHORT, tmp_path / "bad", 64, init=dagger["model"], finetune_hard_start_probe_episodes=-1)
 
 
+@pytest.mark.slow
+def test_gsde_trains_from_scratch_and_a_fine_tune_keeps_its_models_exploration(tmp_path):
+    from stable_baselines3 import PPO
+
+    from training.records import read_training_record
+
+    small = dict(n_fleets=2, n_steps=32, batch_size=64, progress_bar=False, eval_episodes=0, net_arch=[16])
+    sde = train_ppo(SHORT, tmp_path / "sde", 64, use_sde=True, sde_sample_freq=4, **small)
+    plain = train_ppo(SHORT, tmp_path / "plain", 64, use_sde=False, **small)
+    sde_model, plain_model = (PPO.load(r["model"], device="cpu") for r in (sde, plain))
+    assert sde_model.use_sde and sde_model.sde_sample_freq == 4 and not plain_model.use_sde
+    assert read_training_record(tmp_path / "sde" / "model.zip")[0]["settings"]["use_sde"] is True
+    # The deployed (deterministic) action is the policy's mean: the same every call.
+    obs = np.zeros((3, sde_model.observation_space.shape[0]), dtype=np.float32)
+    assert np.array_equal(sde_model.predict(obs, deterministic=True)[0], sde_model.predict(obs, deterministic=True)[0])
+    # A fine-tune keeps its model's exploration whatever the defaults say; asking for the other is refused.
+    for result, own in ((sde, True), (plain, False)):
+        tuned = train_ppo(SHORT, tmp_path / f"tuned_{own}", 64, init=result["model"], use_sde=own,
+                          finetune_hard_start_probe_episodes=0, **{k: v for k, v in small.items() if k != "net_arch"})
+        assert PPO.load(tuned["model"], device="cpu").use_sde is own
+        with pytest.raises(ValueError, match=f"use_sde={not own}.*trained with use_sde={own}"):
+            train_ppo(SHORT, tmp_path / "bad", 64, init=result["model"], use_sde=not own, **small)
+    with pytest.raises(ValueError, match=r"sde_sample_freq must be an integer >= -1"):
+        train_ppo(SHORT, tmp_path / "bad", 64, sde_sample_freq=-2, **small)
+
+
 def test_hard_starts_are_the_starts_of_the_failed_episodes():
     from cascade_env import FormationTask
     from training.ppo import hard_starts

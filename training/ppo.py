@@ -30,7 +30,7 @@ from .tasks import TaskSet, configs_for, fleet_counts, group_config, mixture_for
 __all__ = ["train_ppo", "fit_critic", "hard_starts"]
 
 _PPO_KEYS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range", "ent_coef",
-             "vf_coef", "max_grad_norm")
+             "vf_coef", "max_grad_norm", "use_sde", "sde_sample_freq")
 
 
 def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, seed: int = 0, init: str | None = None,
@@ -136,7 +136,13 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
         if "view" in overrides and overrides["view"] != view:
             raise ValueError(f"view={overrides['view']!r}, but the model to fine-tune ({init}) is a {view} policy: "
                              "a fine-tune keeps its model's view; leave view out")
-        hp = hp.replace(view=view, **_model_encoder(probe))
+        # gSDE changes the policy's parameters (its exploration weights): a model keeps its own.
+        own_sde = bool(getattr(probe, "use_sde", False))
+        if "use_sde" in overrides and overrides["use_sde"] != own_sde:
+            raise ValueError(f"use_sde={overrides['use_sde']!r}, but the model to fine-tune ({init}) was trained "
+                             f"with use_sde={own_sde}: a fine-tune keeps its model's exploration; leave use_sde out")
+        hp = hp.replace(view=view, use_sde=own_sde, **_model_encoder(probe))
+        ppo_kwargs["use_sde"] = own_sde
         if tasks is not None:
             configs_for(tasks, config, view)  # a central model: one team size
         pools = None

@@ -197,7 +197,13 @@ class PPOSettings(TrainingSettings):
     ent_coef: float = setting(_NON_NEGATIVE, "entropy coefficient of the loss")
     vf_coef: float = setting(_NON_NEGATIVE, "value function coefficient of the loss")
     max_grad_norm: float = setting(_POSITIVE, "gradients clipped to this norm")
-    log_std_init: float = setting(_ANY, "the Gaussian policy's initial log standard deviation")
+    log_std_init: float = setting(_ANY, "the Gaussian policy's initial log standard deviation (with use_sde, of "
+                                        "gSDE's exploration weights)")
+    use_sde: bool = setting(("bool",), "generalized state-dependent exploration (SB3's gSDE): the exploration "
+                                       "noise is a function of the state, held for sde_sample_freq steps, rather "
+                                       "than drawn afresh every step; a fine-tune keeps its model's")
+    sde_sample_freq: int = setting(("int", -1), "steps between draws of gSDE's exploration weights (-1 or 0: once a "
+                                                "rollout)", "steps")
     checkpoint_every_steps: int = setting(_COUNT, "timesteps between checkpoints", "timesteps")
     finetune_learning_rate: float = setting(_POSITIVE, "a fine-tune's (init) learning rate unless learning_rate "
                                                        "is given")
