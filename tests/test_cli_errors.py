@@ -99,3 +99,20 @@ def test_the_console_command_exits_2_with_one_line(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1
     assert "--record" in lines[0] and ".mp4 or .gif" in lines[0] and "folder without a suffix" in lines[0]
+
+
+def test_a_fine_tune_asking_for_the_other_exploration_is_refused_before_work(tmp_path, run_cli, monkeypatch):
+    import training.ppo
+    from cascade_env import CascadeFormationConfig
+
+    plain = training.ppo.train_ppo(CascadeFormationConfig(max_steps=20), tmp_path / "plain", 64, n_fleets=2,
+                                   n_steps=16, batch_size=32, net_arch=[8], progress_bar=False, eval_episodes=0)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the command started its work before checking its arguments")
+
+    monkeypatch.setattr(training.ppo, "train_ppo", refuse)
+    status, _, err = run_cli(["train", "ppo", "--init", plain["model"], "--set", "use_sde=true",
+                              "--out", str(tmp_path / "tuned")])
+    assert status == 2 and len(err) == 1 and "--set" in err[0], err
+    assert "use_sde=True" in err[0] and "trained with use_sde=False" in err[0]
