@@ -180,14 +180,14 @@ def _check_init_view(args: argparse.Namespace) -> None:
         if asked is not None and asked != view:
             raise ValueError(f"argument {flag}: view={asked!r}, but the model to fine-tune ({args.init}) is a {view} "
                              "policy: a fine-tune keeps its model's view; leave the view out")
-        if "use_sde" in args.settings_changes:  # and its exploration (train_ppo says the same, later)
+        if "use_sde" in args.settings_changes:  # and its exploration
+            from .ppo import kept_exploration
             from .sb3_models import load_model
 
-            own = bool(getattr(load_model(args.init), "use_sde", False))
-            if args.settings_changes["use_sde"] != own:
-                raise ValueError(f"argument --set: use_sde={args.settings_changes['use_sde']}, but the model to "
-                                 f"fine-tune ({args.init}) was trained with use_sde={own}: a fine-tune keeps its "
-                                 "model's exploration; leave use_sde out")
+            try:
+                kept_exploration(load_model(args.init), args.settings_changes["use_sde"], args.init)
+            except ValueError as exc:
+                raise ValueError(f"argument --set: {exc}") from None
         return
     wanted = settings_for(args.algo, **args.settings_changes).view
     if wanted != view:

@@ -136,11 +136,7 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
         if "view" in overrides and overrides["view"] != view:
             raise ValueError(f"view={overrides['view']!r}, but the model to fine-tune ({init}) is a {view} policy: "
                              "a fine-tune keeps its model's view; leave view out")
-        # gSDE changes the policy's parameters (its exploration weights): a model keeps its own.
-        own_sde = bool(getattr(probe, "use_sde", False))
-        if "use_sde" in overrides and overrides["use_sde"] != own_sde:
-            raise ValueError(f"use_sde={overrides['use_sde']!r}, but the model to fine-tune ({init}) was trained "
-                             f"with use_sde={own_sde}: a fine-tune keeps its model's exploration; leave use_sde out")
+        own_sde = kept_exploration(probe, overrides.get("use_sde"), init)
         hp = hp.replace(view=view, use_sde=own_sde, **_model_encoder(probe))
         ppo_kwargs["use_sde"] = own_sde
         if tasks is not None:
@@ -222,6 +218,19 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
 
                 result["evaluation"] = validation_summary(model, tasks, config, eval_episodes, 10_000 + seed)
         return result
+
+
+def kept_exploration(model, asked: bool | None, init: str | Path) -> bool:
+    """A fine-tune's ``use_sde``: its model's own, as gSDE changes the policy's parameters (its exploration weights).
+
+    ``asked``: the ``use_sde`` the settings were given, ``None`` where none; the other
+    than the model's raises ValueError naming it.
+    """
+    own = bool(getattr(model, "use_sde", False))
+    if asked is not None and asked != own:
+        raise ValueError(f"use_sde={asked!r}, but the model to fine-tune ({init}) was trained with use_sde={own}: a "
+                         "fine-tune keeps its model's exploration; leave use_sde out")
+    return own
 
 
 @contextmanager
