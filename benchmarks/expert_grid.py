@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/expert_grid.py [--episodes 50] [--seed 777] [--policies expert,hybrid,vr]
         [--paths ...] [--formations ...] [--sizes 2,4,6,8,12,16] [--mirror] [--scale 1]
+        [--slot-assignment optimal|least_squares|index]
         [--json FILE] [--figure docs/expert_grid.png]
 
 Cells: leader paths x formations (the paper's at N = 4) x team sizes. Each cell runs
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from cascade_env import CascadeFormationConfig
+from cascade_env.core.config import SLOT_ASSIGNMENTS
 from cascade_env.core.formations import FORMATIONS
 from cascade_env.core.trajectories import TRAJECTORIES
 from cascade_env.io import atomic_path
@@ -43,12 +45,13 @@ def cells(paths, formations, sizes):
 
 
 def run_cell(path: str, formation: str, n: int, policies, episodes: int, seed: int, mirrored: bool = False,
-             scale: float = 1.0) -> dict:
+             scale: float = 1.0, slot_assignment: str = "optimal") -> dict:
     row = {"trajectory": path, "formation": formation, "n_followers": n, "mirror_trajectory": mirrored,
-           "trajectory_scale": scale}
+           "trajectory_scale": scale, "slot_assignment": slot_assignment}
     try:
         config = CascadeFormationConfig(n_followers=n, formation=formation, trajectory=path,
-                                        mirror_trajectory=mirrored, trajectory_scale=scale)
+                                        mirror_trajectory=mirrored, trajectory_scale=scale,
+                                        slot_assignment=slot_assignment)
     except ValueError as error:
         row["refused"] = str(error)
         return row
@@ -144,6 +147,8 @@ def main() -> None:
     parser.add_argument("--sizes", default=",".join(map(str, SIZES)))
     parser.add_argument("--mirror", action="store_true", help="every cell's path mirrored (turning right)")
     parser.add_argument("--scale", type=float, default=1.0, help="every cell's path lengths times this")
+    parser.add_argument("--slot-assignment", default="optimal", choices=list(SLOT_ASSIGNMENTS),
+                        help="the config's slot_assignment in every cell")
     parser.add_argument("--json", default=None)
     parser.add_argument("--figure", default=None, help="heat map of the first policy's success (.png)")
     parser.add_argument("--markdown", action="store_true",
@@ -162,7 +167,8 @@ def main() -> None:
     todo = [] if args.merge else cells(args.paths.split(","), args.formations.split(","),
                                        [int(x) for x in args.sizes.split(",")])
     for path, formation, n in todo:
-        rows.append(run_cell(path, formation, n, policies, args.episodes, args.seed, args.mirror, args.scale))
+        rows.append(run_cell(path, formation, n, policies, args.episodes, args.seed, args.mirror, args.scale,
+                             args.slot_assignment))
     for row in rows:
         path, formation, n = row["trajectory"], row["formation"], row["n_followers"]
         line = f"{path:<13} {formation:<9} {n:>3}"

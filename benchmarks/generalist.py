@@ -6,9 +6,10 @@
         [--encoder mlp|attention] [--encoder-width 64] [--n-neighbours K] [--design pure|residual]
         [--residual-scale 1.0] [--dart 0.0] [--iterations 4] [--episodes-per-iteration 256]
         [--epochs-per-iteration 2] [--beta-decay 0.5] [--net-arch 256,256] [--finetune-timesteps 6000000]
-        [--finetune-fleets 256] [--init MODEL] [--value-warmup 0.3] [--smoothness 0.5] [--tolerance-margin 0.0]
-        [--finetune-env reward_NAME=VALUE ...]
+        [--finetune-fleets 256] [--imitation-steps 0] [--init MODEL] [--value-warmup 0.3] [--smoothness 0.5]
+        [--tolerance-margin 0.0] [--finetune-env reward_NAME=VALUE ...]
         [--action-filter 0.8] [--eval-episodes 20] [--redraw] [--observe-slot-motion] [--seed 0]
+        [--slot-assignment optimal|least_squares|index]
         [--skip dagger finetune]
 
 The whole pipeline, each stage timed:
@@ -26,7 +27,9 @@ The whole pipeline, each stage timed:
 2. a PPO fine-tune of DAgger's last iterate on the same mixture, its reward's
    action-rate term (``reward_smoothness``) raised to ``--smoothness`` so that
    PPO does not buy speed with jerky control, and ``--tolerance-margin`` paying
-   for room inside the 5 cm / 5 degree tolerance (``reward_tolerance_margin``);
+   for room inside the 5 cm / 5 degree tolerance (``reward_tolerance_margin``),
+   and with ``--imitation-steps`` the actor fitted after each update to the
+   expert's actions on the near-contact states it visits (each cell's own expert);
    the fine-tuned model's record then holds the deployment low-pass
    ``--action-filter`` (``u = alpha u_prev + (1 - alpha) pi(o)``,
    :class:`training.model_policy.ModelPolicy`), with which it is scored and shipped;
@@ -57,6 +60,7 @@ from typing import Any
 import numpy as np
 
 from cascade_env import CascadeFormationConfig
+from cascade_env.core.config import SLOT_ASSIGNMENTS
 from cascade_env.io import write_json_atomic
 from training.dagger import train_dagger
 from training.model_policy import check_action_filter_alpha, write_action_filter
@@ -131,6 +135,10 @@ def main() -> None:
     parser.add_argument("--value-warmup", type=float, default=None, metavar="FRACTION",
                         help="the fine-tune's steps spent on the critic alone (finetune_value_warmup_fraction; "
                              "default the settings', 0.3; 0 for a model whose critic is trained already)")
+    parser.add_argument("--imitation-steps", type=int, default=0, metavar="STEPS",
+                        help="the fine-tune's expert imitation: Adam steps after each PPO update fitting the actor to "
+                             "the expert's actions on the near-contact states it visits (finetune_imitation_steps; "
+                             "0: none)")
     parser.add_argument("--finetune-fleets", type=int, default=256,
                         help="the fine-tune's fleets, spread over the training cells")
     parser.add_argument("--smoothness", type=float, default=0.5,
@@ -145,6 +153,8 @@ def main() -> None:
     parser.add_argument("--redraw", action="store_true",
                         help="batch the training cells of one team size together, each episode re-drawing its "
                              "formation and path (the task set's redraw), rather than one sub-batch per cell")
+    parser.add_argument("--slot-assignment", default="optimal", choices=list(SLOT_ASSIGNMENTS),
+                        help="the config's slot_assignment, in training and in every table (the expert's too)")
     parser.add_argument("--observe-slot-motion", action="store_true",
                         help="the policy also observes its slot reference's speed and turn rate (the config's "
                              "observe_slot_motion)")
@@ -170,7 +180,8 @@ def main() -> None:
         print(f"note: the training set holds held-out factors {leaked}", flush=True)
     net_arch = [int(w) for w in args.net_arch.split(",")]
     config = CascadeFormationConfig(observe_plan=True, observe_last_action=False,
-                                    observe_slot_motion=args.observe_slot_motion)
+                                    observe_slot_motion=args.observe_slot_motion,
+                                    slot_assignment=args.slot_assignment)
     if args.n_neighbours is not None:
         config = config.replace(n_neighbours=args.n_neighbours)
     finetune_env = {"reward_smoothness": args.smoothness}
@@ -212,10 +223,11 @@ def main() -> None:
                           seed=args.seed, init=args.init or str(out / "dagger" / "last.zip"), **warmup,
                           progress_bar=False, eval_episodes=0, learning_rate=args.finetune_lr, tasks=train,
                           finetune_hard_start_probe_episodes=min(10 * len(train), 1000),
-                          finetune_imitation_steps=0, n_fleets=args.finetune_fleets)
+                          finetune_imitation_steps=args.imitation_steps, n_fleets=args.finetune_fleets)
         write_action_filter(out / "finetune" / "model.zip", args.action_filter)
         stage("finetune", time.perf_counter() - t0, {"timesteps": tuned["timesteps"],
                                                       "hard_starts": tuned["hard_starts"],
+                                                      "imitation_samples": tuned["imitation_samples"],
                                                       "agent_steps_per_s": round(tuned["timesteps"]
                                                                                  / tuned["train_wall_s"])})
     summary = {}

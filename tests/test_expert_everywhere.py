@@ -248,6 +248,15 @@ def test_expert_on_a_held_out_curved_cell_never_collides():
     assert result["summary"]["success_rate"] >= 0.75
 
 
+@pytest.mark.parametrize("formation", ["grid", "column"])
+def test_expert_forms_under_the_least_squares_assignment_without_colliding(formation):
+    """Each platoon in the order the least-squares assignment gives, not by priority: the expert still forms."""
+    config = CascadeFormationConfig(formation=formation, slot_assignment="least_squares")
+    result = evaluate_strategy_batched(config, "expert", episodes=16, seed=50000)
+    assert result["summary"]["collision_rate"] == 0.0
+    assert result["summary"]["success_rate"] == 1.0
+
+
 def test_platoons_on_the_leaders_track_organize_off_it():
     """A column's P.O.P spots lie to the leader's right, not on its track, where the leader would drive through."""
     config = CascadeFormationConfig(n_followers=8, formation="column")

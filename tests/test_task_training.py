@@ -79,8 +79,10 @@ def test_a_mixed_team_size_policy_trains_reloads_and_records_its_task_set(tmp_pa
                       progress_bar=False, eval_episodes=2, finetune_hard_start_probe_episodes=4, tasks=SMOKE)
     assert record_task_set(read_training_record(tuned["model"])[0]) == SMOKE
     assert isinstance(tuned["hard_starts"], int)
-    with pytest.raises(ValueError, match="finetune_imitation_steps=5: .* takes one config"):
-        train_ppo(BASE, tmp_path / "x", 200, init=result["model"], tasks=SMOKE, finetune_imitation_steps=5)
+    imitating = train_ppo(BASE, tmp_path / "imitating", 200, init=result["model"], n_fleets=2, n_steps=16,
+                          batch_size=80, progress_bar=False, eval_episodes=0, finetune_hard_start_probe_episodes=0,
+                          tasks=SMOKE, finetune_imitation_steps=2)
+    assert imitating["tasks"] == "smoke" and isinstance(imitating["imitation_samples"], int)
     with pytest.raises(ValueError, match=r"central view acts on one team size.*n_followers \[2, 3\]"):
         train_dagger(BASE, tmp_path / "central", iterations=1, tasks=SMOKE, view="central", **TINY)
     with pytest.raises(ValueError, match="a dataset holds one config's episodes"):
@@ -232,3 +234,43 @@ def test_train_redraw_on_the_command_line(run_cli, tmp_path):
     assert record_task_set(read_training_record(tmp_path / "d" / "model.zip")[0]).redraw is True
     status, _, err = run_cli(["train", "dagger", "--redraw", "--iterations", "1", "--out", str(tmp_path / "e")])
     assert status == 2 and "argument --redraw: it batches a task set's cells; give --tasks" in err[-1]
+
+
+@pytest.mark.slow
+def test_expert_imitation_over_a_task_mixture_labels_each_cells_states_with_its_own_expert():
+    """A fine-tune's imitation on a mixture keeps the near-contact states with the labels of each cell's expert."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from baselines.policies import expert_policy
+    from training.demonstrations import near_contact
+    from training.expert_imitation import ExpertImitation
+    from training.sb3_models import make_model
+    from training.tasks import mixture_for
+
+    # Crowded starts, so that near-contact states come in the first steps; two team sizes.
+    cfg = BASE.replace(spawn_x_range_m=(-2.5, 0.0), spawn_y_range_m=(-1.25, 1.25), terminate_on_collision=False)
+    tasks = TaskSet("two", (TaskCell(2, "grid", "straight"), TaskCell(3, "wedge", "circle")))
+    venv = VecMonitor(mixture_for(tasks, cfg, [2, 2]))
+    model = make_model(venv, seed=0, net_arch=[16], n_steps=32, batch_size=64, n_epochs=1)
+    imitation = ExpertImitation(cfg, steps=2, batch_size=32, learning_rate=1e-3, seed=0)
+    model.learn(32, callback=imitation)  # one rollout
+    buffer = model.rollout_buffer
+    seen_obs = buffer.observations.reshape(venv.num_envs, 32, -1).swapaxes(0, 1)
+    taken = buffer.actions.reshape(venv.num_envs, 32, -1).swapaxes(0, 1)
+    replay = mixture_for(tasks, cfg, [2, 2])
+    replay.seed(0)
+    obs = replay.reset()
+    experts = [expert_policy(env) for env in replay.envs]  # one per cell, each on its own sub-batch
+    kept_obs, kept_act = [], []
+    for t in range(32):
+        np.testing.assert_array_equal(obs, seen_obs[t])
+        labels = np.concatenate([e.actions().reshape(env.num_envs, -1) for e, env in zip(experts, replay.envs)])
+        near = near_contact(cfg, obs)
+        kept_obs.append(obs[near])
+        kept_act.append(labels[near].astype(np.float32))
+        obs, *_ = replay.step(np.clip(taken[t], -1.0, 1.0))
+    kept_obs, kept_act = np.concatenate(kept_obs), np.concatenate(kept_act)
+    assert imitation.samples == len(kept_obs) > 0
+    assert [e.task.config.n_followers for e in experts] == [2, 3]  # each cell's own expert, its own team size
+    np.testing.assert_array_equal(imitation._obs[:imitation.samples], kept_obs)
+    np.testing.assert_array_equal(imitation._act[:imitation.samples], kept_act)

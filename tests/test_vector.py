@@ -223,3 +223,35 @@ def test_batched_resets_draw_what_each_envs_generator_draws_alone(n_followers):
     assert all(sorted(row) == list(range(n_followers)) for row in slot_of.tolist())
     with pytest.raises(ValueError, match="batch_size"):
         scenario.sample_initial_poses(np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("formation", ["grid", "column", "wedge"])
+def test_least_squares_assignment_is_the_least_total_squared_distance_and_optimal_reorders_its_platoons(formation):
+    import itertools
+
+    from cascade_env import CascadeFormationConfig
+    from cascade_env.core import Scenario, assign_slots
+
+    n = 4
+    scenario = Scenario(CascadeFormationConfig(formation=formation, n_followers=n))
+    pose = scenario.sample_initial_poses([np.random.default_rng(s) for s in range(200)])
+    least = assign_slots(scenario, pose, "least_squares")
+    optimal = assign_slots(scenario, pose, "optimal")
+    slot_xy = scenario.start_slot_xy[0]
+
+    def cost(slot_of):  # (B,) total squared distance of an assignment
+        return ((pose[:, :, :2] - slot_xy[slot_of]) ** 2).sum(axis=(1, 2))
+
+    best = np.min([cost(np.broadcast_to(np.array(p), (len(pose), n))) for p in itertools.permutations(range(n))],
+                  axis=0)
+    np.testing.assert_allclose(cost(least), best, rtol=1e-12)
+    # "optimal" keeps each platoon's slots and followers, and orders them by priority, the lower index in front.
+    head = scenario.platoons.head
+    np.testing.assert_array_equal(head[optimal], head[least])
+    for _, members in scenario.platoon_members[0]:
+        rank = {slot: i for i, slot in enumerate(members)}
+        for row in optimal:
+            ranks = [rank[s] for s in row if s in rank]  # in follower (index) order
+            assert ranks == sorted(ranks)
+    if scenario.platoon_members[0]:
+        assert (least != optimal).any()  # the re-order is not a no-op on these starts

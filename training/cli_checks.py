@@ -268,13 +268,6 @@ def _check_args_of(args: argparse.Namespace) -> None:
             args.config = config_from_args(args)
         if args.algo != "rllib":
             _check_train_tasks(args)
-            if args.algo == "ppo" and getattr(args, "init", None) is not None and args.task_set is not None:
-                from .settings import settings_for
-
-                steps = settings_for("ppo", **args.settings_changes).finetune_imitation_steps
-                if steps:
-                    raise ValueError(f"argument --tasks: the fine-tune's expert imitation (finetune_imitation_steps="
-                                     f"{steps}) takes one config, not a task set; add --set finetune_imitation_steps=0")
     if command == "dataset":
         from .datasets import check_dataset_id, dataset_root
 

@@ -42,7 +42,10 @@ class _Experts:
     def __init__(self, venv) -> None:
         from cascade_env.mixture import TaskMixtureVecEnv
 
-        self.envs = list(venv.envs) if isinstance(venv, TaskMixtureVecEnv) else [venv]
+        inner = venv
+        while not isinstance(inner, TaskMixtureVecEnv) and getattr(inner, "venv", None) is not None:
+            inner = inner.venv  # through SB3's wrappers (a fine-tune's VecMonitor)
+        self.envs = list(inner.envs) if isinstance(inner, TaskMixtureVecEnv) else [venv]
         self.experts = [expert_policy(env) for env in self.envs]
 
     def actions(self) -> np.ndarray:

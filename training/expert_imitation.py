@@ -15,11 +15,10 @@ import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
-from baselines.policies import expert_policy
 from cascade_env.core.config import CascadeFormationConfig
 from cascade_env.core.task import observation_layout
 
-from .demonstrations import near_contact
+from .demonstrations import _Experts, near_contact
 
 __all__ = ["ExpertImitation"]
 
@@ -31,8 +30,9 @@ class ExpertImitation(BaseCallback):
     for its action on the state the policy acts on. It is asked once per step
     along the policy's trajectory, so its phase (turning, going to the P.O.P,
     following, avoiding) advances from the states the policy visits, and it
-    re-plans at each new episode, as in DAgger (:mod:`training.dagger`).
-    The followers' states that :func:`~training.demonstrations.near_contact` marks
+    re-plans at each new episode, as in DAgger (:mod:`training.dagger`). On a
+    task mixture each cell's (or sub-batch's) own vectorized expert labels its
+    fleets. The followers' states that :func:`~training.demonstrations.near_contact` marks
     (for the central view: the fleets with such a follower) are aggregated over
     the run. At the start of each rollout after the first (that is, after each
     PPO update) ``steps`` Adam steps of ``batch_size`` samples drawn from the
@@ -42,7 +42,8 @@ class ExpertImitation(BaseCallback):
     :func:`~training.ppo.fit_critic` has the actor frozen.
 
     Args:
-        config: the task's config (observation layout, clearance radius).
+        config: the task's config (observation layout, clearance radius); a task
+            mixture's base config, whose observation every cell shares.
         steps: Adam steps per PPO update (>= 1).
         batch_size: samples per step (>= 1).
         learning_rate: Adam's step size (> 0).
@@ -67,11 +68,12 @@ class ExpertImitation(BaseCallback):
     # -- labelling ---------------------------------------------------------------------------
     def _label(self) -> np.ndarray:
         """The expert's actions on the current state, in the layout of the env's actions."""
-        return self._expert.actions().reshape(self.training_env.num_envs, -1).astype(np.float32)
+        return self._expert.actions()
 
     def _on_training_start(self) -> None:
         if self._expert is None:
-            self._expert = expert_policy(self.training_env)
+            # One expert per task of a task mixture (each sub-batch its own), or one for the view.
+            self._expert = _Experts(self.training_env)
         # Asking again on the same step returns the same actions (and advances nothing).
         self._labels = self._label()
 

@@ -67,7 +67,7 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     fine-tune, its own hard starts (the probe's episodes spread over the cells
     too); the validation's ``eval_episodes`` are spread likewise, and the
     record holds the set. The expert imitation of a fine-tune
-    (``finetune_imitation_steps`` > 0) takes one config and is refused with it.
+    (``finetune_imitation_steps`` > 0) asks each cell's (or sub-batch's) own expert.
 
     ``design="residual"`` (:mod:`training.residual`) learns a correction, bounded by
     ``residual_scale``, to the VR law, starting from exactly zero; a fine-tune keeps
@@ -89,9 +89,6 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
         raise ValueError(f"timesteps must be an integer >= 1, got {timesteps!r}")
     hp = (settings or PPOSettings.defaults()).replace(**overrides)
-    if tasks is not None and init is not None and hp.finetune_imitation_steps:
-        raise ValueError(f"finetune_imitation_steps={hp.finetune_imitation_steps}: the fine-tune's expert "
-                         f"imitation takes one config, not a task set ({tasks.name!r}); set it to 0")
     configs = [config] if tasks is None else configs_for(tasks, config, None if init is not None else hp.view)
     if design is not None and design not in DESIGNS:
         raise ValueError(f"design must be one of {list(DESIGNS)} (or None: a fine-tune's model's own), got {design!r}")

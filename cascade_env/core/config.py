@@ -36,6 +36,17 @@ MAX_STEPS_MAX = 10**6
 #: Followers times episode steps: the scenario's per-slot tables (the slots' reference
 #: robots, their VR offsets, the feasibility check) hold one entry per slot and step.
 SLOT_STEPS_MAX = 10**7
+
+#: The rules of ``slot_assignment``, by name, each with what it does (the field's help and
+#: its check read them; ``core.fleet.assign_slots`` applies them).
+SLOT_ASSIGNMENTS = {
+    "optimal": "the assignment of least total squared distance from the initial positions to the slots, then, "
+               "within each platoon, the higher priority (lower index) in front, as the cascade expert ranks its "
+               "platoons",
+    "least_squares": "that assignment alone, each platoon in the order it gives: fewer followers must get past "
+                     "another of their platoon on the way to their slots",
+    "index": "follower j holds slot j, as the earlier hybrid work",
+}
 N_FOLLOWERS_MAX = 4096
 TRAJECTORY_SCALE_MIN, TRAJECTORY_SCALE_MAX = 0.01, 100.0  # the leader path's lengths, times the default's
 RENDER_PX_PER_M_MIN, RENDER_PX_PER_M_MAX = 1e-3, 1e4
@@ -260,9 +271,8 @@ class CascadeFormationConfig:
         "rule (default_max_steps): 60 s for up to 4 followers and 5 s more per follower past 4, so larger teams, "
         "which organize more platoons over a larger area, keep the same margin", "steps", flag=True)
     slot_assignment: str = option(
-        "optimal", "scenario", "which follower holds which slot, fixed at reset: 'optimal' (least total squared "
-        "distance from the initial positions, then, within each platoon, the higher priority (lower index) in "
-        "front, as the cascade expert plans) or 'index' (follower j holds slot j, as the earlier hybrid work)")
+        "optimal", "scenario", "which follower holds which slot, fixed at reset: " + "; ".join(
+            f"'{name}' ({rule})" for name, rule in SLOT_ASSIGNMENTS.items()))
     formation_tolerance_m: float = option(
         0.05, "scenario", "a follower is in formation when within this of its slot's position, and within "
         "formation_tolerance_rad of its heading (relative to the slot's reference robot, the leader's heading on a "
@@ -361,8 +371,9 @@ class CascadeFormationConfig:
                 f"slot at every step), got n_followers={self.n_followers} * max_steps={self.max_steps}{rule}; "
                 f"lower n_followers or max_steps, or raise dt_s"
             )
-        if not isinstance(self.slot_assignment, str) or self.slot_assignment not in ("optimal", "index"):
-            raise ValueError(f"slot_assignment must be 'optimal' or 'index', got {_short(self.slot_assignment)}")
+        if not isinstance(self.slot_assignment, str) or self.slot_assignment not in SLOT_ASSIGNMENTS:
+            raise ValueError(f"slot_assignment must be one of {list(SLOT_ASSIGNMENTS)}, got "
+                             f"{_short(self.slot_assignment)}")
         self._field("n_neighbours", 0, 64, low_open=False, integer=True)
         self._field("obs_distance_scale_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)
         self._field("obs_fine_scale_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)

@@ -28,12 +28,14 @@ def assign_slots(scenario: Scenario, follower_pose: np.ndarray, rule: str,
                  variant: np.ndarray | None = None) -> np.ndarray:
     """Slot held by each follower, ``(B, N)`` ints, for initial poses ``(B, N, 3)``.
 
-    ``"index"``: follower j holds slot j. ``"optimal"``: the assignment of least
-    total squared distance from the initial positions to the slots at ``t = 0``
-    (``scipy.optimize.linear_sum_assignment``), then within each platoon the
-    followers are re-ordered so that priority (lower index) goes with the front:
-    the paper's sub-leader is its platoon's highest-priority member. ``variant``
-    ``(B,)``: each fleet's variant (formation and path; all 0 when ``None``).
+    ``rule`` is one of :data:`~cascade_env.core.config.SLOT_ASSIGNMENTS`.
+    ``"index"``: follower j holds slot j. ``"least_squares"``: the assignment of
+    least total squared distance from the initial positions to the slots at
+    ``t = 0`` (``scipy.optimize.linear_sum_assignment``). ``"optimal"``: that
+    assignment, then within each platoon the followers are re-ordered so that
+    priority (lower index) goes with the front: the paper's sub-leader is its
+    platoon's highest-priority member. ``variant`` ``(B,)``: each fleet's variant
+    (formation and path; all 0 when ``None``).
     """
     b, n = follower_pose.shape[:2]
     if rule == "index":
@@ -55,6 +57,8 @@ def assign_slots(scenario: Scenario, follower_pose: np.ndarray, rule: str,
         for e in range(b):  # past 5 followers the (B, n!, n) costs outgrow the per-env solver
             _, cols = linear_sum_assignment(cost[e])
             slot_of[e] = cols
+    if rule == "least_squares":
+        return slot_of
     formation = scenario.variant_formation[variant]
     for f, platoons in enumerate(scenario.formation_platoons):  # a few formations, at reset
         mine = formation == f
