@@ -39,8 +39,9 @@ class CascadeStrategy(FormationStrategy):
 
     * platoons are the formation's chains of slots behind one another
       (:func:`~cascade_env.core.formations.decompose_platoons`); which follower
-      holds which slot is the fleet's ``slot_of`` (the ``"optimal"`` assignment
-      puts the platoon's highest-priority member in front: its sub-leader);
+      holds which slot is the fleet's ``slot_of``, and its front member, the
+      sub-leader, goes first among them (``Fleet.priority``: under the ``"optimal"``
+      assignment, which puts the lowest index in front, the index);
     * each platoon's P.O.P is its formation slots, shifted back by
       ``pop_back_off_m`` and outward by ``pop_lateral_margin_m`` (so platoons
       organize apart), placed where the leader will be when the slowest member

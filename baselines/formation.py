@@ -13,9 +13,11 @@ one env (B = 1) or thousands. :meth:`FormationStrategy.act` runs, in order:
 4. the step's transitions: the squeeze's clock, the phases an avoidance changes, and
    the modes (``mode``, ``display_mode``) recorded for the step.
 
-Priority (paper assumption IV): the leader first, then follower 0, 1, ... A
-follower whose clearance circle touches that of a higher-priority robot (the
-paper's detection) avoids: l-phi about one conflicting robot, l-l about two.
+Priority (paper assumption IV): the leader first, then the followers in the rank
+of ``Fleet.priority`` (follower 0, 1, ... under the default slot assignment; in
+general, each platoon's front before its back). A follower whose clearance circle
+touches that of a higher-priority robot (the paper's detection) avoids: l-phi about
+one conflicting robot, l-l about two.
 """
 
 from __future__ import annotations
@@ -145,9 +147,6 @@ class FormationStrategy(SlotTracking, SafetyLayer):
         self.l_l = SeparationSeparationControl(**limits)
         self.kanayama = KanayamaTracking(**limits)
         self.avoid_hysteresis_m = float(avoid_hysteresis_m)
-        n = config.n_followers
-        # higher[j, i]: robot i (0 = leader) has priority over follower j (robot j + 1).
-        self._higher = np.tril(np.ones((n + 1, n + 1), dtype=bool), k=-1)[1:]
         # Floats in the core's dtype: a float32 fleet is then driven in float32.
         self.dtype = config.float_dtype
         self.state = self._new_state()

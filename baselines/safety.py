@@ -52,7 +52,6 @@ class SafetyLayer:
     squeeze_after_steps: int | None
     squeeze_ramp_steps: int
     squeeze_separation_m: float
-    _higher: np.ndarray
     _yield_after_steps: int
 
     # -- the phases act() runs ------------------------------------------------------
@@ -87,9 +86,11 @@ class SafetyLayer:
         # A yielder wedged in (its way out held by a follower of lower priority than the
         # robot it makes way for) asks that one to make way for the same robot at the
         # next step: a knot unwinds from its inside out.
-        wedged = (out_scale < self.yield_below) & (out_limiter > root)
+        n = self.config.n_followers
+        priority = fleet.priority[yielder // n]  # (yielders, R)
+        at_row = np.arange(len(yielder))
+        wedged = (out_scale < self.yield_below) & (priority[at_row, out_limiter] > priority[at_row, root])
         if wedged.any():
-            n = self.config.n_followers
             asked = (yielder[wedged] // n) * n + out_limiter[wedged] - 1
             self.state.asked_by.reshape(-1)[asked] = root[wedged]
 
@@ -155,7 +156,9 @@ class SafetyLayer:
         """
         n, cfg = self.config.n_followers, self.config
         j, env = rows % n, rows // n
-        limited = (scale < self.yield_below) & (limiter > j + 1)  # by a lower-priority robot
+        priority = fleet.priority[env]  # (rows, R)
+        at_row = np.arange(len(rows))
+        limited = (scale < self.yield_below) & (priority[at_row, limiter] > priority[at_row, j + 1])  # by a lower one
         # Only a block that lasts is a deadlock: ``yield_after_s`` of it, in a row.
         held = held.reshape(-1)[rows] + 1
         self.state.blocked_steps.reshape(-1)[rows[limited]] = held[limited]
@@ -173,7 +176,7 @@ class SafetyLayer:
         # to the highest-priority one.
         yielder = np.concatenate((rows[threatened], env[blocked] * n + limiter[blocked] - 1, rows[asked]))
         blocker = np.concatenate((np.zeros(int(threatened.sum()), dtype=np.int64), j[blocked] + 1, asker[asked]))
-        order = np.lexsort((blocker, yielder))
+        order = np.lexsort((fleet.priority[yielder // n, blocker], yielder))
         yielder, first = np.unique(yielder[order], return_index=True)
         blocker = blocker[order][first]
         blocked_robot = fleet.pose[yielder // n, blocker]
@@ -204,7 +207,10 @@ class SafetyLayer:
         cfg, n = self.config, self.config.n_followers
         previous = self.state.mode.reshape(-1)[rows]
         threshold = 2.0 * cfg.clearance_radius_m + np.where(HELD_OFF.of(previous), self.avoid_hysteresis_m, 0.0)
-        conflict = (dist < threshold[:, None]) & self._higher[rows % n] & self._conflict_mask(fleet, rows)
+        # Robots ranked before the follower (``Fleet.priority``: the leader, then each platoon front first).
+        priority = fleet.priority[rows // n]  # (rows, R)
+        higher = priority < priority[np.arange(len(rows)), rows % n + 1][:, None]
+        conflict = (dist < threshold[:, None]) & higher & self._conflict_mask(fleet, rows)
         n_conflict = conflict.sum(axis=-1)
         hit = n_conflict > 0
         if not hit.any():

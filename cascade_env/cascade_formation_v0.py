@@ -31,8 +31,10 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
 
     ## Agents
 
-    ``follower_0 ... follower_{N-1}``; lower index, higher priority. The leader is
-    driven by its trajectory and is not an agent.
+    ``follower_0 ... follower_{N-1}``. The leader is driven by its trajectory and is
+    not an agent. The expert ranks robots by priority, the leader first, then the
+    followers by index under the default ``slot_assignment``; under ``least_squares``
+    each platoon's front before its back (``Fleet.priority``).
 
     ## Action Space
 

@@ -248,11 +248,18 @@ def test_expert_on_a_held_out_curved_cell_never_collides():
     assert result["summary"]["success_rate"] >= 0.75
 
 
-@pytest.mark.parametrize("formation", ["grid", "column"])
-def test_expert_forms_under_the_least_squares_assignment_without_colliding(formation):
-    """Each platoon in the order the least-squares assignment gives, not by priority: the expert still forms."""
-    config = CascadeFormationConfig(formation=formation, slot_assignment="least_squares")
-    result = evaluate_strategy_batched(config, "expert", episodes=16, seed=50000)
+@pytest.mark.parametrize(("formation", "n_followers", "trajectory", "episodes", "seed"), [
+    ("grid", 4, "straight", 16, 50000), ("column", 4, "straight", 16, 50000),
+    # Where a follower ranked by index alone waited for ever behind a predecessor that gave way
+    # to it (6 of these 20 episodes): the expert ranks each platoon's front first (Fleet.priority).
+    ("column", 16, "circle", 20, 777),
+])
+def test_expert_forms_under_the_least_squares_assignment_without_colliding(formation, n_followers, trajectory,
+                                                                           episodes, seed):
+    """Each platoon in the order the least-squares assignment gives, not by index: the expert still forms."""
+    config = CascadeFormationConfig(formation=formation, n_followers=n_followers, trajectory=trajectory,
+                                    slot_assignment="least_squares")
+    result = evaluate_strategy_batched(config, "expert", episodes=episodes, seed=seed)
     assert result["summary"]["collision_rate"] == 0.0
     assert result["summary"]["success_rate"] == 1.0
 

@@ -255,3 +255,27 @@ def test_least_squares_assignment_is_the_least_total_squared_distance_and_optima
             assert ranks == sorted(ranks)
     if scenario.platoon_members[0]:
         assert (least != optimal).any()  # the re-order is not a no-op on these starts
+
+
+@pytest.mark.parametrize("formation", ["grid", "column", "wedge", "random:3"])
+@pytest.mark.parametrize("rule", ["optimal", "least_squares", "index"])
+def test_priority_puts_each_platoons_front_first_and_is_the_index_under_optimal(formation, rule):
+    """``Fleet.priority``: the leader first; in each platoon the members' own indices, the lowest to the front."""
+    from cascade_env import CascadeFormationConfig
+    from cascade_env.core import Fleet, Scenario
+
+    n = 6
+    scenario = Scenario(CascadeFormationConfig(formation=formation, n_followers=n, slot_assignment=rule))
+    fleet = Fleet(scenario, 64)
+    fleet.reset(scenario.sample_initial_poses([np.random.default_rng(s) for s in range(64)]))
+    priority = fleet.priority
+    assert (priority[:, 0] == 0).all()
+    assert all(sorted(row) == list(range(n + 1)) for row in priority.tolist())
+    if rule != "least_squares":  # the assignments that put the lower index in front: the index itself
+        np.testing.assert_array_equal(priority, np.broadcast_to(np.arange(n + 1), priority.shape))
+    for slot_of, rank in zip(fleet.slot_of, priority[:, 1:] - 1):  # robot j + 1 is follower j
+        for _, members in scenario.platoon_members[0]:  # each platoon's slots, front to back
+            holders = [int(np.flatnonzero(slot_of == s)[0]) for s in members]
+            assert list(rank[holders]) == sorted(holders)  # its own indices, the lowest in front
+    if rule == "least_squares" and scenario.platoon_members[0]:
+        assert (priority[:, 1:] != np.arange(n)).any()  # not the index on these starts

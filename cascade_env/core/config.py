@@ -41,10 +41,10 @@ SLOT_STEPS_MAX = 10**7
 #: its check read them; ``core.fleet.assign_slots`` applies them).
 SLOT_ASSIGNMENTS = {
     "optimal": "the assignment of least total squared distance from the initial positions to the slots, then, "
-               "within each platoon, the higher priority (lower index) in front, as the cascade expert ranks its "
-               "platoons",
+               "within each platoon, the lower index in front: the expert's priority is then the index",
     "least_squares": "that assignment alone, each platoon in the order it gives: fewer followers must get past "
-                     "another of their platoon on the way to their slots",
+                     "another of their platoon on the way to their slots (the expert ranks each platoon's front "
+                     "first, Fleet.priority)",
     "index": "follower j holds slot j, as the earlier hybrid work",
 }
 N_FOLLOWERS_MAX = 4096

@@ -21,7 +21,7 @@ from .kinematics import compose, unicycle_arc, wrap_angle
 from .slot_reference import SlotReference, vr_offsets
 from .trajectories import LeaderPaths, LeaderPlan, make_trajectory
 
-__all__ = ["Scenario", "Fleet", "assign_slots"]
+__all__ = ["Scenario", "Fleet", "assign_slots", "front_by_index", "platoon_priority"]
 
 
 def assign_slots(scenario: Scenario, follower_pose: np.ndarray, rule: str,
@@ -33,9 +33,8 @@ def assign_slots(scenario: Scenario, follower_pose: np.ndarray, rule: str,
     least total squared distance from the initial positions to the slots at
     ``t = 0`` (``scipy.optimize.linear_sum_assignment``). ``"optimal"``: that
     assignment, then within each platoon the followers are re-ordered so that
-    priority (lower index) goes with the front: the paper's sub-leader is its
-    platoon's highest-priority member. ``variant`` ``(B,)``: each fleet's variant
-    (formation and path; all 0 when ``None``).
+    the lower index goes with the front (:func:`front_by_index`). ``variant``
+    ``(B,)``: each fleet's variant (formation and path; all 0 when ``None``).
     """
     b, n = follower_pose.shape[:2]
     if rule == "index":
@@ -59,6 +58,16 @@ def assign_slots(scenario: Scenario, follower_pose: np.ndarray, rule: str,
             slot_of[e] = cols
     if rule == "least_squares":
         return slot_of
+    return front_by_index(scenario, slot_of, variant)
+
+
+def front_by_index(scenario: Scenario, slot_of: np.ndarray, variant: np.ndarray) -> np.ndarray:
+    """``slot_of`` ``(B, N)`` with each platoon's followers re-ordered: the lower index in front.
+
+    Each platoon keeps its members; the lowest index among them takes its front slot,
+    the next the slot behind, and so on. ``variant`` ``(B,)``: each fleet's variant.
+    """
+    slot_of = np.array(slot_of, dtype=np.int64)
     formation = scenario.variant_formation[variant]
     for f, platoons in enumerate(scenario.formation_platoons):  # a few formations, at reset
         mine = formation == f
@@ -72,6 +81,23 @@ def assign_slots(scenario: Scenario, follower_pose: np.ndarray, rule: str,
             part = np.where(holds, members[clip(ranks, 0, len(members) - 1)], part)
         slot_of[mine] = part
     return slot_of
+
+
+def platoon_priority(scenario: Scenario, slot_of: np.ndarray, variant: np.ndarray) -> np.ndarray:
+    """Each follower's priority rank ``(B, N)``, 0 first: the front of a platoon goes first.
+
+    The follower that holds the slot :func:`front_by_index` would give to follower k
+    gets rank k: each platoon's members share out their own indices, the lowest to the
+    front. Under ``"optimal"`` that is the index itself. So a robot never waits behind
+    one of its own platoon that gives way to it (the cascade expert's avoidance and
+    yielding rank robots by it).
+    """
+    b, n = slot_of.shape
+    ordered = front_by_index(scenario, slot_of, variant)  # ordered[e, k]: the slot rank k holds
+    holder = np.argsort(slot_of, axis=1)  # holder[e, s]: the follower holding slot s
+    rank = np.empty((b, n), dtype=np.int64)
+    np.put_along_axis(rank, np.take_along_axis(holder, ordered, axis=1), np.arange(n)[None].repeat(b, 0), axis=1)
+    return rank
 
 
 class Scenario:
@@ -315,6 +341,9 @@ class Fleet:
       follower's predecessor in its platoon (robot index, 0 for a sub-leader, whose
       predecessor is the leader), the slot offset to it in its frame (a sub-leader's
       own slot), and whether it heads its platoon;
+    * ``priority`` ``(B, R)``: each robot's priority rank, the leader's 0, lower first
+      (:func:`platoon_priority`: the front of a platoon before its back; the index itself
+      under the ``"optimal"`` and ``"index"`` assignments of the default formations);
     * ``rel_x_rnb``, ``rel_y_rnb``, ``dist_rnb`` ``(R, N, B)``: robot ``i`` relative
       to follower ``j`` (robot ``j + 1``) in env ``b``, ``x_i - x_{j+1}`` in the world
       frame, and the distance, ``inf`` for the follower itself.
@@ -347,6 +376,7 @@ class Fleet:
         self.pred_robot = np.zeros((b, n), dtype=np.int64)
         self.pred_offset = np.zeros((b, n, 2), dtype=f)
         self.is_head = np.ones((b, n), dtype=bool)
+        self.priority = np.broadcast_to(np.arange(r), (b, r)).copy()
         self.cos_rb, self.sin_rb = np.ones((r, b), dtype=f), np.zeros((r, b), dtype=f)
         self.rel_x_rnb, self.rel_y_rnb = np.zeros((r, n, b), dtype=f), np.zeros((r, n, b), dtype=f)
         self.dist_rnb = np.full((r, n, b), np.inf, dtype=f)
@@ -422,6 +452,7 @@ class Fleet:
         parent_offset = table[variant[:, None] * n + np.maximum(parent, 0)]
         self.pred_offset[idx] = offset - np.where(head[..., None], 0.0, parent_offset)
         self.is_head[idx] = head
+        self.priority[idx, 1:] = platoon_priority(scenario, held, variant) + 1
         leader_pose, leader_cmd = scenario.paths.at(path, np.zeros(len(idx), dtype=int))
         x, y, theta = self.pose_rb
         x[0, idx], y[0, idx], theta[0, idx] = leader_pose.T
