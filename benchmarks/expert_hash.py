@@ -1,6 +1,6 @@
 """A sha256 of the expert's actions over a grid of cells: the check that a refactoring leaves them bitwise as they were.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/expert_hash.py [--steps 400] [--seeds 3] [--verbose]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/expert_hash.py [--steps 400] [--seeds 3] [--verbose] [--v0]
 
 Every formation (the named ones and a procedural ``random:<seed>``) meets every
 leader path (the named ones, the circle mirrored and at scale 0.6, a procedural
@@ -19,6 +19,7 @@ Printed: the sha256 of every action (``actions``) and of every recorded mode
 (``modes``: the strategy's ``mode``), over all cells in order, and for information
 that of the shown modes (``display``: ``display_mode``, with the sub-states; where
 the code has none, the hash of nothing); ``--verbose`` adds one line per cell.
+``--v0`` runs every cell with the earlier env version's fields (``cascade_env.V0_FIELDS``).
 Imports only ``cascade_env`` and ``baselines``.
 """
 
@@ -34,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from baselines.policies import StrategyPolicy
+from cascade_env import V0_FIELDS
 from cascade_env.core.config import CascadeFormationConfig
 from cascade_env.core.task import FormationTask
 
@@ -107,12 +109,14 @@ def small_cells() -> list[Cell]:
             Cell(dict(n_followers=8, formation="grid", trajectory="circle"), strategy="hybrid")]
 
 
-def digest(some: list[Cell], steps: int, seeds: int, shown: Any = None, verbose: bool = False) -> tuple[str, str, int]:
-    """``(actions sha256, modes sha256, cells refused)`` of cells ``some`` in order (``shown``: as :func:`run_cell`)."""
+def digest(some: list[Cell], steps: int, seeds: int, shown: Any = None, verbose: bool = False,
+           defaults: dict | None = None) -> tuple[str, str, int]:
+    """``(actions sha256, modes sha256, cells refused)`` of cells ``some`` in order (``shown``, ``defaults``: as
+    :func:`run_cell`)."""
     every_action, every_mode = hashlib.sha256(), hashlib.sha256()
     refused = 0
     for cell in some:
-        action_digest, mode_digest = run_cell(cell, steps, seeds, shown)
+        action_digest, mode_digest = run_cell(cell, steps, seeds, shown, defaults)
         refused += action_digest == b"refused"
         every_action.update(action_digest)
         every_mode.update(mode_digest)
@@ -122,13 +126,15 @@ def digest(some: list[Cell], steps: int, seeds: int, shown: Any = None, verbose:
     return every_action.hexdigest(), every_mode.hexdigest(), refused
 
 
-def run_cell(cell: Cell, steps: int, seeds: int, shown: Any = None) -> tuple[bytes, bytes]:
+def run_cell(cell: Cell, steps: int, seeds: int, shown: Any = None, defaults: dict | None = None
+             ) -> tuple[bytes, bytes]:
     """The cell's ``(actions digest, modes digest)``; ``b"refused"`` twice where the config is refused.
 
     ``shown``: a hash the policy's ``display_mode`` (where it has one) is fed into, step by step.
+    ``defaults``: config fields in place of the config's defaults (the cell's own fields win).
     """
     try:
-        config = CascadeFormationConfig(**cell.fields)
+        config = CascadeFormationConfig(**{**(defaults or {}), **cell.fields})
     except ValueError:
         return b"refused", b"refused"
     task = FormationTask(config, seeds)
@@ -160,11 +166,12 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3, help="episodes per cell, one batch (default 3)")
     parser.add_argument("--verbose", action="store_true", help="one line per cell")
     parser.add_argument("--small", action="store_true", help="only the quick check's cells (small_cells)")
+    parser.add_argument("--v0", action="store_true", help="the earlier env version's fields (cascade_env.V0_FIELDS)")
     args = parser.parse_args()
     start = time.perf_counter()
     shown = hashlib.sha256()
     some = small_cells() if args.small else cells()
-    actions, modes, refused = digest(some, args.steps, args.seeds, shown, args.verbose)
+    actions, modes, refused = digest(some, args.steps, args.seeds, shown, args.verbose, V0_FIELDS if args.v0 else None)
     print(f"cells {len(some)} ({refused} refused), steps {args.steps}, seeds {args.seeds}, "
           f"{time.perf_counter() - start:.1f} s")
     print(f"actions {actions}")

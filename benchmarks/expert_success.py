@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/expert_success.py [--episodes 200] [--seed 0] [--json FILE]
 
 Target: expert success rate >= 98 % and no collision over 200 episodes.
-Episode i starts as ``reset(seed=seed + i)`` of ``CascadeFormation-v0``.
+Episode i starts as ``reset(seed=seed + i)`` of ``CascadeFormation-v1``.
 """
 
 from __future__ import annotations

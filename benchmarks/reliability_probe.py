@@ -161,9 +161,9 @@ def _state_space(env):
 
 def drive_parallel(*, seed: Any = 0, options: Any = None, actions: Any = None, steps: int = 3,
                    kwargs: dict | None = None) -> None:
-    from cascade_env import cascade_formation_v0
+    from cascade_env import cascade_formation_v1
 
-    env = cascade_formation_v0.parallel_env(**(kwargs or {}))
+    env = cascade_formation_v1.parallel_env(**(kwargs or {}))
     obs, infos = env.reset(seed=seed, options=options)
     for a in env.agents:
         _check_box(env.observation_space(a), obs[a], f"observation of {a}")
@@ -522,9 +522,9 @@ def render_cases() -> list[Case]:
         return lambda: drive_gym(render_mode=mode, steps=2)
 
     def parallel_render(mode: Any) -> None:
-        from cascade_env import cascade_formation_v0
+        from cascade_env import cascade_formation_v1
 
-        env = cascade_formation_v0.parallel_env(render_mode=mode)
+        env = cascade_formation_v1.parallel_env(render_mode=mode)
         env.reset(seed=0)
         frame = env.render()
         if mode == "rgb_array" and (frame is None or frame.shape != (512, 512, 3)):
@@ -541,7 +541,7 @@ def render_cases() -> list[Case]:
             raise Wrong(f"frame {None if frame is None else frame.shape}")
 
     def before_reset(what: str) -> None:
-        from cascade_env import cascade_formation_v0
+        from cascade_env import cascade_formation_v1
         from cascade_env.gym_env import CascadeFormationEnv
         from cascade_env.sb3 import FollowerVecEnv, FormationVecEnv
         from cascade_env.vector import CascadeFormationVectorEnv
@@ -559,10 +559,10 @@ def render_cases() -> list[Case]:
         elif what == "sb3 shared step":
             FollowerVecEnv(2).step(np.zeros((8, 2)))
         elif what == "parallel step":
-            env = cascade_formation_v0.parallel_env()
+            env = cascade_formation_v1.parallel_env()
             env.step({a: [0.0, 0.0] for a in env.possible_agents})
         elif what == "parallel render":
-            cascade_formation_v0.parallel_env(render_mode="rgb_array").render()
+            cascade_formation_v1.parallel_env(render_mode="rgb_array").render()
         elif what == "gym.make step":
             import gymnasium as gym
 
@@ -586,7 +586,7 @@ def render_cases() -> list[Case]:
                 if not np.array_equal(env.unwrapped.task.fleet.step_count, before):
                     raise Wrong("a step after the episode's end advanced time")
         elif what == "parallel step after the episode":
-            env = cascade_formation_v0.parallel_env(max_cycles=2)
+            env = cascade_formation_v1.parallel_env(max_cycles=2)
             env.reset(seed=0)
             for _ in range(2):
                 env.step({a: [0.0, 0.0] for a in env.agents})

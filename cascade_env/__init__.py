@@ -1,6 +1,7 @@
 """cascade-formation: cascade formation control of nonholonomic robots as a multi-agent environment.
 
-``import cascade_env`` registers ``CascadeFormation-v0`` with Gymnasium.
+``import cascade_env`` registers ``CascadeFormation-v1`` with Gymnasium, and the earlier
+``CascadeFormation-v0`` (the same env with :data:`V0_FIELDS` as its defaults).
 """
 
 import gymnasium as _gym
@@ -10,16 +11,21 @@ from .core.task import FormationTask
 
 __version__ = "0.1.0"
 
-ENV_ID = "CascadeFormation-v0"
-if ENV_ID not in _gym.registry:
-    # No TimeLimit: the envs truncate at their config's max_steps themselves, whatever it is
-    # (a registered limit would cut a longer max_steps short, and make_vec would do so silently).
-    _gym.register(
-        id=ENV_ID,
-        entry_point="cascade_env.gym_env:CascadeFormationEnv",
-        vector_entry_point="cascade_env.vector:CascadeFormationVectorEnv",
-        max_episode_steps=None,
-    )
+ENV_ID = "CascadeFormation-v1"
+# What v0 was, as v1's fields: each platoon re-ordered by index after the least-squares
+# assignment, which puts followers behind others they must get past (v1: least squares alone).
+V0_FIELDS = {"slot_assignment": "optimal"}
+for _id, _fields in ((ENV_ID, {}), ("CascadeFormation-v0", V0_FIELDS)):
+    if _id not in _gym.registry:
+        # No TimeLimit: the envs truncate at their config's max_steps themselves, whatever it is
+        # (a registered limit would cut a longer max_steps short, and make_vec would do so silently).
+        _gym.register(
+            id=_id,
+            entry_point="cascade_env.gym_env:CascadeFormationEnv",
+            vector_entry_point="cascade_env.vector:CascadeFormationVectorEnv",
+            max_episode_steps=None,
+            kwargs=dict(_fields),
+        )
 
 
 # PettingZoo's module layout at the top level (``parallel_env``, ``env``, ``raw_env``), as its test
@@ -28,15 +34,15 @@ if ENV_ID not in _gym.registry:
 
 
 def parallel_env(*args, **kwargs):
-    """The PettingZoo parallel env ``cascade_formation_v0.parallel_env``."""
-    from .cascade_formation_v0 import parallel_env as _parallel_env
+    """The PettingZoo parallel env ``cascade_formation_v1.parallel_env``."""
+    from .cascade_formation_v1 import parallel_env as _parallel_env
 
     return _parallel_env(*args, **kwargs)
 
 
 def env(*args, **kwargs):
-    """The PettingZoo AEC env ``cascade_formation_v0.env``."""
-    from .cascade_formation_v0 import env as _env
+    """The PettingZoo AEC env ``cascade_formation_v1.env``."""
+    from .cascade_formation_v1 import env as _env
 
     return _env(*args, **kwargs)
 
@@ -44,7 +50,7 @@ def env(*args, **kwargs):
 def __getattr__(name: str):
     # ``raw_env`` is a class: looked up here on first access (PEP 562), then the module's own.
     if name == "raw_env":
-        from .cascade_formation_v0 import raw_env
+        from .cascade_formation_v1 import raw_env
 
         globals()["raw_env"] = raw_env
         return raw_env
@@ -52,4 +58,4 @@ def __getattr__(name: str):
 
 
 __all__ = ["CascadeFormationConfig", "Fleet", "FormationTask", "Scenario", "simulate", "parallel_env", "env",
-           "raw_env", "ENV_ID", "__version__"]
+           "raw_env", "ENV_ID", "V0_FIELDS", "__version__"]

@@ -1,4 +1,4 @@
-"""Cascade formation as one centralized Gymnasium env (``CascadeFormation-v0``)."""
+"""Cascade formation as one centralized Gymnasium env (``CascadeFormation-v1``)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ __all__ = ["CascadeFormationEnv"]
 class CascadeFormationEnv(SingleFleetView, gym.Env):
     """All followers of the formation task as one agent: the centralized view.
 
-    The same task as :class:`cascade_env.cascade_formation_v0.raw_env` (its
+    The same task as :class:`cascade_env.cascade_formation_v1.raw_env` (its
     docstring tables each agent's observation and reward), with the followers'
     observations and actions concatenated in index order.
 
@@ -75,7 +75,7 @@ class CascadeFormationEnv(SingleFleetView, gym.Env):
 
     ## Arguments
 
-    ``gym.make("CascadeFormation-v0", n_followers=8, formation="wedge")``: any field
+    ``gym.make("CascadeFormation-v1", n_followers=8, formation="wedge")``: any field
     of :class:`~cascade_env.core.config.CascadeFormationConfig` as a keyword, or
     ``config=``; and ``render_mode``. Any other keyword raises ``TypeError``
     in Python's own wording (``__init__() got an unexpected keyword argument

@@ -20,7 +20,7 @@ Seeding follows SB3's convention, slot ``i`` of ``seed(s)`` gets ``s + i``:
 task ``k`` is seeded ``s + o_k``, ``o_k`` the slots of the tasks before it, so
 it runs exactly as its own view seeded ``s + o_k`` would (the same
 observations, rewards, dones and infos, through every autoreset), and fleet
-``b`` of it starts as ``CascadeFormation-v0`` ``reset(seed=s + o_k + b)``. At an
+``b`` of it starts as ``CascadeFormation-v1`` ``reset(seed=s + o_k + b)``. At an
 episode's end each of its slots' infos holds, beside the view's own
 (``terminal_observation``, ``TimeLimit.truncated``, the episode's figures),
 ``task_index`` (``k``) and ``task`` (the task's name; for a config with

@@ -1,6 +1,6 @@
 """stable-baselines3 ``VecEnv`` views of one batched task (needs the ``train`` extra).
 
-* :class:`FormationVecEnv`: ``num_envs`` centralized envs (as ``CascadeFormation-v0``)
+* :class:`FormationVecEnv`: ``num_envs`` centralized envs (as ``CascadeFormation-v1``)
   in one process, so PPO trains on B fleets with whole-array stepping.
 * :class:`FollowerVecEnv`: parameter sharing. Every (env, follower) pair is one
   SB3 slot (``num_envs = B N``), each with its own observation ``(D,)``, action
@@ -10,7 +10,7 @@
 Both reset a sub-env within the step that ended it (SB3's convention): the last
 observation is in ``infos[i]["terminal_observation"]`` and truncation in
 ``infos[i]["TimeLimit.truncated"]``. Sub-env ``i`` of a run seeded ``s`` starts
-as ``CascadeFormation-v0`` with ``reset(seed=s + i)``.
+as ``CascadeFormation-v1`` with ``reset(seed=s + i)``.
 
 ``episode_hooks`` (:class:`EpisodeHooks`) change how the fleets' episodes end
 and restart: a training technique (``training.episode_starts``: staggered first
@@ -137,7 +137,7 @@ class _TaskVecEnv(VecEnv):
             seeds = list(self._seeds)
         else:
             # SB3's seed(s) gives slot i the seed s + i; fleet b takes s + b, so that it
-            # starts as CascadeFormation-v0 reset(seed=s + b), like the centralized view.
+            # starts as CascadeFormation-v1 reset(seed=s + b), like the centralized view.
             first = self._seeds[0]
             seeds = [None if first is None else first + b for b in range(self.n_fleets)]
         self.task.reset(seeds=seeds)
@@ -211,7 +211,7 @@ class _TaskVecEnv(VecEnv):
 
 
 class FormationVecEnv(_TaskVecEnv):
-    """``num_envs`` centralized ``CascadeFormation-v0`` envs for SB3, stepped as one batch."""
+    """``num_envs`` centralized ``CascadeFormation-v1`` envs for SB3, stepped as one batch."""
 
     def __init__(self, num_envs: int, config: CascadeFormationConfig | None = None, **kwargs: Any) -> None:
         super().__init__(num_envs, config, **kwargs)

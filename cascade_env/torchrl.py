@@ -41,7 +41,7 @@ Floats are float32, flags bool, counts int64. They sit beside the group's
 Episodes end per env; TorchRL's rollouts and collectors reset the ended ones
 through the ``"_reset"`` mask, which this env serves as one partial reset of the
 batched task. ``set_seed(s)`` (or ``make_env(seed=s)``) makes env ``i``'s next
-episode start from seed ``s + i``, as ``CascadeFormation-v0``'s vector env and
+episode start from seed ``s + i``, as ``CascadeFormation-v1``'s vector env and
 ``reset(seed=s + i)`` of the single env; later episodes continue each env's
 generator, so a seeded run is reproducible whatever resets it takes.
 """

@@ -1,8 +1,8 @@
 """A native Gymnasium ``VectorEnv``: B fleets stepped together by whole-array numpy.
 
-``gym.make_vec("CascadeFormation-v0", num_envs=B, vectorization_mode="vector_entry_point")``
+``gym.make_vec("CascadeFormation-v1", num_envs=B, vectorization_mode="vector_entry_point")``
 builds :class:`CascadeFormationVectorEnv`. Each sub-env is exactly the single
-``CascadeFormation-v0`` env (same task code, same seeding: sub-env ``i`` of
+``CascadeFormation-v1`` env (same task code, same seeding: sub-env ``i`` of
 ``reset(seed=s)`` starts as ``gym.make(...).reset(seed=s + i)``).
 """
 
@@ -89,7 +89,7 @@ def check_reset_mask(mask: Any, num_envs: int) -> np.ndarray:
 
 
 class CascadeFormationVectorEnv(CopiesWithoutRenderer, VectorEnv):
-    """``num_envs`` copies of ``CascadeFormation-v0`` on one batched :class:`FormationTask`.
+    """``num_envs`` copies of ``CascadeFormation-v1`` on one batched :class:`FormationTask`.
 
     Observations ``(B, N D)`` float32, actions ``(B, 2 N)``, rewards ``(B,)`` (the
     mean over followers, of the config's ``dtype``: float64 unless ``dtype="float32"``),

@@ -5,7 +5,7 @@
 
 import gymnasium as gym
 
-import cascade_env  # registers CascadeFormation-v0
+import cascade_env  # registers CascadeFormation-v1
 from baselines.policies import expert_policy
 
 # PettingZoo: one agent per follower.
@@ -19,7 +19,7 @@ print(f"parallel env: success {info['success']}, time to formation {info['time_t
 env.close()
 
 # Gymnasium: the centralized view, one action for the whole team.
-env = gym.make("CascadeFormation-v0", n_followers=6, formation="column")
+env = gym.make("CascadeFormation-v1", n_followers=6, formation="column")
 observation, info = env.reset(seed=0)
 expert = expert_policy(env)
 terminated = truncated = False

@@ -19,7 +19,7 @@ def test_torchrl_gym_env_by_id_builds_and_rolls_out():
     # TorchRL passes frameskip first and drops it only on Python's own wording for the refusal.
     from torchrl.envs import GymEnv
 
-    env = GymEnv("CascadeFormation-v0", max_steps=12)
+    env = GymEnv("CascadeFormation-v1", max_steps=12)
     data = env.rollout(15, break_when_any_done=False)
     assert data.batch_size == (15,) and data["next", "observation"].shape == (15, 160)  # 4 followers of 40
     assert data["next", "truncated"].sum() >= 1  # the episode ended at max_steps and was reset
@@ -29,10 +29,10 @@ def test_torchrl_gym_wrapper_reads_every_info_key():
     import torch
     from torchrl.envs import GymWrapper, default_info_dict_reader
 
-    env = GymWrapper(gym.make("CascadeFormation-v0", max_steps=30))
+    env = GymWrapper(gym.make("CascadeFormation-v1", max_steps=30))
     env.set_info_dict_reader(default_info_dict_reader())
     data = env.rollout(10)
-    _, info = gym.make("CascadeFormation-v0").reset(seed=0)
+    _, info = gym.make("CascadeFormation-v1").reset(seed=0)
     for key, value in info.items():
         assert data["next", key].shape == (10,) + np.shape(value), key
     assert data["next", "time_to_formation_s"].dtype == torch.float64
@@ -43,7 +43,7 @@ def test_torchrl_gym_wrapper_on_the_native_vector_env():
     from gymnasium.vector import AutoresetMode
     from torchrl.envs import GymWrapper
 
-    venv = gym.make_vec("CascadeFormation-v0", num_envs=3, vectorization_mode="vector_entry_point",
+    venv = gym.make_vec("CascadeFormation-v1", num_envs=3, vectorization_mode="vector_entry_point",
                         autoreset_mode=AutoresetMode.SAME_STEP, max_steps=5)
     assert venv.autoreset_mode == venv.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
     env = GymWrapper(venv)
@@ -75,7 +75,7 @@ def test_supersuit_frame_skip_on_the_parallel_env():
 def test_pettingzoo_max_cycles_test_takes_the_package():
     from pettingzoo.test import max_cycles_test
 
-    assert cascade_env.raw_env is cascade_env.cascade_formation_v0.raw_env
+    assert cascade_env.raw_env is cascade_env.cascade_formation_v1.raw_env
     max_cycles_test(cascade_env)
 
 
@@ -84,7 +84,7 @@ def test_minari_data_collector_records_the_expert(tmp_path, monkeypatch, data_fo
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     import minari
 
-    env = minari.DataCollector(gym.make("CascadeFormation-v0", max_steps=15), record_infos=True,
+    env = minari.DataCollector(gym.make("CascadeFormation-v1", max_steps=15), record_infos=True,
                                data_format=data_format)
     expert = expert_policy(env)
     with warnings.catch_warnings():
@@ -122,7 +122,7 @@ def test_tianshou_ppo_trains_a_few_steps():
     from torch.distributions import Independent, Normal
 
     def make():
-        return gym.make("CascadeFormation-v0", max_steps=16)
+        return gym.make("CascadeFormation-v1", max_steps=16)
 
     space = make()
     obs_shape, act_shape = space.observation_space.shape, space.action_space.shape

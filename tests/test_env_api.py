@@ -10,31 +10,62 @@ from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parall
 from pettingzoo.utils.conversions import parallel_to_aec
 
 import cascade_env
-from cascade_env import cascade_formation_v0
+from cascade_env import cascade_formation_v1
 
 
 def test_pettingzoo_parallel_api_test():
-    parallel_api_test(cascade_formation_v0.parallel_env(), num_cycles=200)
-    parallel_api_test(cascade_formation_v0.parallel_env(dtype="float32"), num_cycles=200)
+    parallel_api_test(cascade_formation_v1.parallel_env(), num_cycles=200)
+    parallel_api_test(cascade_formation_v1.parallel_env(dtype="float32"), num_cycles=200)
 
 
 def test_pettingzoo_parallel_seed_test():
-    parallel_seed_test(lambda: cascade_formation_v0.parallel_env(n_followers=3, formation="wedge"))
+    parallel_seed_test(lambda: cascade_formation_v1.parallel_env(n_followers=3, formation="wedge"))
 
 
 def test_pettingzoo_aec_api_test():
-    api_test(parallel_to_aec(cascade_formation_v0.parallel_env()), num_cycles=200)
-    api_test(cascade_formation_v0.env(observe_plan=True), num_cycles=100)
+    api_test(parallel_to_aec(cascade_formation_v1.parallel_env()), num_cycles=200)
+    api_test(cascade_formation_v1.env(observe_plan=True), num_cycles=100)
+
+
+def test_the_earlier_version_v0_is_v1_with_its_own_defaults_in_every_api():
+    """``CascadeFormation-v0`` / ``cascade_formation_v0``: the same env, each platoon re-ordered by index."""
+    from cascade_env import V0_FIELDS, cascade_formation_v0
+
+    assert V0_FIELDS == {"slot_assignment": "optimal"}
+    assert cascade_env.CascadeFormationConfig().slot_assignment == "least_squares"  # v1's default
+    with pytest.warns(DeprecationWarning, match="v1"):  # gymnasium's own notice of a newer version
+        old = gym.make("CascadeFormation-v0")
+    assert old.unwrapped.config.slot_assignment == "optimal"
+    with pytest.warns(DeprecationWarning):
+        assert gym.make("CascadeFormation-v0", slot_assignment="index").unwrapped.config.slot_assignment == "index"
+    with pytest.warns(DeprecationWarning):
+        vec = gym.make_vec("CascadeFormation-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    assert vec.unwrapped.config.slot_assignment == "optimal"
+    par = cascade_formation_v0.parallel_env(n_followers=3)
+    assert par.config.slot_assignment == "optimal" and par.metadata["name"] == "cascade_formation_v0"
+    parallel_api_test(par, num_cycles=50)
+    api_test(cascade_formation_v0.env(), num_cycles=50)
+    again = cloudpickle.loads(cloudpickle.dumps(par))
+    assert type(again) is cascade_formation_v0.raw_env and again.config == par.config
+    # The same starts: v0 holds the least-squares assignment re-ordered by index, v1 the assignment itself.
+    new = cascade_formation_v1.parallel_env(n_followers=3)
+    par.reset(seed=3)
+    new.reset(seed=3)
+    np.testing.assert_array_equal(par.task.fleet.follower_pose, new.task.fleet.follower_pose)
+    from cascade_env.core.fleet import front_by_index
+
+    np.testing.assert_array_equal(par.task.fleet.slot_of,
+                                  front_by_index(new.task.scenario, new.task.fleet.slot_of, np.zeros(1, dtype=int)))
 
 
 def test_pettingzoo_aec_seed_render_and_max_cycles_tests():
-    seed_test(lambda: cascade_formation_v0.env(n_followers=3, formation="wedge"))
-    render_test(lambda render_mode=None: cascade_formation_v0.env(render_mode=render_mode))
+    seed_test(lambda: cascade_formation_v1.env(n_followers=3, formation="wedge"))
+    render_test(lambda render_mode=None: cascade_formation_v1.env(render_mode=render_mode))
     # max_cycles, MPE's keyword, is the episode's length: PettingZoo's own test checks both APIs.
-    max_cycles_test(cascade_formation_v0)
-    par = cascade_formation_v0.parallel_env(max_cycles=7)
+    max_cycles_test(cascade_formation_v1)
+    par = cascade_formation_v1.parallel_env(max_cycles=7)
     assert par.config.max_steps == 7
-    par = cascade_formation_v0.parallel_env(config=cascade_env.CascadeFormationConfig(max_steps=50), max_cycles=7)
+    par = cascade_formation_v1.parallel_env(config=cascade_env.CascadeFormationConfig(max_steps=50), max_cycles=7)
     assert par.config.max_steps == 7  # overrides the config's, as any keyword does
 
 
@@ -46,15 +77,15 @@ def test_pettingzoo_aec_seed_render_and_max_cycles_tests():
 ])
 def test_bad_max_cycles_raises_naming_it(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        cascade_formation_v0.parallel_env(**kwargs)
+        cascade_formation_v1.parallel_env(**kwargs)
     with pytest.raises(ValueError, match=match):
-        cascade_formation_v0.env(**kwargs)
+        cascade_formation_v1.env(**kwargs)
 
 
 def test_module_layout_and_package_entry_point():
-    assert cascade_formation_v0.raw_env.metadata["name"] == "cascade_formation_v0"
+    assert cascade_formation_v1.raw_env.metadata["name"] == "cascade_formation_v1"
     par = cascade_env.parallel_env(n_followers=2, formation="line")
-    assert isinstance(par, cascade_formation_v0.raw_env)
+    assert isinstance(par, cascade_formation_v1.raw_env)
     assert par.possible_agents == ["follower_0", "follower_1"]
     assert par.observation_space("follower_0") is par.observation_space("follower_0")  # cached per agent
 
@@ -64,30 +95,30 @@ def test_gymnasium_env_checker():
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the checker's warnings are failures too
-        check_env(gym.make("CascadeFormation-v0").unwrapped, skip_render_check=True)
-    check_env(gym.make("CascadeFormation-v0", render_mode="rgb_array").unwrapped)
+        check_env(gym.make("CascadeFormation-v1").unwrapped, skip_render_check=True)
+    check_env(gym.make("CascadeFormation-v1", render_mode="rgb_array").unwrapped)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        check_env(gym.make("CascadeFormation-v0", dtype="float32").unwrapped, skip_render_check=True)
+        check_env(gym.make("CascadeFormation-v1", dtype="float32").unwrapped, skip_render_check=True)
 
 
 def test_stable_baselines3_env_checker():
     from stable_baselines3.common.env_checker import check_env
 
-    check_env(gym.make("CascadeFormation-v0"), warn=True)
+    check_env(gym.make("CascadeFormation-v1"), warn=True)
 
 
 def test_gym_make_accepts_config_keywords_and_config():
-    env = gym.make("CascadeFormation-v0", n_followers=8, formation="wedge")
+    env = gym.make("CascadeFormation-v1", n_followers=8, formation="wedge")
     assert env.spec.max_episode_steps is None  # no TimeLimit: the env truncates at its max_steps
     assert env.action_space.shape == (16,)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (8 * env.unwrapped.task.obs_dim,)
     cfg = cascade_env.CascadeFormationConfig(n_followers=2, formation="column")
-    env2 = gym.make("CascadeFormation-v0", config=cfg)
+    env2 = gym.make("CascadeFormation-v1", config=cfg)
     assert env2.unwrapped.config == cfg
     with pytest.raises(ValueError, match="n_followers"):
-        gym.make("CascadeFormation-v0", n_followers=0)
+        gym.make("CascadeFormation-v1", n_followers=0)
 
 
 def _episode_length(env, action) -> tuple[int, bool]:
@@ -104,12 +135,12 @@ def test_gym_make_truncates_at_the_configs_max_steps_whatever_it_is():
     # Neither a registered limit nor a warning: a max_steps above the default runs to its end.
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        env = gym.make("CascadeFormation-v0", max_steps=1500, terminate_on_collision=False)
+        env = gym.make("CascadeFormation-v1", max_steps=1500, terminate_on_collision=False)
     assert _episode_length(env, np.zeros(8)) == (1500, True)
-    short = gym.make("CascadeFormation-v0", max_steps=30, terminate_on_collision=False)
+    short = gym.make("CascadeFormation-v1", max_steps=30, terminate_on_collision=False)
     assert _episode_length(short, np.zeros(8)) == (30, True)
     # A TimeLimit asked of gym.make still applies (it can only cut an episode shorter).
-    cut = gym.make("CascadeFormation-v0", max_steps=30, max_episode_steps=10, terminate_on_collision=False)
+    cut = gym.make("CascadeFormation-v1", max_steps=30, max_episode_steps=10, terminate_on_collision=False)
     assert cut.spec.max_episode_steps == 10
     assert _episode_length(cut, np.zeros(8)) == (10, True)
 
@@ -129,8 +160,8 @@ def _pickled_five_steps_in(env):
     return env, cloudpickle.loads(cloudpickle.dumps(env)), draw
 
 
-PICKLED = [lambda: gym.make("CascadeFormation-v0", observe_plan=True),
-           lambda: cascade_formation_v0.parallel_env(observe_plan=True)]
+PICKLED = [lambda: gym.make("CascadeFormation-v1", observe_plan=True),
+           lambda: cascade_formation_v1.parallel_env(observe_plan=True)]
 
 
 @pytest.mark.parametrize("make", PICKLED, ids=["gym", "parallel"])
@@ -182,7 +213,7 @@ def test_runs_in_sb3_subproc_vec_env():
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     # "module:id" imports cascade_env in each fresh worker process, which registers the id there.
-    venv = SubprocVecEnv([lambda: gym.make("cascade_env:CascadeFormation-v0") for _ in range(2)], start_method="spawn")
+    venv = SubprocVecEnv([lambda: gym.make("cascade_env:CascadeFormation-v1") for _ in range(2)], start_method="spawn")
     try:
         venv.seed(0)
         obs = venv.reset()

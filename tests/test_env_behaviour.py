@@ -10,7 +10,7 @@ import cascade_env  # noqa: F401
 from baselines import make_strategy
 from baselines.controllers import VirtualRobotTracking
 from baselines.policies import StrategyPolicy, expert_policy
-from cascade_env import CascadeFormationConfig, FormationTask, cascade_formation_v0
+from cascade_env import CascadeFormationConfig, FormationTask, cascade_formation_v1
 from cascade_env.core import Scenario, simulate
 from cascade_env.core.scenarios import paper_config, paper_initial_poses
 from cascade_env.core.task import observation_layout
@@ -21,7 +21,7 @@ def _actions(env, value):
 
 
 def test_nan_action_names_the_agent():
-    env = cascade_formation_v0.parallel_env()
+    env = cascade_formation_v1.parallel_env()
     env.reset(seed=0)
     acts = _actions(env, [0.1, 0.0])
     acts["follower_2"] = np.array([np.nan, 0.0], dtype=np.float32)
@@ -33,7 +33,7 @@ def test_nan_action_names_the_agent():
 
 
 def test_missing_unknown_and_misshapen_actions_are_clear_errors():
-    env = cascade_formation_v0.parallel_env()
+    env = cascade_formation_v1.parallel_env()
     env.reset(seed=0)
     acts = _actions(env, [0.1, 0.0])
     del acts["follower_1"]
@@ -49,7 +49,7 @@ def test_missing_unknown_and_misshapen_actions_are_clear_errors():
         env.step(acts)
     with pytest.raises(ValueError, match="unknown agent"):
         env.observation_space("follower_9")
-    genv = gym.make("CascadeFormation-v0")
+    genv = gym.make("CascadeFormation-v1")
     genv.reset(seed=0)
     bad = np.zeros(8)
     bad[5] = np.nan
@@ -58,11 +58,11 @@ def test_missing_unknown_and_misshapen_actions_are_clear_errors():
     with pytest.raises(ValueError, match=r"shape \(8,\)"):
         genv.step(np.zeros(7))
     with pytest.raises(ValueError, match="render_mode"):
-        cascade_formation_v0.parallel_env(render_mode="ascii")
+        cascade_formation_v1.parallel_env(render_mode="ascii")
 
 
 def test_out_of_range_actions_are_clipped():
-    env = cascade_formation_v0.parallel_env()
+    env = cascade_formation_v1.parallel_env()
     env.reset(seed=0)
     env.step(_actions(env, [5.0, -7.0]))
     cmd = env.task.fleet.command[0, 1:]
@@ -73,7 +73,7 @@ def test_expert_on_the_env_reproduces_the_core_simulation():
     cfg = paper_config()
     pose = paper_initial_poses(Scenario(cfg))
     rec = simulate(cfg, make_strategy("cascade", cfg), pose)
-    env = cascade_formation_v0.parallel_env(config=cfg)
+    env = cascade_formation_v1.parallel_env(config=cfg)
     obs, _ = env.reset(options={"initial_poses": pose[0]})
     expert = expert_policy(env)
     poses = [env.task.fleet.pose[0].copy()]
@@ -86,7 +86,7 @@ def test_expert_on_the_env_reproduces_the_core_simulation():
 
 
 def test_expert_predict_is_sb3_style_and_succeeds_on_the_gym_env():
-    env = gym.make("CascadeFormation-v0")
+    env = gym.make("CascadeFormation-v1")
     policy = expert_policy(env)
     obs, _ = env.reset(seed=11)
     action, state = policy.predict(obs, state=None, episode_start=None, deterministic=True)
@@ -104,7 +104,7 @@ def test_expert_predict_is_sb3_style_and_succeeds_on_the_gym_env():
 
 def _strategy_episode(name: str, seed: int):
     """50 steps of strategy ``name`` on the gym env from ``reset(seed)``: ``(env, start poses, reset info, steps)``."""
-    env = gym.make("CascadeFormation-v0", max_steps=50)
+    env = gym.make("CascadeFormation-v1", max_steps=50)
     policy = StrategyPolicy(env, name)
     obs, info = env.reset(seed=seed)
     start = env.unwrapped.task.fleet.follower_pose[0].copy()
@@ -144,7 +144,7 @@ def test_hybrid_and_vr_policies_drive_the_env(name):
 def test_same_seed_same_trajectory_and_frames():
     runs = []
     for _ in range(2):
-        env = gym.make("CascadeFormation-v0", render_mode="rgb_array")
+        env = gym.make("CascadeFormation-v1", render_mode="rgb_array")
         obs, _ = env.reset(seed=42)
         env.action_space.seed(42)
         traj, frames = [obs], []
@@ -155,13 +155,13 @@ def test_same_seed_same_trajectory_and_frames():
         runs.append((np.array(traj), frames))
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     np.testing.assert_array_equal(runs[0][1][0], runs[1][1][0])
-    other = gym.make("CascadeFormation-v0")
+    other = gym.make("CascadeFormation-v1")
     assert not np.array_equal(other.reset(seed=43)[0], runs[0][0][0])
 
 
 def test_render_rgb_array_headless():
     assert os.environ.get("SDL_VIDEODRIVER") == "dummy" or os.environ.get("DISPLAY")
-    env = cascade_formation_v0.parallel_env(render_mode="rgb_array", render_size_px=320)
+    env = cascade_formation_v1.parallel_env(render_mode="rgb_array", render_size_px=320)
     env.reset(seed=0)
     expert = expert_policy(env)
     for _ in range(40):
@@ -171,11 +171,11 @@ def test_render_rgb_array_headless():
     assert frame.std() > 1.0  # something is drawn
     # Followers are coloured by their mode once the expert drives.
     assert np.any(np.all(frame == (31, 119, 180), axis=-1)) or np.any(np.all(frame == (148, 103, 189), axis=-1))
-    assert cascade_formation_v0.parallel_env().render() is None
+    assert cascade_formation_v1.parallel_env().render() is None
 
 
 def test_record_video_wrapper(tmp_path):
-    env = gym.make("CascadeFormation-v0", render_mode="rgb_array", max_steps=30, max_episode_steps=30)
+    env = gym.make("CascadeFormation-v1", render_mode="rgb_array", max_steps=30, max_episode_steps=30)
     env = gym.wrappers.RecordVideo(env, str(tmp_path), episode_trigger=lambda e: True, disable_logger=True)
     env.reset(seed=0)
     done = False
@@ -202,7 +202,7 @@ def test_random_actions_stay_finite_and_wrapped_for_100k_steps():
         done = np.flatnonzero(term | trunc)
         task.reset(done)
     # And through the PettingZoo env itself for a while.
-    env = cascade_formation_v0.parallel_env(max_steps=500)
+    env = cascade_formation_v1.parallel_env(max_steps=500)
     env.reset(seed=1)
     for _ in range(2000):
         if not env.agents:
@@ -214,7 +214,7 @@ def test_random_actions_stay_finite_and_wrapped_for_100k_steps():
 def test_collision_terminates_when_configured():
     pose = np.array([[-1.0, 0.0, 0.0], [-1.0, 0.6, -np.pi / 2], [-4.0, 2.0, 0.0], [-4.0, -2.0, 0.0]])
     for terminate in (True, False):
-        env = cascade_formation_v0.parallel_env(terminate_on_collision=terminate)
+        env = cascade_formation_v1.parallel_env(terminate_on_collision=terminate)
         env.reset(options={"initial_poses": pose})
         acts = _actions(env, [0.0, 0.0])
         acts["follower_1"] = np.array([1.0, 0.0])
@@ -229,7 +229,7 @@ def test_collision_terminates_when_configured():
 
 
 def test_team_reward_and_observe_plan():
-    env = cascade_formation_v0.parallel_env(team_reward=True, observe_plan=True)
+    env = cascade_formation_v1.parallel_env(team_reward=True, observe_plan=True)
     obs, _ = env.reset(seed=0)
     names = observation_layout(env.config)
     assert env.observation_space("follower_0").shape == (len(names),)
@@ -244,13 +244,13 @@ def test_team_reward_and_observe_plan():
 
 
 def test_state_has_its_space():
-    env = cascade_formation_v0.parallel_env()
+    env = cascade_formation_v1.parallel_env()
     env.reset(seed=0)
     assert env.state_space.contains(env.state())
 
 
 def test_human_mode_opens_a_window_on_the_dummy_driver():
-    env = gym.make("CascadeFormation-v0", render_mode="human", max_steps=3, max_episode_steps=3)
+    env = gym.make("CascadeFormation-v1", render_mode="human", max_steps=3, max_episode_steps=3)
     env.reset(seed=0)
     for _ in range(3):
         env.step(env.action_space.sample())  # each step renders into the window at render_fps
@@ -263,8 +263,8 @@ def test_human_mode_opens_a_window_on_the_dummy_driver():
 
 
 def test_observe_last_action_off_drops_exactly_those_two_entries():
-    full = cascade_formation_v0.parallel_env(observe_plan=True)
-    lean = cascade_formation_v0.parallel_env(observe_plan=True, observe_last_action=False)
+    full = cascade_formation_v1.parallel_env(observe_plan=True)
+    lean = cascade_formation_v1.parallel_env(observe_plan=True, observe_last_action=False)
     names_full, names_lean = observation_layout(full.config), observation_layout(lean.config)
     assert [n for n in names_full if not n.startswith("last_action")] == names_lean
     assert lean.observation_space("follower_0").shape == (len(names_lean),)
@@ -282,7 +282,7 @@ def test_observe_last_action_off_drops_exactly_those_two_entries():
 
 def _expert_driven(seed: int, steps: int):
     """A parallel env observing the plan, after ``steps`` expert steps: ``(env, expert, last observations)``."""
-    env = cascade_formation_v0.parallel_env(observe_plan=True)
+    env = cascade_formation_v1.parallel_env(observe_plan=True)
     env.reset(seed=seed)
     expert = expert_policy(env)
     for _ in range(steps):
@@ -326,7 +326,7 @@ def test_plan_features_are_the_pop_and_the_predecessor_in_the_followers_frame():
 
 
 def test_neighbour_features_hold_the_nearest_robots_velocity_turn_rate_and_contact():
-    env = cascade_formation_v0.parallel_env(observe_plan=True)
+    env = cascade_formation_v1.parallel_env(observe_plan=True)
     # Followers 0 and 1 start 0.45 m apart: their clearance circles overlap.
     start = np.array([[-2.0, 0.0, 0.3], [-2.0, 0.45, -0.2], [-4.0, 1.5, 1.0], [-4.0, -1.5, 2.0]])
     env.reset(seed=2, options={"initial_poses": start})
@@ -415,7 +415,7 @@ def test_distance_penalty_terms_still_available():
     [[-2.0, 0.0, 0.0], [-2.0 + 0.5 * np.cos(0.7), 0.5 * np.sin(0.7), 0.0], [-4.0, 1.5, 0.0], [-4.55, 1.5, 0.0]],
 ])
 def test_gap_ahead_is_the_body_gap_along_ones_heading_to_a_neighbour_inside_clearance_contact(start):
-    env = cascade_formation_v0.parallel_env()
+    env = cascade_formation_v1.parallel_env()
     obs, _ = env.reset(seed=0, options={"initial_poses": np.array(start)})
     cfg, pose = env.config, env.task.fleet.pose[0]
     names = observation_layout(cfg)

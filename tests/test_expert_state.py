@@ -1,8 +1,10 @@
 """The expert's state in the open: its state object, its modes and sub-states, the plan handed to it.
 
 The refactoring that made them visible keeps the expert's actions bitwise: the
-pinned digest below is ``benchmarks/expert_hash.py --small --steps 150 --seeds 2``
+pinned digest below is ``benchmarks/expert_hash.py --small --steps 150 --seeds 2 --v0``
 on the code before it (the full grid's digest: the same script without ``--small``).
+The env's v1 (each platoon in the least-squares order, the expert's priority from it)
+has its own digests, pinned when it came.
 """
 
 import importlib.util
@@ -37,9 +39,14 @@ from cascade_env.core.task import FormationTask, state_layout
 from cascade_env.rendering import MODE_RGB, FleetRenderer
 
 ROOT = Path(__file__).resolve().parents[1]
-#: ``expert_hash.py --small --steps 150 --seeds 2`` on the committed code before the refactoring.
-SMALL_ACTIONS = "5a17be67bc498a106f636bba59a6a59d5a6964106421f5e079b139dec52fec56"
-SMALL_MODES = "9812dae92a0875fde89100b6d48ca8716dce4bf4f6dcda61012030caf2b59632"
+#: ``expert_hash.py --small --steps 150 --seeds 2 [--v0]``: ``{v0: (actions, modes)}``, v0's from the
+#: committed code before the refactoring, v1's from the commit that made v1 the default.
+SMALL_DIGESTS = {
+    True: ("5a17be67bc498a106f636bba59a6a59d5a6964106421f5e079b139dec52fec56",
+           "9812dae92a0875fde89100b6d48ca8716dce4bf4f6dcda61012030caf2b59632"),
+    False: ("7526787155ff7f6973355c603378de9d64a2d753feb7dc46cc0d0d19648b84a5",
+            "1442e35adc607af4b10ec44f31584e70a278f90b9b4f65865dd9887b6053cbc1"),
+}
 
 
 def _expert_hash():
@@ -50,11 +57,14 @@ def _expert_hash():
     return module
 
 
-def test_the_experts_actions_and_modes_are_bitwise_as_before():
+@pytest.mark.parametrize("v0", [True, False], ids=["v0", "v1"])
+def test_the_experts_actions_and_modes_are_bitwise_as_before(v0):
+    from cascade_env import V0_FIELDS
+
     eh = _expert_hash()
-    actions, modes, refused = eh.digest(eh.small_cells(), steps=150, seeds=2)
+    actions, modes, refused = eh.digest(eh.small_cells(), steps=150, seeds=2, defaults=V0_FIELDS if v0 else None)
     assert refused == 0
-    assert (actions, modes) == (SMALL_ACTIONS, SMALL_MODES)
+    assert (actions, modes) == SMALL_DIGESTS[v0]
 
 
 def test_the_state_is_allocated_and_reset_together():
@@ -170,9 +180,11 @@ def _run(policy: StrategyPolicy, task: FormationTask, steps: int) -> tuple[set, 
 
 
 def test_display_mode_shows_the_sub_states_over_the_modes_they_refine():
-    config = CascadeFormationConfig(n_followers=12, formation="diamond")
+    # v0's assignment, whose platoon order makes followers cross: seed 7 detours at step 96,
+    # seed 5 squeezes at 232 (v1's least-squares order leaves neither in 40 such episodes).
+    config = CascadeFormationConfig(n_followers=12, formation="diamond", slot_assignment="optimal")
     task = FormationTask(config, 2)
-    task.reset(seeds=[7, 5])  # seed 7 detours at step 96, seed 5 squeezes at 232
+    task.reset(seeds=[7, 5])
     expert = StrategyPolicy(task)
     seen, modes, shown = _run(expert, task, 240)
     assert set(SUB_MODES) <= seen

@@ -32,7 +32,7 @@ def _in_slot_poses(config) -> np.ndarray:
 
 
 def test_gym_env_infos_are_finite_numpy_values_under_the_same_keys_at_every_step():
-    env = gym.make("CascadeFormation-v0", max_steps=40)
+    env = gym.make("CascadeFormation-v1", max_steps=40)
     _, info = env.reset(seed=3)
     layout = _layout(info)
     assert set(layout) == FLEET_KEYS | FOLLOWER_KEYS
@@ -46,7 +46,7 @@ def test_gym_env_infos_are_finite_numpy_values_under_the_same_keys_at_every_step
 
 
 def test_formation_reached_and_its_time_are_set_once_formed():
-    env = gym.make("CascadeFormation-v0", max_steps=20)
+    env = gym.make("CascadeFormation-v1", max_steps=20)
     poses = _in_slot_poses(env.unwrapped.config)
     _, info = env.reset(options={"initial_poses": poses})
     assert info["in_formation"].all() and info["formation_reached"] and info["time_to_formation_s"] == 0.0
@@ -62,10 +62,10 @@ def test_formation_reached_and_its_time_are_set_once_formed():
 
 
 def test_vector_env_infos_are_the_single_envs_batched_in_both_autoreset_modes():
-    single = gym.make("CascadeFormation-v0", max_steps=6)
+    single = gym.make("CascadeFormation-v1", max_steps=6)
     _, one = single.reset(seed=5)
     for mode in ("NextStep", "SameStep"):
-        venv = gym.make_vec("CascadeFormation-v0", num_envs=3, vectorization_mode="vector_entry_point",
+        venv = gym.make_vec("CascadeFormation-v1", num_envs=3, vectorization_mode="vector_entry_point",
                             autoreset_mode=mode, max_steps=6)
         _, infos = venv.reset(seed=5)
         layout = _layout(infos)
@@ -96,7 +96,7 @@ def test_pettingzoo_infos_are_numpy_scalars_under_the_same_keys():
 
 
 def test_the_experts_actions_are_in_the_action_space():
-    env = gym.make("CascadeFormation-v0", max_steps=5)
+    env = gym.make("CascadeFormation-v1", max_steps=5)
     env.reset(seed=0)
     action, _ = expert_policy(env).predict(None)
     assert action.dtype == np.float32 and env.action_space.contains(action)
@@ -112,8 +112,8 @@ def test_the_experts_actions_are_in_the_action_space():
 
 def test_float32_expert_actions_follow_the_cores_float64_trajectory_to_rounding():
     # predict casts at the API surface; actions() is the core's own, float64.
-    env = gym.make("CascadeFormation-v0", max_steps=200)
-    twin = gym.make("CascadeFormation-v0", max_steps=200)
+    env = gym.make("CascadeFormation-v1", max_steps=200)
+    twin = gym.make("CascadeFormation-v1", max_steps=200)
     env.reset(seed=7)
     twin.reset(seed=7)
     a, b = expert_policy(env), expert_policy(twin)
@@ -127,7 +127,7 @@ def test_float32_expert_actions_follow_the_cores_float64_trajectory_to_rounding(
 def test_unknown_keywords_are_refused_in_pythons_wording_naming_the_accepted_ones():
     from cascade_env.sb3 import FollowerVecEnv
 
-    for make in (lambda: gym.make("CascadeFormation-v0", frameskip=4),
+    for make in (lambda: gym.make("CascadeFormation-v1", frameskip=4),
                  lambda: cascade_env.parallel_env(frameskip=4),
                  lambda: CascadeFormationVectorEnv(2, frameskip=4),
                  lambda: FollowerVecEnv(2, frameskip=4)):

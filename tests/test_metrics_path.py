@@ -11,7 +11,8 @@ from cascade_env.core.task import FormationTask
 from training.evaluation import evaluate, evaluate_batched
 
 # Episodes that run their full length on every path: a Recording does not stop at a collision.
-CONFIG = CascadeFormationConfig(max_steps=400, terminate_on_collision=False)
+# Each platoon re-ordered by index (v0's assignment): VR alone collides in one of these episodes.
+CONFIG = CascadeFormationConfig(max_steps=400, terminate_on_collision=False, slot_assignment="optimal")
 SEED, EPISODES = 20, 3
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cascade_env import CascadeFormationConfig
-from cascade_env.cascade_formation_v0 import raw_env
+from cascade_env.cascade_formation_v1 import raw_env
 from cascade_env.core.task import NEIGHBOUR_FEATURES, PLAN_FEATURES, FormationTask, observation_layout
 
 #: What each explicit row of the docstring table names, by the layout's names.

@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import cascade_env
-from cascade_env import cascade_formation_v0
+from cascade_env import cascade_formation_v1
 from cascade_env.gym_env import CascadeFormationEnv
 from cascade_env.sb3 import FollowerVecEnv, FormationVecEnv
 from cascade_env.vector import CascadeFormationVectorEnv
@@ -60,8 +60,8 @@ def test_a_reset_mask_that_is_not_a_bool_array_of_num_envs_is_refused(mask):
     (lambda: CascadeFormationEnv(render_mode="rgb_array"), lambda e: e.render()),
     (lambda: FormationVecEnv(2), lambda e: e.step(np.zeros((2, 8)))),
     (lambda: FollowerVecEnv(2), lambda e: e.step(np.zeros((8, 2)))),
-    (lambda: cascade_formation_v0.parallel_env(), lambda e: e.step({a: [0, 0] for a in e.possible_agents})),
-    (lambda: cascade_formation_v0.parallel_env(render_mode="rgb_array"), lambda e: e.render()),
+    (lambda: cascade_formation_v1.parallel_env(), lambda e: e.step({a: [0, 0] for a in e.possible_agents})),
+    (lambda: cascade_formation_v1.parallel_env(render_mode="rgb_array"), lambda e: e.render()),
 ])
 def test_stepping_or_rendering_before_reset_raises_reset_needed(make, act):
     env = make()
@@ -72,7 +72,7 @@ def test_stepping_or_rendering_before_reset_raises_reset_needed(make, act):
 
 
 def test_the_aec_env_refuses_a_step_before_reset():
-    env = cascade_formation_v0.env()
+    env = cascade_formation_v1.env()
     with pytest.raises(AssertionError, match="reset"):  # PettingZoo's OrderEnforcingWrapper
         env.step(np.zeros(2))
 
@@ -87,7 +87,7 @@ def test_a_vector_env_with_an_env_never_reset_refuses_to_step():
 
 
 def test_the_parallel_env_after_its_episode_says_so():
-    env = cascade_formation_v0.parallel_env(max_cycles=2)
+    env = cascade_formation_v1.parallel_env(max_cycles=2)
     env.reset(seed=0)
     for _ in range(2):
         env.step({a: [0, 0] for a in env.agents})
@@ -99,7 +99,7 @@ def test_the_parallel_env_after_its_episode_says_so():
 def test_a_closed_parallel_env_is_freed():
     refs = []
     for _ in range(20):
-        env = cascade_formation_v0.parallel_env()
+        env = cascade_formation_v1.parallel_env()
         env.reset(seed=0)
         env.step({a: env.action_space(a).sample() for a in env.agents})
         env.observation_space("follower_1")
@@ -111,7 +111,7 @@ def test_a_closed_parallel_env_is_freed():
 
 
 def test_spaces_are_one_per_agent_and_unknown_agents_are_named():
-    env = cascade_formation_v0.parallel_env(n_followers=3, formation="wedge")
+    env = cascade_formation_v1.parallel_env(n_followers=3, formation="wedge")
     assert env.observation_space("follower_2") is env.observation_spaces["follower_2"]
     assert env.action_space("follower_0") is env.action_space("follower_0")
     assert set(env.action_spaces) == set(env.possible_agents)
@@ -155,7 +155,7 @@ def test_the_vector_envs_max_episode_steps_cuts_episodes_and_is_validated():
 @pytest.mark.parametrize("clone", [lambda e: pickle.loads(pickle.dumps(e)), copy.deepcopy,
                                    lambda e: cloudpickle.loads(cloudpickle.dumps(e))])
 def test_a_copied_parallel_env_keeps_its_episode(clone):
-    env = cascade_formation_v0.parallel_env(render_mode="rgb_array")
+    env = cascade_formation_v1.parallel_env(render_mode="rgb_array")
     env.reset(seed=4)
     rng = np.random.default_rng(0)
     for _ in range(100):
@@ -173,7 +173,7 @@ def test_a_copied_parallel_env_keeps_its_episode(clone):
 def _resets():
     """(name, reset(seed, options)) of every env API."""
     gym_env = CascadeFormationEnv()
-    par = cascade_formation_v0.parallel_env()
+    par = cascade_formation_v1.parallel_env()
     vec = CascadeFormationVectorEnv(2)
     return [("gym", lambda seed=None, options=None: gym_env.reset(seed=seed, options=options)),
             ("parallel", lambda seed=None, options=None: par.reset(seed=seed, options=options)),
@@ -227,7 +227,7 @@ def test_reset_options_that_are_not_a_dict_are_refused_naming_options(options):
 def _steps():
     gym_env = CascadeFormationEnv()
     gym_env.reset(seed=0)
-    par = cascade_formation_v0.parallel_env()
+    par = cascade_formation_v1.parallel_env()
     par.reset(seed=0)
     vec = CascadeFormationVectorEnv(2)
     vec.reset(seed=0)

@@ -15,7 +15,7 @@ B = 8
 
 
 def _make_vec(**kwargs):
-    return gym.make_vec("CascadeFormation-v0", num_envs=B, vectorization_mode="vector_entry_point", **kwargs)
+    return gym.make_vec("CascadeFormation-v1", num_envs=B, vectorization_mode="vector_entry_point", **kwargs)
 
 
 def test_make_vec_builds_the_native_vector_env():
@@ -32,7 +32,7 @@ def test_make_vec_builds_the_native_vector_env():
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 def test_vector_env_equals_single_envs_seeded_alike(dtype):
     venv = _make_vec(max_steps=40, dtype=dtype)
-    singles = [gym.make("CascadeFormation-v0", max_steps=40, dtype=dtype) for _ in range(B)]
+    singles = [gym.make("CascadeFormation-v1", max_steps=40, dtype=dtype) for _ in range(B)]
     obs, _ = venv.reset(seed=7)
     s_obs = np.stack([e.reset(seed=7 + i)[0] for i, e in enumerate(singles)])
     np.testing.assert_array_equal(obs, s_obs)
@@ -65,7 +65,7 @@ def test_float32_core_holds_float32_state_and_checks_actions_as_float64_does():
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no overflow warning on the way to float32
         obs, rew, *_ = venv.step(act)
-        gym_env = gym.make("CascadeFormation-v0", dtype="float32")
+        gym_env = gym.make("CascadeFormation-v1", dtype="float32")
         gym_env.reset(seed=0)
         gym_env.step(act[0])
     assert gym_env.unwrapped.task.fleet.command[0, 1, 0] == venv.config.v_max_m_s
@@ -102,7 +102,7 @@ def test_vectorized_experts_take_the_per_env_experts_decisions():
         venv = CascadeFormationVectorEnv(4, max_steps=300, terminate_on_collision=False)
         venv.reset(seed=20)
         batched = StrategyPolicy(venv, name)
-        singles = [gym.make("CascadeFormation-v0", max_steps=300, terminate_on_collision=False) for _ in range(4)]
+        singles = [gym.make("CascadeFormation-v1", max_steps=300, terminate_on_collision=False) for _ in range(4)]
         for i, e in enumerate(singles):
             e.reset(seed=20 + i)
         per_env = [StrategyPolicy(e, name) for e in singles]
@@ -157,13 +157,13 @@ def test_sb3_vec_envs_and_ppo_on_them():
 
 
 def test_parameter_sharing_view_matches_the_parallel_env():
-    from cascade_env import cascade_formation_v0
+    from cascade_env import cascade_formation_v1
     from cascade_env.sb3 import FollowerVecEnv
 
     shared = FollowerVecEnv(2, max_steps=30)
     shared.seed(4)
     obs = shared.reset()
-    par = cascade_formation_v0.parallel_env(max_steps=30)
+    par = cascade_formation_v1.parallel_env(max_steps=30)
     p_obs, _ = par.reset(seed=5)  # fleet 1 of a run seeded 4
     np.testing.assert_array_equal(obs[4:8], np.stack([p_obs[a] for a in par.agents]))
     act = np.random.default_rng(0).uniform(-1, 1, size=(8, 2)).astype(np.float32)

@@ -28,9 +28,9 @@ def _median_rate(run: Callable[[], int], repeats: int) -> float:
 
 
 def bench_parallel_env(steps: int, repeats: int, n_followers: int = 4) -> float:
-    from cascade_env import cascade_formation_v0
+    from cascade_env import cascade_formation_v1
 
-    env = cascade_formation_v0.parallel_env(n_followers=n_followers, formation="grid" if n_followers == 4 else "wedge",
+    env = cascade_formation_v1.parallel_env(n_followers=n_followers, formation="grid" if n_followers == 4 else "wedge",
                                             **_spawn(n_followers))
     env.reset(seed=0)
     pool = np.random.default_rng(0).uniform(-1, 1, size=(256, n_followers, 2)).astype(np.float32)
@@ -79,7 +79,7 @@ def _spawn(n_followers: int) -> dict:
 def bench_render(frames: int, repeats: int) -> float:
     import gymnasium as gym
 
-    env = gym.make("CascadeFormation-v0", render_mode="rgb_array", render_size_px=512)
+    env = gym.make("CascadeFormation-v1", render_mode="rgb_array", render_size_px=512)
     env.reset(seed=0)
 
     def run() -> int:

@@ -1,7 +1,7 @@
 """Expert datasets in Minari's format: writing them whole, finding them, reading them back as BC's samples.
 
 :func:`write_expert_dataset` records episodes of the expert (or another
-strategy of :mod:`baselines.policies`) on ``CascadeFormation-v0`` with
+strategy of :mod:`baselines.policies`) on ``CascadeFormation-v1`` with
 Minari's ``DataCollector``, the env config in the dataset's metadata, and
 publishes the dataset only once complete (in a forked writer process, as HDF5
 can crash the process that meets a full disk). :func:`load_dataset_samples`
@@ -108,7 +108,7 @@ def _check_data_format(data_format: str) -> None:
 
 def write_expert_dataset(config: CascadeFormationConfig, name: str, episodes: int, seed: int = 0,
                          policy: str = "expert", root: str | Path | None = None, data_format: str = "hdf5") -> dict:
-    """Write ``episodes`` episodes of ``policy`` on ``CascadeFormation-v0`` as the Minari dataset ``name``.
+    """Write ``episodes`` episodes of ``policy`` on ``CascadeFormation-v1`` as the Minari dataset ``name``.
 
     Episode ``i`` starts from ``reset(seed=seed + i)`` (as the evaluation's and
     :func:`~training.demonstrations.collect_expert`'s episode ``i``), and is recorded whole by Minari's

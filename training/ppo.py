@@ -2,7 +2,7 @@
 
 ``view="shared"`` trains one policy for all followers (parameter sharing: every
 (fleet, follower) pair is an SB3 slot, so SB3 timesteps are agent-steps);
-``view="central"`` trains the centralized ``CascadeFormation-v0`` policy (SB3
+``view="central"`` trains the centralized ``CascadeFormation-v1`` policy (SB3
 timesteps are env steps). Logs go to ``out/`` as CSV (``progress.csv``) and
 TensorBoard (``out/tb``), checkpoints to ``out/checkpoints``.
 """

@@ -23,7 +23,7 @@ from cascade_env.io import atomic_path
 
 __all__ = ["ENV_NAME", "MODULE_ID", "build_config", "train_rllib", "load_rllib_policy", "RLlibPolicy"]
 
-ENV_NAME = "cascade_formation_v0"
+ENV_NAME = "cascade_formation_v1"
 MODULE_ID = "shared"
 
 
@@ -34,7 +34,7 @@ def _env_config(config: CascadeFormationConfig) -> dict[str, Any]:
 def _make_env(env_config: dict):
     from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 
-    from cascade_env.cascade_formation_v0 import parallel_env
+    from cascade_env.cascade_formation_v1 import parallel_env
 
     return ParallelPettingZooEnv(parallel_env(**dict(env_config)))
 

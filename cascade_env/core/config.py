@@ -271,7 +271,7 @@ class CascadeFormationConfig:
         "rule (default_max_steps): 60 s for up to 4 followers and 5 s more per follower past 4, so larger teams, "
         "which organize more platoons over a larger area, keep the same margin", "steps", flag=True)
     slot_assignment: str = option(
-        "optimal", "scenario", "which follower holds which slot, fixed at reset: " + "; ".join(
+        "least_squares", "scenario", "which follower holds which slot, fixed at reset: " + "; ".join(
             f"'{name}' ({rule})" for name, rule in SLOT_ASSIGNMENTS.items()))
     formation_tolerance_m: float = option(
         0.05, "scenario", "a follower is in formation when within this of its slot's position, and within "
