@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/expert_grid.py [--episodes 50] [--seed 777] [--policies expert,hybrid,vr]
         [--paths ...] [--formations ...] [--sizes 2,4,6,8,12,16] [--mirror] [--scale 1]
-        [--slot-assignment optimal|least_squares|index]
+        [--slot-assignment least_squares|optimal|index]
         [--json FILE] [--figure docs/expert_grid.png]
 
 Cells: leader paths x formations (the paper's at N = 4) x team sizes. Each cell runs
@@ -33,6 +33,8 @@ from cascade_env.core.trajectories import TRAJECTORIES
 from cascade_env.io import atomic_path
 from training.evaluation import evaluate_strategy_batched
 
+_DEFAULT_ASSIGNMENT = CascadeFormationConfig().slot_assignment  # the env's own default
+
 SIZES = (2, 4, 6, 8, 12, 16)
 
 
@@ -45,7 +47,8 @@ def cells(paths, formations, sizes):
 
 
 def run_cell(path: str, formation: str, n: int, policies, episodes: int, seed: int, mirrored: bool = False,
-             scale: float = 1.0, slot_assignment: str = "optimal") -> dict:
+             scale: float = 1.0, slot_assignment: str | None = None) -> dict:
+    slot_assignment = _DEFAULT_ASSIGNMENT if slot_assignment is None else slot_assignment
     row = {"trajectory": path, "formation": formation, "n_followers": n, "mirror_trajectory": mirrored,
            "trajectory_scale": scale, "slot_assignment": slot_assignment}
     try:
@@ -147,7 +150,7 @@ def main() -> None:
     parser.add_argument("--sizes", default=",".join(map(str, SIZES)))
     parser.add_argument("--mirror", action="store_true", help="every cell's path mirrored (turning right)")
     parser.add_argument("--scale", type=float, default=1.0, help="every cell's path lengths times this")
-    parser.add_argument("--slot-assignment", default="optimal", choices=list(SLOT_ASSIGNMENTS),
+    parser.add_argument("--slot-assignment", default=_DEFAULT_ASSIGNMENT, choices=list(SLOT_ASSIGNMENTS),
                         help="the config's slot_assignment in every cell")
     parser.add_argument("--json", default=None)
     parser.add_argument("--figure", default=None, help="heat map of the first policy's success (.png)")

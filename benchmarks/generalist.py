@@ -9,7 +9,7 @@
         [--finetune-fleets 256] [--imitation-steps 0] [--init MODEL] [--value-warmup 0.3] [--smoothness 0.5]
         [--tolerance-margin 0.0] [--finetune-env reward_NAME=VALUE ...]
         [--action-filter 0.8] [--eval-episodes 20] [--redraw] [--observe-slot-motion] [--seed 0]
-        [--slot-assignment optimal|least_squares|index]
+        [--slot-assignment least_squares|optimal|index]
         [--skip dagger finetune]
 
 The whole pipeline, each stage timed:
@@ -74,6 +74,8 @@ from training.task_evaluation import (
     write_task_table,
 )
 from training.tasks import held_out_factors_in, load_task_set, overlap
+
+_DEFAULT_ASSIGNMENT = CascadeFormationConfig().slot_assignment  # the env's own default
 
 EVAL_SEED = 50_000  # the table's episodes: apart from training's and validation's seeds
 
@@ -153,7 +155,7 @@ def main() -> None:
     parser.add_argument("--redraw", action="store_true",
                         help="batch the training cells of one team size together, each episode re-drawing its "
                              "formation and path (the task set's redraw), rather than one sub-batch per cell")
-    parser.add_argument("--slot-assignment", default="optimal", choices=list(SLOT_ASSIGNMENTS),
+    parser.add_argument("--slot-assignment", default=_DEFAULT_ASSIGNMENT, choices=list(SLOT_ASSIGNMENTS),
                         help="the config's slot_assignment, in training and in every table (the expert's too)")
     parser.add_argument("--observe-slot-motion", action="store_true",
                         help="the policy also observes its slot reference's speed and turn rate (the config's "

@@ -139,7 +139,8 @@ def test_task_set_files_load_and_bad_ones_say_what_is_wrong(tmp_path):
                                 "N2-wedge-circle-mirrored", "N2-wedge-circle-mirrored-x0.6"]
     again.write_text(json.dumps(turns.to_dict()))
     assert load_task_set(again) == turns
-    with pytest.raises(ValueError, match=r"unknown task set 'trian-grid': the presets are \['default', 'held-out'"):
+    with pytest.raises(ValueError, match=r"unknown task set 'trian-grid': the presets are \['benchmark', 'default', "
+                                         r"'held-out'"):
         load_task_set("trian-grid")
     cases = [
         ("not json", "cannot be read as JSON"),

@@ -23,14 +23,16 @@ __all__ = ["METHODS", "TABLE_COLUMNS", "run_method", "reproduce", "format_table"
 
 #: method -> (strategy, slot assignment, strategy options). The earlier work fixes
 #: F_i -> slot i; ``hybrid_assigned`` gives the hybrid the cascade's assignment, to
-#: separate the gain of the platoons from the gain of assigning slots. The
-#: ``*_no_brake`` rows drop our closing-speed brake from the safety layer, leaving
-#: the papers' detection and avoidance alone.
+#: separate the gain of the platoons from the gain of assigning slots. The cascade
+#: runs on v0's assignment (each platoon ordered by index); ``cascade_least_squares``
+#: on the env's default since v1. The ``*_no_brake`` rows drop our closing-speed brake
+#: from the safety layer, leaving the papers' detection and avoidance alone.
 METHODS = {
     "vr": ("vr", "index", {}),
     "hybrid": ("hybrid", "index", {}),
     "hybrid_assigned": ("hybrid", "optimal", {}),
     "cascade": ("cascade", "optimal", {}),
+    "cascade_least_squares": ("cascade", "least_squares", {}),
     "hybrid_no_brake": ("hybrid", "index", {"brake_gain_per_s": None}),
     "cascade_no_brake": ("cascade", "optimal", {"brake_gain_per_s": None}),
 }

@@ -26,6 +26,9 @@ Presets (:data:`PRESETS`, :func:`load_task_set` by name):
                            and figure_eight (N = 4, grid) (7 cells, none in ``train-grid``): which
                            factor a policy does not generalize to
 ``default``                the env's default task, N = 4, grid, straight (1 cell)
+``benchmark``              the cells RL from scratch is benchmarked on (``benchmarks/ppo_cells.py``):
+                           the default task, its path a circle, its team N = 8, and one platoon of
+                           8 (column, straight), where every follower queues behind another (4 cells)
 ``smoke``                  N = 2, 3, two formations, both training paths (2 cells): for tests and
                            quick checks
 =========================  ==========================================================================
@@ -272,6 +275,10 @@ PRESETS: dict[str, TaskSet] = {
         + [TaskCell(4, f, "straight") for f in ("echelon", "diamond")]
         + [TaskCell(4, "grid", t) for t in ("lane_change", "figure_eight")])),
     "default": TaskSet("default", (TaskCell(_DEFAULT.n_followers, _DEFAULT.formation, _DEFAULT.trajectory),)),
+    "benchmark": TaskSet("benchmark", (
+        TaskCell(_DEFAULT.n_followers, _DEFAULT.formation, _DEFAULT.trajectory),
+        TaskCell(_DEFAULT.n_followers, _DEFAULT.formation, "circle"),
+        TaskCell(8, _DEFAULT.formation, _DEFAULT.trajectory), TaskCell(8, "column", _DEFAULT.trajectory))),
     "smoke": TaskSet("smoke", (TaskCell(2, "column", "straight"), TaskCell(3, "wedge", "circle"))),
 }
 
