@@ -195,6 +195,26 @@ def test_the_hydra_route_runs_one_iteration(tmp_path, monkeypatch):
     assert config["algorithm"]["share_param_critic"] is not None  # BenchMARL's ippo.yaml, through the search path
 
 
+def test_the_rl_cells_benchmark_scores_mappo_and_ippo_against_the_expert_as_it_scores_ppo(tmp_path):
+    """benchmarks/rl_cells.py in this venv: BenchMARL's runs, each deterministic policy on the expert's episodes."""
+    import json
+
+    done = subprocess.run(
+        [sys.executable, "benchmarks/rl_cells.py", "--algorithms", "mappo,ippo", "--out", str(tmp_path), "--tasks",
+         "smoke", "--cells", "N2-column-straight", "--seeds", "0", "--agent-steps", "160", "--frames-per-batch", "40",
+         "--envs-per-worker", "2", "--minibatch-size", "20", "--minibatch-iters", "1", "--eval-episodes", "2"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+        env={**os.environ, "OMP_NUM_THREADS": "1", "SDL_VIDEODRIVER": "dummy"})
+    assert done.returncode == 0, done.stderr[-2000:]
+    cell = json.loads((tmp_path / "results.json").read_text())["cells"]["N2-column-straight"]
+    assert cell["expert"]["success_rate"] == 1.0
+    for algorithm in ("mappo", "ippo"):
+        run = cell["algorithms"][algorithm]["seeds"][0]
+        assert run["seed"] == 0 and run["agent_steps"] == 2 * 40 * 2  # 160 agent-steps: 80 frames, 2 iterations
+        assert 0.0 <= run["success_rate"] <= 1.0 and np.isfinite(run["mean_return"])
+        assert len(run["curve"]["agent_steps"]) == len(run["curve"]["reward_per_step"]) == 2
+
+
 def _extra() -> list[Requirement]:
     tomllib = pytest.importorskip("tomllib")  # Python 3.11+
     pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())

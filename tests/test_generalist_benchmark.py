@@ -70,19 +70,21 @@ def test_a_bad_filter_is_refused_before_any_work(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_ppo_cells_benchmark_trains_each_cell_and_seed_once_and_scores_it_against_the_expert(tmp_path):
+def test_the_rl_cells_benchmark_trains_each_cell_and_seed_once_and_scores_it_against_the_expert(tmp_path):
     out = tmp_path / "cells"
-    argv = ("benchmarks/ppo_cells.py", "--out", str(out), "--tasks", "smoke", "--seeds", "0,1", "--timesteps", "512",
-            "--eval-episodes", "2")
+    argv = ("benchmarks/rl_cells.py", "--algorithms", "ppo", "--out", str(out), "--tasks", "smoke", "--seeds", "0,1",
+            "--agent-steps", "512", "--eval-episodes", "2")
     done = _run(*argv, "--cells", "N2-column-straight")
     assert done.returncode == 0, done.stderr[-2000:]
     first = json.loads((out / "results.json").read_text())
     assert list(first["cells"]) == ["N2-column-straight"]
     cell = first["cells"]["N2-column-straight"]
-    assert [r["seed"] for r in cell["seeds"]] == [0, 1] and all(r["train_wall_s"] > 0 for r in cell["seeds"])
+    ppo = cell["algorithms"]["ppo"]
+    assert [r["seed"] for r in ppo["seeds"]] == [0, 1] and all(r["train_wall_s"] > 0 for r in ppo["seeds"])
+    assert all(len(r["curve"]["agent_steps"]) == len(r["curve"]["reward_per_step"]) > 0 for r in ppo["seeds"])
     assert cell["expert"]["success_rate"] == 1.0
-    assert cell["success_vs_expert"] == cell["median"]["success_rate"]
-    model = out / "N2-column-straight" / "seed0" / "model.zip"
+    assert ppo["success_vs_expert"] == ppo["median"]["success_rate"]
+    model = out / "N2-column-straight" / "ppo" / "seed0" / "model.zip"
     stamp = model.stat().st_mtime_ns
     done = _run(*argv)  # the whole set: the cell already run is read back, not trained again
     assert done.returncode == 0, done.stderr[-2000:]
@@ -93,3 +95,5 @@ def test_the_ppo_cells_benchmark_trains_each_cell_and_seed_once_and_scores_it_ag
     assert (out / "curves.png").stat().st_size > 0
     done = _run(*argv, "--cells", "N9-grid-straight")
     assert done.returncode == 2 and "argument --cells" in done.stderr and "N3-wedge-circle" in done.stderr
+    done = _run(*argv, "--algorithms", "ppo,sac")
+    assert done.returncode == 2 and "argument --algorithms" in done.stderr and "mappo" in done.stderr

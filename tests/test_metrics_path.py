@@ -73,3 +73,24 @@ def test_summarize_takes_rows_or_columns_alike_and_marks_what_is_missing():
     assert by_rows["mean_return"] is None and by_rows["mean_avoidance_switches"] is None
     rows[0]["avoidance_switches"], rows[1]["avoidance_switches"] = 2, None  # one episode without modes
     assert summarize(rows)["mean_avoidance_switches"] is None
+
+
+def test_evaluate_batched_takes_a_policy_function_and_checks_its_actions():
+    """Any callable of the observations (B, N, D) (a TorchRL policy's wrapper, say) is scored like a model."""
+    seen = []
+
+    def stand_still(observation):
+        seen.append(observation.shape)
+        return np.zeros(observation.shape[:2] + (2,))
+
+    config = CONFIG.replace(max_steps=30)
+    result = evaluate_batched(config, stand_still, episodes=2, seed=SEED)
+    assert result["policy"] == "stand_still" and seen[0][:2] == (2, config.n_followers)
+    assert result["summary"]["success_rate"] == 0.0 and np.isfinite(result["summary"]["mean_return"])
+    assert all(row["path_length_m"] == 0.0 for row in result["episodes"])  # no follower moved
+    with pytest.raises(ValueError, match=r"shape \(2, 4, 2\).*got shape \(2, 4\)"):
+        evaluate_batched(config, lambda obs: np.zeros(obs.shape[:2]), episodes=2, seed=SEED)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        evaluate_batched(config, lambda obs: np.full(obs.shape[:2] + (2,), np.nan), episodes=2, seed=SEED)
+    with pytest.raises(ValueError, match="action_filter_alpha"):
+        evaluate_batched(config, stand_still, episodes=2, seed=SEED, action_filter_alpha=0.5)

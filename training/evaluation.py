@@ -194,10 +194,12 @@ def evaluate_strategy_batched(config: CascadeFormationConfig, policy: str, episo
 
 def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int = 200, seed: int = 0,
                      label: str | None = None, action_filter_alpha: float | None = None) -> dict[str, Any]:
-    """Score a strategy (``expert``/``hybrid``/``vr``), ``random`` or an SB3 model on a batch of seeded episodes.
+    """Score a strategy (``expert``/``hybrid``/``vr``), ``random``, an SB3 model or a function on seeded episodes.
 
     The same episodes and figures as :func:`evaluate`; a model acts on each
-    fleet's centralized observation through :class:`~training.model_policy.ModelPolicy`.
+    fleet's centralized observation through :class:`~training.model_policy.ModelPolicy`;
+    a function (any callable without SB3's ``predict``) maps the observations
+    ``(B, N, D)`` float32 to normalized actions ``(B, N, 2)`` (a TorchRL policy's, say).
     ``random`` draws uniform actions from one generator seeded ``seed`` (not the
     per-env action spaces of :func:`evaluate`, so its actions differ from that one's).
     ``action_filter_alpha``: a model's deployment low-pass
@@ -263,6 +265,16 @@ def evaluate_cells_batched(configs: Sequence[CascadeFormationConfig], batch_conf
     return out
 
 
+def _actions_of(policy: Any, observation: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:
+    """A policy function's actions for ``observation`` ``(B, N, D)``, checked to be ``shape`` and finite."""
+    action = np.asarray(policy(observation), dtype=np.float64)
+    if action.shape != shape or not np.isfinite(action).all():
+        raise ValueError(f"the policy function must return finite actions of shape {shape} (fleets, followers, "
+                         f"(a_v, a_omega)), got shape {action.shape}" + ("" if action.shape != shape else
+                                                                          " with NaN or inf"))
+    return action
+
+
 def _run_batched(task, policy: Any, seed: int, label: str | None,
                  action_filter_alpha: float | None, trace: list | None = None) -> tuple[str, list[dict]]:
     """Run ``policy`` on every episode of ``task`` (reset) to its end; ``(label, one row per episode)``.
@@ -282,6 +294,12 @@ def _run_batched(task, policy: Any, seed: int, label: str | None,
         strategy = StrategyPolicy(task, _STRATEGY_OF[policy])
         act_fn = lambda: strategy.actions()  # noqa: E731
         label = label or policy
+    elif not hasattr(policy, "predict") and callable(policy):  # observations (B, N, D) -> actions (B, N, 2)
+        if action_filter_alpha is not None:
+            raise ValueError("action_filter_alpha applies to an SB3 model's actions, not to a function; leave it None")
+        shape = (episodes, config.n_followers, 2)
+        act_fn = lambda: _actions_of(policy, task.observe(), shape)  # noqa: E731
+        label = label or getattr(policy, "__name__", type(policy).__name__)
     else:
         from .model_policy import ModelPolicy
 
