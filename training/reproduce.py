@@ -57,14 +57,15 @@ def run_method(method: str, config: CascadeFormationConfig, follower_pose: np.nd
 
 
 def format_table(title: str, rows: dict[str, dict]) -> str:
-    head = f"{'method':<16}" + "".join(f"{label:>17}" for _, label, _ in TABLE_COLUMNS)
+    width = max([16] + [len(method) + 1 for method in rows])
+    head = f"{'method':<{width}}" + "".join(f"{label:>17}" for _, label, _ in TABLE_COLUMNS)
     lines = [title, head, "-" * len(head)]
     for method, summary in rows.items():
         cells = []
         for key, _, fmt in TABLE_COLUMNS:
             value = summary.get(key)
             cells.append(f"{'-' if value is None else fmt.format(value):>17}")
-        lines.append(f"{method:<16}" + "".join(cells))
+        lines.append(f"{method:<{width}}" + "".join(cells))
     return "\n".join(lines)
 
 
