@@ -109,6 +109,7 @@ def test_a_model_carries_its_config_and_is_evaluated_on_it_without_the_flags(tmp
     status, out, err = run_cli(["evaluate", "--policy", str(model), "--episodes", "2", "--json", str(plain)])
     assert status == 0, err
     assert "observe_plan=True, observe_last_action=False" in out and "max_steps=20" in out
+    assert "slot_assignment='least_squares'" in out  # the task the model was trained on, said
     status, _, err = run_cli(["evaluate", "--policy", str(model), "--episodes", "2", "--observe-plan",
                               "--no-last-action", "--max-steps", "20", "--json", str(repeated)])
     assert status == 0, err

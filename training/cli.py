@@ -276,7 +276,8 @@ def _say_config(args: argparse.Namespace) -> None:
         print(f"{what} from {args.config_source}: observe_plan={c.observe_plan}, observe_last_action="
               f"{c.observe_last_action}, n_followers={c.n_followers}, formation={c.formation!r}, "
               f"trajectory={c.trajectory!r}{' (mirrored)' if c.mirror_trajectory else ''}"
-              f"{f' x {c.trajectory_scale:g}' if c.trajectory_scale != 1.0 else ''}, max_steps={c.max_steps}")
+              f"{f' x {c.trajectory_scale:g}' if c.trajectory_scale != 1.0 else ''}, max_steps={c.max_steps}, "
+              f"slot_assignment={c.slot_assignment!r}")
 
 
 def _rollout(args: argparse.Namespace) -> int:
