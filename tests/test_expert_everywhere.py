@@ -117,8 +117,9 @@ def test_deadlock_seeds_reach_the_formation(seed):
 def test_a_follower_boxed_in_among_held_slots_squeezes_through_to_its_own():
     """Diamond N = 16: a late follower sits between rows of robots that hold their slots, every
     gap narrower than twice the avoidance separation. Without the squeeze it stays there to the
-    end; with it, it slips through a gap (holding the squeezed separation, no collision)."""
-    config = CascadeFormationConfig(n_followers=16, formation="diamond")
+    end; with it, it slips through a gap (holding the squeezed separation, no collision). On v0's
+    assignment, whose platoon order boxes this follower in (v1's least-squares order does not)."""
+    config = CascadeFormationConfig(n_followers=16, formation="diamond", slot_assignment="optimal")
     seeds = [790]
     boxed = _run_expert(config, seeds, squeeze_after_s=None)
     assert (boxed.formed_since < 0).all()
