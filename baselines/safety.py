@@ -87,11 +87,10 @@ class SafetyLayer:
         # robot it makes way for) asks that one to make way for the same robot at the
         # next step: a knot unwinds from its inside out.
         n = self.config.n_followers
-        priority = fleet.priority[yielder // n]  # (yielders, R)
-        at_row = np.arange(len(yielder))
-        wedged = (out_scale < self.yield_below) & (priority[at_row, out_limiter] > priority[at_row, root])
+        env = yielder // n
+        wedged = (out_scale < self.yield_below) & (fleet.priority[env, out_limiter] > fleet.priority[env, root])
         if wedged.any():
-            asked = (yielder[wedged] // n) * n + out_limiter[wedged] - 1
+            asked = env[wedged] * n + out_limiter[wedged] - 1
             self.state.asked_by.reshape(-1)[asked] = root[wedged]
 
     # -- the laws ---------------------------------------------------------------------
@@ -156,9 +155,8 @@ class SafetyLayer:
         """
         n, cfg = self.config.n_followers, self.config
         j, env = rows % n, rows // n
-        priority = fleet.priority[env]  # (rows, R)
-        at_row = np.arange(len(rows))
-        limited = (scale < self.yield_below) & (priority[at_row, limiter] > priority[at_row, j + 1])  # by a lower one
+        # By a robot of lower priority (Fleet.priority) than the braked follower.
+        limited = (scale < self.yield_below) & (fleet.priority[env, limiter] > fleet.priority[env, j + 1])
         # Only a block that lasts is a deadlock: ``yield_after_s`` of it, in a row.
         held = held.reshape(-1)[rows] + 1
         self.state.blocked_steps.reshape(-1)[rows[limited]] = held[limited]

@@ -30,13 +30,11 @@ class raw_env(_v1.raw_env):
         super().__init__(config, render_mode, max_cycles, **{**V0_FIELDS, **kwargs})
 
 
-def parallel_env(config: CascadeFormationConfig | None = None, render_mode: str | None = None,
-                 max_cycles: int | None = None, **kwargs: Any) -> raw_env:
-    """The v0 parallel env (PettingZoo's ``parallel_env``)."""
-    return raw_env(config=config, render_mode=render_mode, max_cycles=max_cycles, **kwargs)
+def parallel_env(*args: Any, **kwargs: Any) -> raw_env:
+    """The v0 parallel env: :func:`cascade_env.cascade_formation_v1.parallel_env`'s arguments, v0's defaults."""
+    return raw_env(*args, **kwargs)
 
 
-def env(config: CascadeFormationConfig | None = None, render_mode: str | None = None,
-        max_cycles: int | None = None, **kwargs: Any):
-    """The v0 AEC view (PettingZoo's ``env``)."""
-    return parallel_to_aec(raw_env(config=config, render_mode=render_mode, max_cycles=max_cycles, **kwargs))
+def env(*args: Any, **kwargs: Any):
+    """The v0 AEC view: ``parallel_to_aec`` of :func:`parallel_env`."""
+    return parallel_to_aec(raw_env(*args, **kwargs))
