@@ -277,3 +277,35 @@ def test_the_state_dimension_is_its_layout():
     assert names[:6] == ["robot0_x", "robot0_y", "robot0_sin_dtheta", "robot0_cos_dtheta", "robot0_v",
                          "robot0_omega"]
     assert names[-3:] == ["leader_v", "leader_omega", "time_fraction"]
+
+
+@pytest.mark.parametrize(("dtype", "b"), [("float64", 3), ("float32", 1)])
+def test_the_state_holds_each_named_quantity_of_every_robot(dtype, b):
+    # Read by name from the layout, against each robot's pose and command taken in the leader's frame
+    # one robot at a time; the state is built feature-major, so this also checks its transposition.
+    config = CascadeFormationConfig(n_followers=5, trajectory="circle", dtype=dtype, max_steps=300)
+    task = FormationTask(config, b)
+    task.reset(seeds=list(range(b)))
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        task.step(rng.uniform(-1.0, 1.0, size=(b, 5, 2)))
+    state = task.state()
+    assert state.dtype == np.float32 and state.flags.owndata
+    column = {name: k for k, name in enumerate(state_layout(config))}
+    pose, command = task.fleet.pose.astype(np.float64), task.fleet.command.astype(np.float64)
+    for e in range(b):
+        lx, ly, lth = pose[e, 0]
+        for r in range(config.n_robots):
+            dx, dy = pose[e, r, 0] - lx, pose[e, r, 1] - ly
+            expect = {"x": (np.cos(lth) * dx + np.sin(lth) * dy) / config.obs_distance_scale_m,
+                      "y": (-np.sin(lth) * dx + np.cos(lth) * dy) / config.obs_distance_scale_m,
+                      "sin_dtheta": np.sin(pose[e, r, 2] - lth), "cos_dtheta": np.cos(pose[e, r, 2] - lth),
+                      "v": command[e, r, 0] / config.v_max_m_s, "omega": command[e, r, 1] / config.omega_max_rad_s}
+            got = {f: state[e, column[f"robot{r}_{f}"]] for f in expect}
+            np.testing.assert_allclose(list(got.values()), list(expect.values()), atol=1e-5, err_msg=f"{e} {r}")
+        assert state[e, column["time_fraction"]] == np.float32(40 / 300)
+    leader_cmd = task.scenario.paths.command_at(task.fleet.path_of, task.fleet.step_count)
+    np.testing.assert_allclose(state[:, column["leader_v"]], leader_cmd[:, 0] / config.v_max_m_s, atol=1e-6)
+    np.testing.assert_allclose(state[:, column["leader_omega"]], leader_cmd[:, 1] / config.omega_max_rad_s,
+                               atol=1e-6)
+    assert not np.shares_memory(state, task.state())  # a fresh array each call: a client may keep it

@@ -15,7 +15,7 @@ import numpy as np
 from ._numpy import clip
 from .config import CascadeFormationConfig
 from .fleet import Fleet, Scenario
-from .kinematics import heading_difference, into_frame, to_local, wrap_angle
+from .kinematics import heading_difference, into_frame, wrap_angle
 from .planning import PopPlan
 
 __all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "SLOT_MOTION_FEATURES",
@@ -128,6 +128,7 @@ class FormationTask:
         # element of an output row to one cache set.
         row = -(-b // 16) * 16 + 8
         self._obs_columns = np.empty((self.obs_dim, n, row), dtype=np.float32)[:, :, :b]
+        self._state_rows = np.empty((self.state_dim, b), dtype=np.float32)
         # Rows that never change, written once: each observed neighbour's "present" = 1,
         # the padding past the fleet's N others (the leader and N - 1 followers) 0.
         names = observation_layout(config)
@@ -548,15 +549,24 @@ class FormationTask:
         the episode.
         """
         cfg, fleet = self.config, self.fleet
-        leader = fleet.leader_pose
-        rel = to_local(fleet.pose[..., :2], leader[:, None, :]) / cfg.obs_distance_scale_m
-        dth = fleet.pose[..., 2] - leader[:, None, 2]
-        per_robot = np.concatenate((rel, np.sin(dth)[..., None], np.cos(dth)[..., None], fleet.command / self._limit),
-                                   axis=-1)
+        # Built feature-major, (state_dim, B), in a kept buffer, from the fleet's robot-major rows
+        # (every write one contiguous row); one transposing copy gives each call a fresh array.
+        rows = self._state_rows
+        r = cfg.n_robots
+        per_robot = rows[:len(ROBOT_STATE_FEATURES) * r].reshape(r, len(ROBOT_STATE_FEATURES), -1)
+        x, y, theta = fleet.pose_rb
+        rel_x, rel_y = into_frame(x - x[0], y - y[0], np.cos(theta[0]), np.sin(theta[0]))
+        per_robot[:, 0] = rel_x / cfg.obs_distance_scale_m
+        per_robot[:, 1] = rel_y / cfg.obs_distance_scale_m
+        dth = theta - theta[0]
+        per_robot[:, 2] = np.sin(dth)
+        per_robot[:, 3] = np.cos(dth)
+        per_robot[:, 4:6] = (fleet.command_rb / self._limit[:, None, None]).transpose(1, 0, 2)
         leader_cmd = self.scenario.paths.command_at(fleet.path_of, fleet.step_count) / self._limit
-        frac = (fleet.step_count / cfg.max_steps)[:, None]
-        out = np.concatenate((per_robot.reshape(self.batch_size, -1), leader_cmd, frac), axis=-1)
-        return np.clip(out, -OBS_CLIP, OBS_CLIP).astype(np.float32)
+        rows[-3:-1] = leader_cmd.T
+        rows[-1] = fleet.step_count / cfg.max_steps
+        clip(rows, -OBS_CLIP, OBS_CLIP, out=rows)
+        return rows.T.copy()  # C order, and a copy even where B = 1 makes the transpose contiguous
 
     def step_info(self, b: int | slice | np.ndarray) -> dict[str, np.ndarray]:
         """The core's per-follower metrics of env ``b`` now: arrays ``(N,)``, or ``(k, N)`` for a slice or index array.
