@@ -18,6 +18,7 @@ from training.tasks import (
     HELD_OUT_FACTORS,
     PRESETS,
     TRAINING_PRESETS,
+    WIDE_FAMILY_SIZES,
     TaskCell,
     family_names,
     fleet_counts,
@@ -117,10 +118,11 @@ def test_an_unholdable_procedural_pair_is_refused_by_name():
 
 
 @pytest.mark.slow
-def test_every_training_family_group_is_holdable():
-    families = PRESETS["train-families"]
+@pytest.mark.parametrize("name, sizes", [("train-families", FAMILY_SIZES), ("train-families-wide", WIDE_FAMILY_SIZES)])
+def test_every_training_family_group_is_holdable(name, sizes):
+    families = PRESETS[name]
     groups = variant_groups(families)
-    assert len(groups) == len(FAMILY_SIZES)
+    assert [families.cells[g[0]].n_followers for g in groups] == list(sizes)  # one re-draw group a team size
     for group in groups:
         cells = [families.cells[i] for i in group]
         config = group_config(cells)
@@ -158,6 +160,31 @@ def test_train_families_draws_procedural_templates_per_size():
     assert set(formations) <= names and {"grid", "wedge", "column", "line"} <= names
     assert set(paths) <= {c.trajectory for c in families.cells if c.n_followers == 6}
     assert set(PRESETS["train-grid-all-turns"].cells) <= set(families.cells)
+
+
+def test_train_families_wide_adds_sizes_either_side_of_the_held_out_ones_and_only_holdable_circles():
+    wide, families = PRESETS["train-families-wide"], PRESETS["train-families"]
+    assert wide.redraw and {c.n_followers for c in wide.cells} == set(WIDE_FAMILY_SIZES)
+    assert set(families.cells) <= set(wide.cells)
+    assert {c for c in wide.cells if c.n_followers in FAMILY_SIZES} == set(families.cells)
+    held = set(HELD_OUT_FACTORS["n_followers"])
+    assert not held & set(WIDE_FAMILY_SIZES)
+    assert min(WIDE_FAMILY_SIZES) < 12 < 16 < max(WIDE_FAMILY_SIZES) < 24  # 12 and 16 between, 24 past
+    # N = 18 drops the sharp circle, which its column cannot hold (the last slot over v_max); N = 14 keeps it.
+    with pytest.raises(ValueError, match=r"formation 'column'.*cannot be held on trajectory 'circle'"):
+        CascadeFormationConfig(n_followers=18, formation="column", trajectory="circle", trajectory_scale=0.6)
+    scales = {n: {c.scale for c in wide.cells if c.n_followers == n and c.trajectory == "circle"}
+              for n in WIDE_FAMILY_SIZES}
+    assert scales[14] == {1.0, 0.6} and scales[18] == {1.0}
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10**6), path_seed=st.integers(0, 10**6),
+       n=st.sampled_from(sorted(set(WIDE_FAMILY_SIZES) - set(FAMILY_SIZES))))
+def test_random_formations_of_the_wide_sizes_hold_on_random_paths_and_the_circle(seed, path_seed, n):
+    config = CascadeFormationConfig(n_followers=n, formation=f"random:{seed}", trajectory=f"turns:{path_seed}",
+                                    path_variants=("circle", "circle-mirrored"))  # raises if unholdable
+    assert config.n_variants == 3
 
 
 def test_fleet_counts_spread_over_redraw_groups():

@@ -16,7 +16,7 @@ from training.records import (
 from training.registry import load_pretrained, model_record, pretrained_files, pretrained_names
 from training.residual import DESIGNS
 from training.settings import ENCODERS
-from training.tasks import FAMILY_SIZES, HELD_OUT_FACTORS, PRESETS, family_names, held_out_factors_in, overlap
+from training.tasks import HELD_OUT_FACTORS, PRESETS, family_names, held_out_factors_in, overlap
 
 #: A held-out cell (team size, formation and path all held out) it forms in, and the seeded starts tried.
 HELD_OUT_CELL = {"n_followers": 3, "formation": "echelon", "trajectory": "lane_change"}
@@ -39,10 +39,10 @@ def test_the_shipped_generalist_records_its_encoder_observations_families_and_de
     assert trained_on.cells == PRESETS[trained_on.name].cells
     assert overlap(trained_on, PRESETS["held-out-wide"]) == []
     assert not any(held_out_factors_in(trained_on).values())
-    if trained_on.name == "train-families":
+    if trained_on.name.startswith("train-families"):
         formations = {c.formation for c in trained_on.cells}
         paths = {c.trajectory for c in trained_on.cells}
-        for n in FAMILY_SIZES:
+        for n in {c.n_followers for c in trained_on.cells}:
             templates, turns = family_names(n)
             assert set(templates) <= formations and set(turns) <= paths
     # The model rebuilds the encoder its record names.

@@ -18,15 +18,26 @@ Presets (:data:`PRESETS`, :func:`load_task_set` by name):
 ``train-grid-all-turns``   ``train-grid-both-turns`` and its 32 circle cells at ``scale`` 0.6 (radius
                            7.2 m, turning 0.056 rad/s at 0.4 m/s, both ways), 80 cells: the sharpest
                            turn of the figure-eight is 0.052 rad/s
+``train-families``         N = 2, 4, 6, 8, 10 (:data:`FAMILY_SIZES`) x the four named formations and
+                           4 procedural templates ``random:<seed>`` of each size x the straight
+                           line, the four circles of ``train-grid-all-turns`` and 4 procedural
+                           paths ``turns:<seed>`` (360 cells); its episodes re-draw their cell
+                           within their team size at every reset (``redraw``)
+``train-families-wide``    the same at N = 14 and 18 too (:data:`WIDE_FAMILY_SIZES`), either side
+                           of the held-out 12 and 16, a circle only where all of a size's
+                           formations hold it (488 cells)
 ``held-out``               N = 3, 5, 12 x formations echelon, diamond x paths lane_change,
                            figure_eight (12 cells): every factor is one ``train-grid`` never has,
                            so no cell is in both
+``held-out-wide``          ``held-out`` and its cells at N = 16 (16 cells)
+``held-out-extrapolation`` N = 24: echelon on the lane change, diamond on both held-out paths
+                           (3 cells), past every training size
 ``held-out-factors``       one held-out factor at a time, the others the default task's: N = 3, 5,
                            12 (grid, straight), echelon and diamond (N = 4, straight), lane_change
                            and figure_eight (N = 4, grid) (7 cells, none in ``train-grid``): which
                            factor a policy does not generalize to
 ``default``                the env's default task, N = 4, grid, straight (1 cell)
-``benchmark``              the cells RL from scratch is benchmarked on (``benchmarks/ppo_cells.py``):
+``benchmark``              the cells RL from scratch is benchmarked on (``benchmarks/rl_cells.py``):
                            the default task, its path a circle, its team N = 8, and one platoon of
                            8 (column, straight), where every follower queues behind another (4 cells)
 ``smoke``                  N = 2, 3, two formations, both training paths (2 cells): for tests and
@@ -75,6 +86,7 @@ from cascade_env.core.formations import FORMATIONS, is_formation_name, random_fo
 from cascade_env.core.trajectories import TRAJECTORIES, is_trajectory_name, random_path_name
 
 __all__ = ["TaskCell", "TaskSet", "PRESETS", "HELD_OUT_FACTORS", "TRAINING_PRESETS", "FAMILY_SIZES",
+           "WIDE_FAMILY_SIZES",
            "family_names", "held_out_factors_in", "fleet_counts", "config_for", "configs_for", "mixture_for",
            "split_count", "variant_groups", "group_config", "group_name",
            "load_task_set", "task_set_from_dict", "overlap", "shared_factors"]
@@ -229,6 +241,8 @@ HELD_OUT_FACTORS: dict[str, tuple] = {"n_followers": (3, 5, 12, 16, 24), "format
                                       "trajectory": ("lane_change", "figure_eight")}
 #: The team sizes of the procedural training families: every one skips the held-out sizes.
 FAMILY_SIZES = (2, 4, 6, 8, 10)
+#: ``train-families-wide``'s: also 14 and 18, on either side of the held-out 12 and 16 (24 stays past them all).
+WIDE_FAMILY_SIZES = FAMILY_SIZES + (14, 18)
 _FAMILY_TEMPLATES = 4  # procedural formations and paths per team size in ``train-families``
 
 
@@ -242,12 +256,49 @@ def family_names(n_followers: int, count: int = _FAMILY_TEMPLATES) -> tuple[tupl
     return tuple(map(random_formation_name, seeds)), tuple(map(random_path_name, seeds))
 
 
-def _families(name: str) -> TaskSet:
+def config_for(cell: TaskCell, base: CascadeFormationConfig | None = None) -> CascadeFormationConfig:
+    """``base`` (default: the env's default config) with the cell's team size, formation and leader path.
+
+    Through ``base.replace``: every other field is the base's (but its formation and
+    path variants: the cell is one formation on one path), validated again,
+    and a ``max_steps`` the base has by the episode-budget rule is the rule's for
+    the cell's team size. A cell the base cannot hold (a formation its speeds
+    cannot keep on the path, a spawn region too small for the team) raises the
+    config's ``ValueError``, prefixed with the cell's name.
+    """
+    base = CascadeFormationConfig() if base is None else base
+    try:
+        return base.replace(n_followers=cell.n_followers, formation=cell.formation, trajectory=cell.trajectory,
+                            mirror_trajectory=cell.mirrored, trajectory_scale=cell.scale, formation_variants=(),
+                            path_variants=())
+    except ValueError as exc:
+        raise ValueError(f"cell {cell.name}: {exc}") from None
+
+
+_NAMED_TRAINING_FORMATIONS = ("grid", "wedge", "column", "line")
+
+
+def _holdable(cell: TaskCell) -> bool:
+    """Whether the default config holds ``cell`` (its own validation: every slot's speed within the limits)."""
+    try:
+        config_for(cell)
+    except ValueError:
+        return False
+    return True
+
+
+def _families(name: str, sizes: Sequence[int]) -> TaskSet:
+    """Per team size: the named formations and ``family_names``' templates, on the straight line, the four
+    training circles and ``family_names``' paths; a named circle only where every formation of the size holds
+    it (a column of 18 cannot keep its tail on the circle at 0.6: its last slot would need over 1 m/s)."""
     cells = []
-    for n in FAMILY_SIZES:
+    for n in sizes:
         formations, paths = family_names(n)
-        named_paths = [("straight", False, 1.0)] + [("circle", m, s) for s in (1.0, 0.6) for m in (False, True)]
-        for formation in ("grid", "wedge", "column", "line") + formations:
+        formations = _NAMED_TRAINING_FORMATIONS + formations
+        named_paths = [("straight", False, 1.0)] + [
+            ("circle", m, s) for s in (1.0, 0.6) for m in (False, True)
+            if all(_holdable(TaskCell(n, f, "circle", m, s)) for f in formations)]
+        for formation in formations:
             cells += [TaskCell(n, formation, t, m, s) for t, m, s in named_paths]
             cells += [TaskCell(n, formation, p) for p in paths]
     return TaskSet(name, tuple(cells), redraw=True)
@@ -263,7 +314,8 @@ PRESETS: dict[str, TaskSet] = {
     "train-grid-all-turns": TaskSet("train-grid-all-turns", _TRAIN_GRID.cells + tuple(
         dataclasses.replace(c, mirrored=mirrored, scale=scale) for scale in (1.0, 0.6) for mirrored in (False, True)
         for c in _TRAIN_GRID.cells if c.trajectory == "circle" and (mirrored or scale != 1.0))),
-    "train-families": _families("train-families"),
+    "train-families": _families("train-families", FAMILY_SIZES),
+    "train-families-wide": _families("train-families-wide", WIDE_FAMILY_SIZES),
     "held-out": _product("held-out", (3, 5, 12), ("echelon", "diamond"), ("lane_change", "figure_eight")),
     "held-out-wide": _product("held-out-wide", (3, 5, 12, 16), ("echelon", "diamond"), ("lane_change", "figure_eight")),
     # N = 24 echelon on the figure-eight is refused: its outermost slot would need 1.001 m/s.
@@ -284,7 +336,8 @@ PRESETS: dict[str, TaskSet] = {
 
 
 #: The presets a policy is trained on (none holds a factor of :data:`HELD_OUT_FACTORS`).
-TRAINING_PRESETS = ("train-grid", "train-grid-both-turns", "train-grid-all-turns", "train-families")
+TRAINING_PRESETS = ("train-grid", "train-grid-both-turns", "train-grid-all-turns", "train-families",
+                    "train-families-wide")
 
 
 def held_out_factors_in(task_set: TaskSet) -> dict[str, list]:
@@ -374,25 +427,6 @@ def load_task_set(spec: str | Path | TaskSet) -> TaskSet:
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise ValueError(f"task set file {str(path)!r} cannot be read as JSON: {exc}") from None
     return task_set_from_dict(data, default_name=path.stem, where=f"task set file {str(path)!r}: ")
-
-
-def config_for(cell: TaskCell, base: CascadeFormationConfig | None = None) -> CascadeFormationConfig:
-    """``base`` (default: the env's default config) with the cell's team size, formation and leader path.
-
-    Through ``base.replace``: every other field is the base's (but its formation and
-    path variants: the cell is one formation on one path), validated again,
-    and a ``max_steps`` the base has by the episode-budget rule is the rule's for
-    the cell's team size. A cell the base cannot hold (a formation its speeds
-    cannot keep on the path, a spawn region too small for the team) raises the
-    config's ``ValueError``, prefixed with the cell's name.
-    """
-    base = CascadeFormationConfig() if base is None else base
-    try:
-        return base.replace(n_followers=cell.n_followers, formation=cell.formation, trajectory=cell.trajectory,
-                            mirror_trajectory=cell.mirrored, trajectory_scale=cell.scale, formation_variants=(),
-                            path_variants=())
-    except ValueError as exc:
-        raise ValueError(f"cell {cell.name}: {exc}") from None
 
 
 def configs_for(task_set: TaskSet, base: CascadeFormationConfig | None = None,
