@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cascade_env import CascadeFormationConfig
+from cascade_env import V0_FIELDS, CascadeFormationConfig
 from training.evaluation import make_env, make_policy
 from training.records import (
     OBSERVATION_FIELDS,
@@ -76,7 +76,7 @@ def _episodes(name: str, cell: dict) -> list[tuple[bool, bool]]:
 
 #: Each shipped model, and a held-out cell (every factor held out) it forms in every seeded episode: the
 #: generalist's is the N = 3 echelon on the lane change, the MLP baseline's the N = 3 diamond on it.
-HELD_OUT = {"generalist": HELD_OUT_CELL,
+HELD_OUT = {"generalist": HELD_OUT_CELL, "generalist-v0": HELD_OUT_CELL,
             "generalist-mlp": {"n_followers": 3, "formation": "diamond", "trajectory": "lane_change"}}
 
 
@@ -89,11 +89,24 @@ def test_each_shipped_model_forms_its_held_out_cell_in_every_seeded_episode(name
 
 @pytest.mark.parametrize("name", sorted(HELD_OUT))
 def test_each_shipped_model_forms_the_default_task_without_colliding(name):
-    # The default task (N = 4 grid, straight: a training cell of both) is one of the grid and column
-    # cells the attention generalist holds in about half of the episodes (docs/results.md).
+    # The default task (N = 4 grid, straight) is a training cell of each; v0's attention generalist
+    # holds it in about half of the episodes, the v1 one in 0.95 (docs/results.md).
     episodes = _episodes(name, {})
     assert not any(collided for _, collided in episodes)
     assert any(success for success, _ in episodes)
+
+
+def test_the_generalist_is_v1s_and_its_v0_predecessor_stays_as_generalist_v0():
+    # Each model's record holds the slot assignment it was trained on, so each is scored on its own env version.
+    record, _ = model_record("pretrained:generalist")
+    earlier, _ = model_record("pretrained:generalist-v0")
+    assert record["config"]["slot_assignment"] == CascadeFormationConfig().slot_assignment == "least_squares"
+    assert earlier["config"]["slot_assignment"] == V0_FIELDS["slot_assignment"]
+    assert record["init"] == "pretrained:generalist-v0"  # fine-tuned from it on v1
+    assert {k: record[k] for k in ("observation", "tasks", "design")} == {
+        k: earlier[k] for k in ("observation", "tasks", "design")}
+    # The same settings (the later record also names the settings added since, at their defaults).
+    assert {k: record["settings"][k] for k in earlier["settings"]} == earlier["settings"]
 
 
 def test_the_mlp_baseline_is_the_previous_generalist():
