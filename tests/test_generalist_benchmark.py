@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
@@ -97,3 +98,25 @@ def test_the_rl_cells_benchmark_trains_each_cell_and_seed_once_and_scores_it_aga
     assert done.returncode == 2 and "argument --cells" in done.stderr and "N3-wedge-circle" in done.stderr
     done = _run(*argv, "--algorithms", "ppo,sac")
     assert done.returncode == 2 and "argument --algorithms" in done.stderr and "mappo" in done.stderr
+
+
+def test_the_feedforward_probe_adds_the_slots_feedforward_only_where_it_differs_from_the_leaders():
+    # On the straight line every slot moves as the leader does, so the oracle adds nothing; on the circle
+    # the outer and inner slots move faster and slower, and the same seeded episodes end elsewhere.
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from feedforward_probe import final_errors_m
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    from training.records import config_from_dict
+    from training.registry import model_record
+    from training.sb3_models import load_model
+
+    model = load_model("pretrained:generalist")
+    base = config_from_dict(model_record("pretrained:generalist")[0]["config"])
+    straight = base.replace(n_followers=2, formation="line", trajectory="straight", max_steps=200)
+    circle = straight.replace(trajectory="circle", trajectory_scale=0.6)
+    for config, same in ((straight, True), (circle, False)):
+        own, oracle = (final_errors_m(model, config, 2, flag) for flag in (False, True))
+        assert own.shape == oracle.shape == (2, 2) and np.isfinite(own).all() and np.isfinite(oracle).all()
+        assert np.array_equal(own, oracle) == same
