@@ -25,6 +25,7 @@ from training.model_policy import ModelPolicy
 from training.records import config_from_dict
 from training.registry import model_record
 from training.sb3_models import load_model
+from training.tasks import TaskCell, config_for
 
 EVAL_SEED = 50_000
 
@@ -38,10 +39,11 @@ def final_errors_m(model, config: CascadeFormationConfig, episodes: int, oracle:
     for _ in range(config.max_steps):
         action = policy(task.observe().reshape(episodes, -1)).reshape(episodes, config.n_followers, 2)
         if oracle:
-            slot_v, slot_omega = reference.rows(task.dtype)[3:]
-            leader_v, leader_omega = paths.rows(task.dtype)[1]
+            # Indexed first: flat_index grows the tables to the step, and rows() then reads them.
             slot_now = reference.flat_index(fleet.slot_key.T, fleet.step_count)  # (N, B)
             leader_now = paths.flat_index(fleet.path_of, fleet.step_count)[None]  # (1, B)
+            slot_v, slot_omega = reference.rows(task.dtype)[3:]
+            leader_v, leader_omega = paths.rows(task.dtype)[1]
             dv = (slot_v.take(slot_now) - leader_v.take(leader_now)) / config.v_max_m_s
             domega = (slot_omega.take(slot_now) - leader_omega.take(leader_now)) / config.omega_max_rad_s
             action = action + np.stack((dv.T, domega.T), axis=-1)
@@ -55,7 +57,8 @@ def main() -> None:
     parser.add_argument("--n-followers", type=int, default=8)
     parser.add_argument("--formation", default="grid")
     parser.add_argument("--trajectory", default="circle")
-    parser.add_argument("--trajectory-scale", type=float, default=0.6)
+    parser.add_argument("--trajectory-scale", type=float, default=0.6,
+                        help="the path's size factor (give 1 with --trajectory straight, which has none)")
     parser.add_argument("--episodes", type=int, default=16)
     args = parser.parse_args()
     if args.episodes < 1:
@@ -65,8 +68,8 @@ def main() -> None:
         raise SystemExit(f"--policy {args.policy!r}: no training record beside it (a model of cascade-formation train)")
     base = config_from_dict(found[0]["config"])
     try:
-        config = base.replace(n_followers=args.n_followers, formation=args.formation, trajectory=args.trajectory,
-                              trajectory_scale=args.trajectory_scale, formation_variants=(), path_variants=())
+        config = config_for(TaskCell(args.n_followers, args.formation, args.trajectory, scale=args.trajectory_scale),
+                            base)
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
     model = load_model(args.policy)
