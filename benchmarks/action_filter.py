@@ -23,8 +23,7 @@ import numpy as np
 
 from cascade_env.io import write_json_atomic
 from training.evaluation import evaluate_batched, evaluate_strategy_batched
-from training.records import config_from_dict
-from training.registry import model_record
+from training.registry import model_config
 from training.sb3_models import load_model
 from training.tasks import config_for, load_task_set
 
@@ -48,10 +47,10 @@ def main() -> None:
         raise SystemExit(f"--alphas: each must be in [0, 1), got {args.alphas!r}")
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
-    found = model_record(args.policy)
-    if found is None:
-        raise SystemExit(f"--policy {args.policy!r}: the model has no training record (its config and observations)")
-    base = config_from_dict(found[0]["config"])
+    try:
+        base = model_config(args.policy)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
     model = load_model(args.policy)  # a path or pretrained:NAME
     rows = []
     print(f"{'cell':<24} {'alpha':>5} {'success':>7} {'coll':>5} {'t_form':>6} {'TV':>7} {'TV/expert':>9}")

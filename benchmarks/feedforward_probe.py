@@ -22,8 +22,7 @@ import numpy as np
 from cascade_env.core.config import CascadeFormationConfig
 from cascade_env.core.task import FormationTask
 from training.model_policy import ModelPolicy
-from training.records import config_from_dict
-from training.registry import model_record
+from training.registry import model_config
 from training.sb3_models import load_model
 from training.tasks import TaskCell, config_for
 
@@ -63,13 +62,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
-    found = model_record(args.policy)
-    if found is None:
-        raise SystemExit(f"--policy {args.policy!r}: no training record beside it (a model of cascade-formation train)")
-    base = config_from_dict(found[0]["config"])
     try:
         config = config_for(TaskCell(args.n_followers, args.formation, args.trajectory, scale=args.trajectory_scale),
-                            base)
+                            model_config(args.policy))
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
     model = load_model(args.policy)

@@ -9,7 +9,8 @@
         [--finetune-fleets 256] [--imitation-steps 0] [--init MODEL] [--value-warmup 0.3] [--smoothness 0.5]
         [--tolerance-margin 0.0] [--finetune-env reward_NAME=VALUE ...]
         [--action-filter 0.8] [--eval-episodes 20] [--redraw] [--observe-slot-motion] [--seed 0]
-        [--slot-assignment least_squares|optimal|index]
+        [--slot-assignment least_squares|optimal|index] [--plan-error vr|slot]
+        [--init-observation-change FIELD ...]
         [--skip dagger finetune]
 
 The whole pipeline, each stage timed:
@@ -60,7 +61,7 @@ from typing import Any
 import numpy as np
 
 from cascade_env import CascadeFormationConfig
-from cascade_env.core.config import SLOT_ASSIGNMENTS
+from cascade_env.core.config import PLAN_ERRORS, SLOT_ASSIGNMENTS
 from cascade_env.io import write_json_atomic
 from training.dagger import train_dagger
 from training.model_policy import check_action_filter_alpha, write_action_filter
@@ -160,6 +161,11 @@ def main() -> None:
     parser.add_argument("--observe-slot-motion", action="store_true",
                         help="the policy also observes its slot reference's speed and turn rate (the config's "
                              "observe_slot_motion)")
+    parser.add_argument("--plan-error", default=CascadeFormationConfig.plan_error, choices=list(PLAN_ERRORS),
+                        help="what the plan's last two observed entries hold (the config's plan_error)")
+    parser.add_argument("--init-observation-change", nargs="*", default=[], metavar="FIELD",
+                        help="observation fields (such as plan_error) the fine-tune changes from its --init "
+                             "model's, the observation's size kept")
     parser.add_argument("--skip", nargs="*", default=[], choices=["dagger", "finetune"])
     args = parser.parse_args()
     try:
@@ -183,7 +189,7 @@ def main() -> None:
     net_arch = [int(w) for w in args.net_arch.split(",")]
     config = CascadeFormationConfig(observe_plan=True, observe_last_action=False,
                                     observe_slot_motion=args.observe_slot_motion,
-                                    slot_assignment=args.slot_assignment)
+                                    slot_assignment=args.slot_assignment, plan_error=args.plan_error)
     if args.n_neighbours is not None:
         config = config.replace(n_neighbours=args.n_neighbours)
     finetune_env = {"reward_smoothness": args.smoothness}
@@ -225,12 +231,15 @@ def main() -> None:
                           seed=args.seed, init=args.init or str(out / "dagger" / "last.zip"), **warmup,
                           progress_bar=False, eval_episodes=0, learning_rate=args.finetune_lr, tasks=train,
                           finetune_hard_start_probe_episodes=min(10 * len(train), 1000),
-                          finetune_imitation_steps=args.imitation_steps, n_fleets=args.finetune_fleets)
+                          finetune_imitation_steps=args.imitation_steps, n_fleets=args.finetune_fleets,
+                          init_observation_change=tuple(args.init_observation_change))
         write_action_filter(out / "finetune" / "model.zip", args.action_filter)
         stage("finetune", time.perf_counter() - t0, {"timesteps": tuned["timesteps"],
                                                       "hard_starts": tuned["hard_starts"],
                                                       "imitation_samples": tuned["imitation_samples"],
-                                                      "agent_steps_per_s": round(tuned["timesteps"]
+                                                      # the fine-tune's own steps: "timesteps" counts on
+                                                      # from its init model's
+                                                      "agent_steps_per_s": round(args.finetune_timesteps
                                                                                  / tuned["train_wall_s"])})
     summary = {}
     first: dict[str, dict] = {}  # the first table of each split, whose expert figures the next one reuses

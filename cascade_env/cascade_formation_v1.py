@@ -72,7 +72,9 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
     |                  | sub-leader) ``dx / s``, ``dy / s``, ``sin``/``cos`` of relative       |
     |                  | heading, its velocity in one's frame ``/ v_max``; the slot offset to  |
     |                  | it (in its frame) ``/ s``; the VR error, predecessor minus one's      |
-    |                  | virtual point (paper eq. 6), fine: ``tanh(. / f)``                    |
+    |                  | virtual point (paper eq. 6), fine: ``tanh(. / f)`` (with              |
+    |                  | ``plan_error="slot"``: one's slot error minus the predecessor's,      |
+    |                  | zero wherever both hold their slots, on curves too)                   |
     | +2               | with ``observe_slot_motion``, last: the own slot's reference robot's  |
     |                  | speed ``/ v_max`` and turn rate ``/ omega_max`` this step             |
 

@@ -12,8 +12,9 @@ from training.records import (
     config_from_dict,
     read_training_record,
     record_task_set,
+    recorded_observation,
 )
-from training.registry import load_pretrained, model_record, pretrained_files, pretrained_names
+from training.registry import load_pretrained, model_config, model_record, pretrained_files, pretrained_names
 from training.residual import DESIGNS
 from training.settings import ENCODERS
 from training.tasks import HELD_OUT_FACTORS, PRESETS, family_names, held_out_factors_in, overlap
@@ -96,15 +97,28 @@ def test_each_shipped_model_forms_the_default_task_without_colliding(name):
     assert any(success for success, _ in episodes)
 
 
+def _flag(command: str, flag: str) -> str | None:
+    words = command.split()
+    return words[words.index(flag) + 1] if flag in words else None
+
+
 def test_the_generalist_is_v1s_and_its_v0_predecessor_stays_as_generalist_v0():
     # Each model's record holds the slot assignment it was trained on, so each is scored on its own env version.
     record, _ = model_record("pretrained:generalist")
     earlier, _ = model_record("pretrained:generalist-v0")
     assert record["config"]["slot_assignment"] == CascadeFormationConfig().slot_assignment == "least_squares"
     assert earlier["config"]["slot_assignment"] == V0_FIELDS["slot_assignment"]
-    assert record["init"] == "pretrained:generalist-v0"  # fine-tuned from it on v1
-    assert {k: record[k] for k in ("observation", "tasks", "design")} == {
-        k: earlier[k] for k in ("observation", "tasks", "design")}
+    # Its commands are one chain, each run fine-tuning the one before; v0's runs come first, then v1's.
+    commands, v0_commands = record["scores"]["command"], earlier["scores"]["command"]
+    assert _flag(commands[0], "--init") is None and len(commands) > len(v0_commands)
+    for before, after in zip(commands, commands[1:]):
+        assert _flag(after, "--init") == f"{_flag(before, '--out')}/finetune/model.zip"
+    assert [_flag(c, "--out") for c in commands[:len(v0_commands)]] == [_flag(c, "--out") for c in v0_commands]
+    assert all(_flag(c, "--slot-assignment") == "optimal" for c in commands[:len(v0_commands)])
+    assert all(_flag(c, "--slot-assignment") is None for c in commands[len(v0_commands):])  # v1's default
+    assert record["init"] == _flag(commands[-1], "--init")
+    assert recorded_observation(record) == recorded_observation(earlier)
+    assert {k: record[k] for k in ("tasks", "design")} == {k: earlier[k] for k in ("tasks", "design")}
     # The same settings (the later record also names the settings added since, at their defaults).
     assert {k: record["settings"][k] for k in earlier["settings"]} == earlier["settings"]
 
@@ -113,3 +127,18 @@ def test_the_mlp_baseline_is_the_previous_generalist():
     record, _ = model_record("pretrained:generalist-mlp")
     assert record["settings"].get("encoder", "mlp") == "mlp" and record["observation"]["n_neighbours"] == 3
     assert record_task_set(record).name == "train-grid-all-turns"
+
+
+def test_model_config_is_the_records_config_and_names_the_flag_where_there_is_none(tmp_path):
+    for name in pretrained_names():
+        assert model_config(f"pretrained:{name}") == config_from_dict(model_record(f"pretrained:{name}")[0]["config"])
+    with pytest.raises(ValueError, match=r"--init '.*missing.zip': no model there"):
+        model_config(tmp_path / "missing.zip", "--init")
+    with pytest.raises(ValueError, match="no pretrained model 'nope'"):
+        model_config("pretrained:nope")
+    bare = tmp_path / "bare.zip"
+    import zipfile
+    with zipfile.ZipFile(bare, "w") as archive:
+        archive.writestr("data", "{}")
+    with pytest.raises(ValueError, match=r"bare.zip' is not a usable saved model: the zip holds no 'policy.pth'"):
+        model_config(bare)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -21,7 +21,7 @@ import numpy as np
 
 from cascade_env.core.config import CascadeFormationConfig
 
-from .records import attach_training_record, check_model_config, training_record
+from .records import attach_training_record, check_model_config, recorded_observation, training_record
 from .registry import model_record
 from .sb3_models import atomic_checkpoint_callback, load_model, make_model, make_vec_env, save_run
 from .settings import PPOSettings
@@ -36,7 +36,7 @@ _PPO_KEYS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae
 def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, seed: int = 0, init: str | None = None,
               progress_bar: bool = True, eval_episodes: int = 50, settings: PPOSettings | None = None,
               tasks: TaskSet | None = None, design: str | None = None, residual_scale: float = 1.0,
-              **overrides: Any) -> dict:
+              init_observation_change: Sequence[str] = (), **overrides: Any) -> dict:
     """Train (or, with ``init``, fine-tune) PPO for ``timesteps``; saves ``out/model.zip``.
 
     ``settings`` (default: ``hyperparameters.json``'s) with ``overrides``, any
@@ -45,7 +45,10 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
     checkpoints and ``out/training.json`` carry ``config`` and the settings
     (:func:`~training.records.training_record`), so ``evaluate`` and ``rollout``
     use them; a fine-tune's ``init`` must have been trained on the same
-    observations (checked against its record where it has one).
+    observations (checked against its record where it has one), but for the
+    observation fields named in ``init_observation_change``: a fine-tune that
+    changes what some entries hold, the observation's size kept (its record
+    says which, and their values in ``init``'s record).
 
     A fine-tune runs at ``finetune_learning_rate`` unless ``learning_rate`` is
     given, after :func:`fit_critic` has spent ``finetune_value_warmup_fraction``
@@ -122,7 +125,12 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
 
         found = model_record(init)
         if found is not None:
-            check_model_config(found[0], config, f"the model to fine-tune ({found[1]})")
+            check_model_config(found[0], config, f"the model to fine-tune ({found[1]})", init_observation_change)
+            trained = recorded_observation(found[0], found[1])
+            changed = {name: trained[name] for name in init_observation_change}
+        elif init_observation_change:
+            raise ValueError(f"init_observation_change={list(init_observation_change)}: the model to fine-tune "
+                             f"({init}) has no training record to say what it observed")
         probe = load_model(init)
         own_design, own_scale = record_design(found[0] if found is not None else None)
         if design is not None and design != own_design:
@@ -130,6 +138,10 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
                              "fine-tune keeps its model's design; leave design out")
         design, residual_scale = own_design, own_scale
         view = model_view(probe, configs[0], len(observation_layout(config)))
+        if init_observation_change and found[0].get("observation_dim") != len(observation_layout(config)):
+            raise ValueError(f"init_observation_change={list(init_observation_change)}: the model to fine-tune "
+                             f"({init}) observes {found[0].get('observation_dim')} entries, this config "
+                             f"{len(observation_layout(config))}: a change of what entries hold must keep their number")
         if "view" in overrides and overrides["view"] != view:
             raise ValueError(f"view={overrides['view']!r}, but the model to fine-tune ({init}) is a {view} policy: "
                              "a fine-tune keeps its model's view; leave view out")
@@ -173,6 +185,7 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
                          "and a residual model's are corrections; set it to 0")
     record = training_record("ppo", config, hp, tasks=tasks, seed=seed, timesteps=timesteps,
                              init=None if init is None else str(init),
+                             **({"init_observation_change": changed} if init_observation_change else {}),
                              **design_entries(design or "pure", residual_scale))
     attach_training_record(model, record)  # in the model and every checkpoint
     out.mkdir(parents=True, exist_ok=True)

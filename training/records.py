@@ -13,7 +13,7 @@ from __future__ import annotations
 import io
 import json
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -23,7 +23,7 @@ from cascade_env.core.config import CascadeFormationConfig, observation_fields
 from .settings import TrainingSettings
 
 __all__ = ["RECORD_NAME", "RECORD_ATTRIBUTE", "config_to_dict", "config_from_dict", "OBSERVATION_FIELDS",
-           "observation_options", "check_model_config", "training_record", "record_task_set",
+           "observation_options", "recorded_observation", "check_model_config", "training_record", "record_task_set",
            "attach_training_record", "write_training_record", "read_training_record", "read_record_file",
            "MODEL_MEMBERS", "MODEL_DATA_KEYS", "model_file_problem"]
 
@@ -71,20 +71,35 @@ def observation_options(config: CascadeFormationConfig) -> dict[str, Any]:
     return {name: getattr(config, name) for name in OBSERVATION_FIELDS}
 
 
-def check_model_config(record: Mapping[str, Any], config: CascadeFormationConfig, where: str) -> None:
+def recorded_observation(record: Mapping[str, Any], where: str = "") -> dict[str, Any]:
+    """Every field of :data:`OBSERVATION_FIELDS` as a :func:`training_record` says its model was trained on.
+
+    Its ``observation``, and for a field it lacks (a record older than the field,
+    or one from before ``observation`` was kept) its config's value, which for a
+    field the record's version did not have is the field's default.
+    """
+    options = observation_options(config_from_dict(record.get("config", {}), f"{where}: " if where else ""))
+    recorded = record.get("observation")
+    if isinstance(recorded, Mapping):
+        options.update({k: v for k, v in recorded.items() if k in OBSERVATION_FIELDS})
+    return options
+
+
+def check_model_config(record: Mapping[str, Any], config: CascadeFormationConfig, where: str,
+                       allowed: Collection[str] = ()) -> None:
     """Refuse ``config`` where it differs from the model's record in what the model observes or how it acts.
 
     ``record`` is a :func:`training_record`; its ``observation`` (older records:
     its config's fields of :data:`OBSERVATION_FIELDS`) is compared with
-    ``config``'s. The ValueError names each differing field with both values:
-    the model's (``where``) and the config's.
+    ``config``'s, but for the fields in ``allowed`` (a fine-tune that changes
+    them on purpose). The ValueError names each differing field with both
+    values: the model's (``where``) and the config's.
     """
-    trained = config_from_dict(record.get("config", {}), f"{where}: ")
-    options = observation_options(trained)
-    recorded = record.get("observation")
-    if isinstance(recorded, Mapping):
-        options.update({k: v for k, v in recorded.items() if k in OBSERVATION_FIELDS})
-    differ = [name for name in OBSERVATION_FIELDS if options[name] != getattr(config, name)]
+    unknown = sorted(set(allowed) - set(OBSERVATION_FIELDS))
+    if unknown:
+        raise ValueError(f"{where}: {unknown} are not observation fields; they are {list(OBSERVATION_FIELDS)}")
+    options = recorded_observation(record, where)
+    differ = [name for name in OBSERVATION_FIELDS if options[name] != getattr(config, name) and name not in allowed]
     if differ:
         both = ", ".join(f"{n}={options[n]!r} there, {getattr(config, n)!r} here" for n in differ)
         raise ValueError(f"{where} was trained on other observations: {both}")

@@ -11,10 +11,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from .records import read_record_file, read_training_record
+from .records import config_from_dict, read_record_file, read_training_record
 
 __all__ = ["PRETRAINED_DIR", "PRETRAINED_PREFIX", "pretrained_names", "pretrained_files", "model_path",
-           "model_record", "load_pretrained"]
+           "model_record", "model_config", "load_pretrained"]
 
 #: Where the shipped models are: ``NAME.zip`` (the SB3 model) and ``NAME.json`` (its training record,
 #: with the scores it was measured with), package data of ``training``.
@@ -59,6 +59,20 @@ def model_record(spec: str | Path) -> tuple[dict[str, Any], str] | None:
             return read_record_file(record), str(record)
         return read_training_record(archive)
     return read_training_record(spec)
+
+
+def model_config(spec: str | Path, flag: str = "--policy"):
+    """The env config a model spec's training record holds (the config it was trained on and acts with).
+
+    ``ValueError`` naming ``flag`` and ``spec`` where there is no model, or it has no record.
+    """
+    if not model_path(spec).is_file():
+        raise ValueError(f"{flag} {str(spec)!r}: no model there (a .zip of cascade-formation train, or "
+                         f"pretrained:NAME with NAME one of {pretrained_names()})")
+    found = model_record(spec)
+    if found is None:
+        raise ValueError(f"{flag} {str(spec)!r}: the model has no training record (its config and observations)")
+    return config_from_dict(found[0]["config"], f"{found[1]}: ")
 
 
 def load_pretrained(name: str, venv=None):

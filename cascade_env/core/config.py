@@ -47,6 +47,17 @@ SLOT_ASSIGNMENTS = {
                      "first, Fleet.priority)",
     "index": "follower j holds slot j, as the earlier hybrid work",
 }
+#: What the plan's last two observed entries (``observe_plan``) hold, by ``plan_error``: the
+#: field's help and its check read them; ``core.task.PLAN_ERROR_FEATURES`` names the entries
+#: of each, and ``FormationTask.observe`` writes them.
+PLAN_ERRORS = {
+    "vr": "the VR law's error: the predecessor minus one's virtual point, the slot offset to it turned by one's "
+          "own heading. On a curved path it is not zero where both robots hold their slots, since there one's "
+          "heading is the slot's reference heading, not the leader's",
+    "slot": "one's slot error minus the predecessor's (a sub-leader's predecessor, the leader, has none), in one's "
+            "frame: zero wherever both hold their slots, on any path; the VR law's error on a straight path once "
+            "the headings agree",
+}
 N_FOLLOWERS_MAX = 4096
 TRAJECTORY_SCALE_MIN, TRAJECTORY_SCALE_MAX = 0.01, 100.0  # the leader path's lengths, times the default's
 RENDER_PX_PER_M_MIN, RENDER_PX_PER_M_MAX = 1e-3, 1e4
@@ -299,6 +310,9 @@ class CascadeFormationConfig:
         "and turn rate over omega_max_rad_s, this step; core.slot_reference): the feed-forward the expert holds "
         "its slot with. Without it a policy learns of a change in the leader's turn only from the slot error it "
         "leaves", flag=True)
+    plan_error: str = option(
+        "vr", "observation", "with observe_plan, what its last two entries hold (tanh of a distance over "
+        "obs_fine_scale_m): " + "; ".join(f"'{name}' ({what})" for name, what in PLAN_ERRORS.items()))
     terminate_on_collision: bool = option(True, "scenario", "end the episode when two bodies overlap")
     team_reward: bool = option(False, "reward", "every agent gets the mean of the agents' rewards")
     reward_progress: float = _weight(1.0, "weight of closing on the slot, (|e_before| - |e|) / (v_max dt)")
@@ -374,6 +388,8 @@ class CascadeFormationConfig:
         if not isinstance(self.slot_assignment, str) or self.slot_assignment not in SLOT_ASSIGNMENTS:
             raise ValueError(f"slot_assignment must be one of {list(SLOT_ASSIGNMENTS)}, got "
                              f"{_short(self.slot_assignment)}")
+        if not isinstance(self.plan_error, str) or self.plan_error not in PLAN_ERRORS:
+            raise ValueError(f"plan_error must be one of {list(PLAN_ERRORS)}, got {_short(self.plan_error)}")
         self._field("n_neighbours", 0, 64, low_open=False, integer=True)
         self._field("obs_distance_scale_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)
         self._field("obs_fine_scale_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)

@@ -18,7 +18,8 @@ from .fleet import Fleet, Scenario
 from .kinematics import heading_difference, into_frame, wrap_angle
 from .planning import PopPlan
 
-__all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "SLOT_MOTION_FEATURES",
+__all__ = ["FormationTask", "OBS_CLIP", "NEIGHBOUR_FEATURES", "PLAN_FEATURES", "PLAN_ERROR_FEATURES",
+           "plan_features", "SLOT_MOTION_FEATURES",
            "ROBOT_STATE_FEATURES", "observation_layout", "state_layout"]
 
 OBS_CLIP = 10.0
@@ -28,8 +29,18 @@ _NEIGHBOUR_FEATURE = {name: i for i, name in enumerate(NEIGHBOUR_FEATURES)}
 SLOT_MOTION_FEATURES = ("slot_v", "slot_omega")
 #: Each robot's entries of the global state (:meth:`FormationTask.state`), the leader first.
 ROBOT_STATE_FEATURES = ("x", "y", "sin_dtheta", "cos_dtheta", "v", "omega")
+#: The last two entries of the plan block, by the config's ``plan_error`` (``config.PLAN_ERRORS``
+#: says what each holds).
+PLAN_ERROR_FEATURES = {"vr": ("vr_x_fine", "vr_y_fine"), "slot": ("slot_error_rel_pred_x_fine",
+                                                                  "slot_error_rel_pred_y_fine")}
+#: The plan block (``observe_plan``) under the default ``plan_error``; :func:`plan_features` gives any config's.
 PLAN_FEATURES = ("pop_dx", "pop_dy", "is_sub_leader", "pred_dx", "pred_dy", "pred_sin_dtheta", "pred_cos_dtheta",
-                 "pred_vx", "pred_vy", "pred_slot_dx", "pred_slot_dy", "vr_x_fine", "vr_y_fine")
+                 "pred_vx", "pred_vy", "pred_slot_dx", "pred_slot_dy") + PLAN_ERROR_FEATURES["vr"]
+
+
+def plan_features(config: CascadeFormationConfig) -> tuple[str, ...]:
+    """The names of the plan block of ``config``'s observation (``observe_plan``), in order."""
+    return PLAN_FEATURES[:-2] + PLAN_ERROR_FEATURES[config.plan_error]
 
 
 def observation_layout(config: CascadeFormationConfig) -> list[str]:
@@ -42,7 +53,7 @@ def observation_layout(config: CascadeFormationConfig) -> list[str]:
     for k in range(config.n_neighbours):
         names += [f"neighbour{k}_{f}" for f in NEIGHBOUR_FEATURES]
     if config.observe_plan:
-        names += list(PLAN_FEATURES)
+        names += list(plan_features(config))
     if config.observe_slot_motion:
         names += list(SLOT_MOTION_FEATURES)
     return names
@@ -521,15 +532,24 @@ class FormationTask:
             off_x, off_y = fleet.pred_offset[..., 0].T, fleet.pred_offset[..., 1].T
             clip(off_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[at["pred_slot_dx"]])
             clip(off_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[at["pred_slot_dy"]])
-            # What the VR law drives to zero: the predecessor minus one's virtual point
-            # p + R(theta) (l, r), (l, r) = -offset, in one's frame: rel + offset. It equals
-            # the error to the slot behind the predecessor only once the headings agree.
-            rel_x += off_x
-            rel_y += off_y
+            if cfg.plan_error == "vr":
+                # What the VR law drives to zero: the predecessor minus one's virtual point
+                # p + R(theta) (l, r), (l, r) = -offset, in one's frame: rel + offset. It
+                # equals the error to the slot behind the predecessor only once the headings agree.
+                rel_x += off_x
+                rel_y += off_y
+            else:
+                # One's slot error minus the predecessor's: the slots are the leader's pose plus
+                # R(theta_L) offset, so in one's frame it is rel + R(theta_L - theta) offset.
+                cl, sl = fleet.cos_rb[0], fleet.sin_rb[0]
+                cos_d, sin_d = cl * c + sl * s, sl * c - cl * s
+                rel_x += cos_d * off_x - sin_d * off_y
+                rel_y += sin_d * off_x + cos_d * off_y
             rel_x *= 1.0 / cfg.obs_fine_scale_m
             rel_y *= 1.0 / cfg.obs_fine_scale_m
-            np.tanh(rel_x, out=cols[at["vr_x_fine"]])
-            np.tanh(rel_y, out=cols[at["vr_y_fine"]])
+            error_x, error_y = PLAN_ERROR_FEATURES[cfg.plan_error]
+            np.tanh(rel_x, out=cols[at[error_x]])
+            np.tanh(rel_y, out=cols[at[error_y]])
         if cfg.observe_slot_motion:
             # The held slot's reference robot's command this step (core.slot_reference): its
             # speed and turn rate, the leader's own on a straight path.
