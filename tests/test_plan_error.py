@@ -102,7 +102,11 @@ def test_a_fine_tune_changes_plan_error_only_when_asked_and_records_what_it_chan
                 finetune_hard_start_probe_episodes=0)
     with pytest.raises(ValueError, match="plan_error='vr' there, 'slot' here"):
         train_ppo(slot, tmp_path / "refused", 32, init=dagger["model"], **tiny)
-    with pytest.raises(ValueError, match=r"\['plan_errors'\] are not observation fields"):
+    with pytest.raises(ValueError, match="init_observation_change must be a sequence of observation field names"):
+        train_ppo(slot, tmp_path / "refused", 32, init=dagger["model"], init_observation_change="plan_error", **tiny)
+    with pytest.raises(ValueError, match="give init"):
+        train_ppo(slot, tmp_path / "refused", 32, init_observation_change=("plan_error",), **tiny)
+    with pytest.raises(ValueError, match=r"init_observation_change: \['plan_errors'\] are not observation fields"):
         train_ppo(slot, tmp_path / "refused", 32, init=dagger["model"], init_observation_change=("plan_errors",),
                   **tiny)
     with pytest.raises(ValueError, match="observe_plan=True there, False here"):  # the others are still checked

@@ -21,7 +21,13 @@ import numpy as np
 
 from cascade_env.core.config import CascadeFormationConfig
 
-from .records import attach_training_record, check_model_config, recorded_observation, training_record
+from .records import (
+    OBSERVATION_FIELDS,
+    attach_training_record,
+    check_model_config,
+    recorded_observation,
+    training_record,
+)
 from .registry import model_record
 from .sb3_models import atomic_checkpoint_callback, load_model, make_model, make_vec_env, save_run
 from .settings import PPOSettings
@@ -91,6 +97,16 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
 
     if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
         raise ValueError(f"timesteps must be an integer >= 1, got {timesteps!r}")
+    if isinstance(init_observation_change, str) or not all(isinstance(n, str) for n in init_observation_change):
+        raise ValueError("init_observation_change must be a sequence of observation field names (such as "
+                         f"('plan_error',)), got {init_observation_change!r}")
+    unknown = sorted(set(init_observation_change) - set(OBSERVATION_FIELDS))
+    if unknown:
+        raise ValueError(f"init_observation_change: {unknown} are not observation fields; they are "
+                         f"{list(OBSERVATION_FIELDS)}")
+    if init_observation_change and init is None:
+        raise ValueError(f"init_observation_change={list(init_observation_change)} changes what a model to "
+                         "fine-tune observed: give init")
     hp = (settings or PPOSettings.defaults()).replace(**overrides)
     configs = [config] if tasks is None else configs_for(tasks, config, None if init is not None else hp.view)
     if design is not None and design not in DESIGNS:

@@ -97,7 +97,7 @@ def check_model_config(record: Mapping[str, Any], config: CascadeFormationConfig
     """
     unknown = sorted(set(allowed) - set(OBSERVATION_FIELDS))
     if unknown:
-        raise ValueError(f"{where}: {unknown} are not observation fields; they are {list(OBSERVATION_FIELDS)}")
+        raise ValueError(f"allowed: {unknown} are not observation fields; they are {list(OBSERVATION_FIELDS)}")
     options = recorded_observation(record, where)
     differ = [name for name in OBSERVATION_FIELDS if options[name] != getattr(config, name) and name not in allowed]
     if differ:

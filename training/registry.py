@@ -9,9 +9,12 @@ spec, as ``--policy`` and ``--init`` do.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .records import config_from_dict, read_record_file, read_training_record
+
+if TYPE_CHECKING:
+    from cascade_env.core.config import CascadeFormationConfig
 
 __all__ = ["PRETRAINED_DIR", "PRETRAINED_PREFIX", "pretrained_names", "pretrained_files", "model_path",
            "model_record", "model_config", "load_pretrained"]
@@ -61,7 +64,7 @@ def model_record(spec: str | Path) -> tuple[dict[str, Any], str] | None:
     return read_training_record(spec)
 
 
-def model_config(spec: str | Path, flag: str = "--policy"):
+def model_config(spec: str | Path, flag: str = "--policy") -> CascadeFormationConfig:
     """The env config a model spec's training record holds (the config it was trained on and acts with).
 
     ``ValueError`` naming ``flag`` and ``spec`` where there is no model, or it has no record.
