@@ -15,7 +15,8 @@ import time
 
 from cascade_env import CascadeFormationConfig
 from training.evaluation import evaluate
-from training.registry import model_config, model_record
+from training.records import config_from_dict
+from training.registry import model_record
 
 
 def main() -> None:
@@ -25,8 +26,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--rounds", type=int, default=1)
     args = parser.parse_args()
-    found = args.policy not in ("expert", "hybrid", "vr") and model_record(args.policy)
-    config = model_config(args.policy) if found else CascadeFormationConfig()
+    found = None if args.policy in ("expert", "hybrid", "vr") else model_record(args.policy)
+    config = config_from_dict(found[0]["config"]) if found else CascadeFormationConfig()
     walls: dict[bool, list[float]] = {True: [], False: []}
     for _ in range(args.rounds):
         for batched in (True, False, True):

@@ -95,9 +95,6 @@ def check_model_config(record: Mapping[str, Any], config: CascadeFormationConfig
     them on purpose). The ValueError names each differing field with both
     values: the model's (``where``) and the config's.
     """
-    unknown = sorted(set(allowed) - set(OBSERVATION_FIELDS))
-    if unknown:
-        raise ValueError(f"allowed: {unknown} are not observation fields; they are {list(OBSERVATION_FIELDS)}")
     options = recorded_observation(record, where)
     differ = [name for name in OBSERVATION_FIELDS if options[name] != getattr(config, name) and name not in allowed]
     if differ:
