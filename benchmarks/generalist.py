@@ -7,9 +7,9 @@
         [--residual-scale 1.0] [--dart 0.0] [--iterations 4] [--episodes-per-iteration 256]
         [--epochs-per-iteration 2] [--beta-decay 0.5] [--net-arch 256,256] [--finetune-timesteps 6000000]
         [--finetune-fleets 256] [--imitation-steps 0] [--init MODEL] [--value-warmup 0.3] [--smoothness 0.5]
-        [--tolerance-margin 0.0] [--finetune-env reward_NAME=VALUE ...]
+        [--tolerance-margin 0.0] [--finetune-env FIELD=VALUE ...]
         [--action-filter 0.8] [--eval-episodes 20] [--redraw] [--observe-slot-motion] [--seed 0]
-        [--slot-assignment least_squares|optimal|index] [--plan-error vr|slot]
+        [--slot-assignment least_squares|optimal|index] [--plan-error vr|slot] [--pop-observed always|until_slot]
         [--init-observation-change FIELD ...]
         [--skip dagger finetune]
 
@@ -61,7 +61,8 @@ from typing import Any
 import numpy as np
 
 from cascade_env import CascadeFormationConfig
-from cascade_env.core.config import PLAN_ERRORS, SLOT_ASSIGNMENTS
+from cascade_env.core import options
+from cascade_env.core.config import PLAN_ERRORS, POP_OBSERVATIONS, SLOT_ASSIGNMENTS
 from cascade_env.io import write_json_atomic
 from training.dagger import train_dagger
 from training.model_policy import check_action_filter_alpha, write_action_filter
@@ -77,6 +78,8 @@ from training.task_evaluation import (
 from training.tasks import held_out_factors_in, load_task_set, overlap
 
 _DEFAULT_ASSIGNMENT = CascadeFormationConfig().slot_assignment  # the env's own default
+#: What --finetune-env may set: the config's reward group, as declared.
+_REWARD_FIELDS = [f.name for f in options.declared(CascadeFormationConfig) if f.metadata["group"] == "reward"]
 
 EVAL_SEED = 50_000  # the table's episodes: apart from training's and validation's seeds
 
@@ -146,9 +149,9 @@ def main() -> None:
                         help="the fine-tune's fleets, spread over the training cells")
     parser.add_argument("--smoothness", type=float, default=0.5,
                         help="reward_smoothness of the fine-tune's env (the env's default is 0.05)")
-    parser.add_argument("--finetune-env", nargs="*", default=[], metavar="reward_NAME=VALUE",
-                        help="reward weights of the fine-tune's env besides --smoothness (for example "
-                             "reward_in_formation=2.0)")
+    parser.add_argument("--finetune-env", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="fields of the config's reward group for the fine-tune's env besides --smoothness "
+                             f"(for example reward_in_formation=2.0 or team_reward=true): {_REWARD_FIELDS}")
     parser.add_argument("--action-filter", type=float, default=0.8,
                         help="the fine-tuned model's deployment low-pass coefficient in [0, 1) (0: none)")
     parser.add_argument("--eval-episodes", type=int, default=20, help="episodes per cell of the table")
@@ -163,6 +166,8 @@ def main() -> None:
                              "observe_slot_motion)")
     parser.add_argument("--plan-error", default=CascadeFormationConfig.plan_error, choices=list(PLAN_ERRORS),
                         help="what the plan's last two observed entries hold (the config's plan_error)")
+    parser.add_argument("--pop-observed", default=CascadeFormationConfig.pop_observed, choices=list(POP_OBSERVATIONS),
+                        help="when the plan's P.O.P entries are observed (the config's pop_observed)")
     parser.add_argument("--init-observation-change", nargs="*", default=[], metavar="FIELD",
                         help="observation fields (such as plan_error) the fine-tune changes from its --init "
                              "model's, the observation's size kept")
@@ -173,7 +178,6 @@ def main() -> None:
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     train, held = load_task_set(args.train), load_task_set(args.held_out)
     train = dataclasses.replace(train, redraw=args.redraw or train.redraw)
     train_eval = load_task_set(args.train_eval or (args.train if len(train) <= 100 else "train-grid-all-turns"))
@@ -189,7 +193,8 @@ def main() -> None:
     net_arch = [int(w) for w in args.net_arch.split(",")]
     config = CascadeFormationConfig(observe_plan=True, observe_last_action=False,
                                     observe_slot_motion=args.observe_slot_motion,
-                                    slot_assignment=args.slot_assignment, plan_error=args.plan_error)
+                                    slot_assignment=args.slot_assignment, plan_error=args.plan_error,
+                                    pop_observed=args.pop_observed)
     if args.n_neighbours is not None:
         config = config.replace(n_neighbours=args.n_neighbours)
     finetune_env = {"reward_smoothness": args.smoothness}
@@ -197,12 +202,15 @@ def main() -> None:
         finetune_env["reward_tolerance_margin"] = args.tolerance_margin
     for item in args.finetune_env:
         key, sep, value = item.partition("=")
-        if not sep or key not in CascadeFormationConfig.__dataclass_fields__ or not key.startswith("reward_"):
-            raise SystemExit(f"--finetune-env: expected reward_NAME=NUMBER with a config reward field, got {item!r}")
-        try:
-            finetune_env[key] = float(value)
-        except ValueError:
-            raise SystemExit(f"--finetune-env: {key} takes a number, got {value!r}") from None
+        if not sep or key not in _REWARD_FIELDS:
+            raise SystemExit(f"--finetune-env: expected FIELD=VALUE with FIELD one of the config's reward group "
+                             f"{_REWARD_FIELDS}, got {item!r}")
+        finetune_env[key] = options.parse_value(options.field_type(CascadeFormationConfig, key), value)
+    try:
+        config.replace(**finetune_env)
+    except ValueError as exc:
+        raise SystemExit(f"--finetune-env: {exc}") from None
+    out.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {"train": train.to_dict(), "held_out": held.to_dict(), "args": vars(args),
                                "stages": {}, "tables": {}}
     t_start = time.perf_counter()

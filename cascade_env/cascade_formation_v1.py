@@ -67,7 +67,8 @@ class raw_env(SingleFleetView, ParallelEnv, EzPickle):
     |                  | one's heading ``clip((d - 2 r_b) / (cos b 2 (r_c - r_b)), -1, 1)``    |
     |                  | when it is ahead (bearing ``b``, ``cos b > 0``) and ``d < 2 r_c``,    |
     |                  | else 1                                                                |
-    | +13              | with ``observe_plan``: P.O.P spot ``dx / s``, ``dy / s``; 1 if        |
+    | +13              | with ``observe_plan``: P.O.P spot ``dx / s``, ``dy / s`` (with        |
+    |                  | ``pop_observed="until_slot"``: 0 once within ``f`` of its slot); 1 if |
     |                  | sub-leader (heads a platoon); predecessor's (the leader for a         |
     |                  | sub-leader) ``dx / s``, ``dy / s``, ``sin``/``cos`` of relative       |
     |                  | heading, its velocity in one's frame ``/ v_max``; the slot offset to  |

@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 FIELDS = options.declared(CascadeFormationConfig)
 # The text fields take names no rule derives from their type: one valid name each, other than the default.
 NAMES = {"formation": "wedge", "trajectory": "circle", "slot_assignment": "index", "dtype": "float32",
-         "formation_variants": "wedge", "path_variants": "circle", "plan_error": "slot"}
+         "formation_variants": "wedge", "path_variants": "circle", "plan_error": "slot",
+         "pop_observed": "until_slot"}
 UNIT_OF_SUFFIX = (("_m_s", "m/s"), ("_rad_s", "rad/s"), ("_px_per_m", "px/m"), ("_per_m", "1/m"),
                   ("_per_rad", "1/rad"), ("_px", "px"), ("_m", "m"), ("_rad", "rad"), ("_s", "s"))
 

@@ -51,9 +51,10 @@ def test_the_pipeline_trains_the_set_encoder_residual_design_with_dart(tmp_path)
                 "--episodes-per-iteration", "2", "--finetune-timesteps", "4096", "--finetune-fleets", "2",
                 "--eval-episodes", "1", "--net-arch", "8", "--encoder", "attention", "--encoder-width", "8",
                 "--n-neighbours", "4", "--design", "residual", "--residual-scale", "0.5", "--dart", "0.2",
-                "--tolerance-margin", "1.0")
+                "--tolerance-margin", "1.0", "--pop-observed", "until_slot", "--finetune-env", "team_reward=true")
     assert done.returncode == 0, done.stderr[-2000:]
     record = json.loads((out / "finetune" / "training.json").read_text())
+    assert record["config"]["pop_observed"] == "until_slot" and record["config"]["team_reward"] is True
     assert record["design"] == "residual" and record["residual_scale"] == 0.5
     assert record["settings"]["encoder"] == "attention" and record["config"]["n_neighbours"] == 4
     assert record["config"]["reward_tolerance_margin"] == 1.0
@@ -67,6 +68,18 @@ def test_the_pipeline_trains_the_set_encoder_residual_design_with_dart(tmp_path)
 def test_a_bad_filter_is_refused_before_any_work(tmp_path):
     done = _run("benchmarks/generalist.py", "--out", str(tmp_path / "g"), "--action-filter", "1")
     assert done.returncode != 0 and "--action-filter must be a number in [0, 1)" in done.stderr
+    assert not (tmp_path / "g").exists()
+
+
+@pytest.mark.parametrize("item, message", [
+    ("reward_in_formation", "expected FIELD=VALUE with FIELD one of the config's reward group"),
+    ("n_followers=3", "expected FIELD=VALUE with FIELD one of the config's reward group"),
+    ("team_reward=maybe", "team_reward must be True or False, got 'maybe'"),
+    ("reward_collision=-1", "reward_collision must be"),
+])
+def test_a_bad_fine_tune_env_field_is_refused_by_name_before_any_work(tmp_path, item, message):
+    done = _run("benchmarks/generalist.py", "--out", str(tmp_path / "g"), "--finetune-env", item)
+    assert done.returncode != 0 and f"--finetune-env: {message}" in done.stderr
     assert not (tmp_path / "g").exists()
 
 

@@ -117,7 +117,15 @@ def test_the_generalist_is_v1s_and_its_v0_predecessor_stays_as_generalist_v0():
     assert all(_flag(c, "--slot-assignment") == "optimal" for c in commands[:len(v0_commands)])
     assert all(_flag(c, "--slot-assignment") is None for c in commands[len(v0_commands):])  # v1's default
     assert record["init"] == _flag(commands[-1], "--init")
-    assert recorded_observation(record) == recorded_observation(earlier)
+    # It observes as v0's did but for the P.O.P, released once a follower nears its slot: the run of the chain
+    # that changed it says so, and every run after it observes the same.
+    observed, before = recorded_observation(record), recorded_observation(earlier)
+    assert observed["pop_observed"] == "until_slot" and before["pop_observed"] == "always"
+    assert {k: v for k, v in observed.items() if k != "pop_observed"} == {
+        k: v for k, v in before.items() if k != "pop_observed"}
+    changed = [i for i, c in enumerate(commands) if _flag(c, "--init-observation-change") == "pop_observed"]
+    assert len(changed) == 1 and all(_flag(c, "--pop-observed") == "until_slot" for c in commands[changed[0]:])
+    assert all(_flag(c, "--pop-observed") is None for c in commands[:changed[0]])
     assert {k: record[k] for k in ("tasks", "design")} == {k: earlier[k] for k in ("tasks", "design")}
     # The same settings (the later record also names the settings added since, at their defaults).
     assert {k: record["settings"][k] for k in earlier["settings"]} == earlier["settings"]

@@ -58,6 +58,17 @@ PLAN_ERRORS = {
             "frame: zero wherever both hold their slots, on any path; the VR law's error on a straight path once "
             "the headings agree",
 }
+#: When the P.O.P entries of the plan (``observe_plan``: ``pop_dx``, ``pop_dy``) are observed, by
+#: ``pop_observed``: the field's help and its check read them; ``FormationTask`` latches and
+#: writes them.
+POP_OBSERVATIONS = {
+    "always": "at every step of the episode. The P.O.P is a fixed point of the world, so once a follower holds "
+              "its slot on a curved path the entries keep turning round it with the leader, an input with no "
+              "bearing on the slot that a learned policy's actions still move with",
+    "until_slot": "until the follower first comes within obs_fine_scale_m of its slot (where the fine slot "
+                  "error resolves it), then 0 to the episode's end: the cascade's P.O.P is where a platoon "
+                  "organizes on its way, not a place to return to",
+}
 N_FOLLOWERS_MAX = 4096
 TRAJECTORY_SCALE_MIN, TRAJECTORY_SCALE_MAX = 0.01, 100.0  # the leader path's lengths, times the default's
 RENDER_PX_PER_M_MIN, RENDER_PX_PER_M_MAX = 1e-3, 1e4
@@ -313,6 +324,9 @@ class CascadeFormationConfig:
     plan_error: str = option(
         "vr", "observation", "with observe_plan, what its last two entries hold (tanh of a distance over "
         "obs_fine_scale_m): " + "; ".join(f"'{name}' ({what})" for name, what in PLAN_ERRORS.items()))
+    pop_observed: str = option(
+        "always", "observation", "with observe_plan, when its P.O.P entries are observed: "
+        + "; ".join(f"'{name}' ({what})" for name, what in POP_OBSERVATIONS.items()))
     terminate_on_collision: bool = option(True, "scenario", "end the episode when two bodies overlap")
     team_reward: bool = option(False, "reward", "every agent gets the mean of the agents' rewards")
     reward_progress: float = _weight(1.0, "weight of closing on the slot, (|e_before| - |e|) / (v_max dt)")
@@ -390,6 +404,8 @@ class CascadeFormationConfig:
                              f"{_short(self.slot_assignment)}")
         if not isinstance(self.plan_error, str) or self.plan_error not in PLAN_ERRORS:
             raise ValueError(f"plan_error must be one of {list(PLAN_ERRORS)}, got {_short(self.plan_error)}")
+        if not isinstance(self.pop_observed, str) or self.pop_observed not in POP_OBSERVATIONS:
+            raise ValueError(f"pop_observed must be one of {list(POP_OBSERVATIONS)}, got {_short(self.pop_observed)}")
         self._field("n_neighbours", 0, 64, low_open=False, integer=True)
         self._field("obs_distance_scale_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)
         self._field("obs_fine_scale_m", 0.0, LENGTH_MAX_M, floor=LENGTH_MIN_M)

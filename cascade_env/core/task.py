@@ -92,6 +92,9 @@ class FormationTask:
         intrusion: ``(B, N)`` summed depth of clearance-circle overlaps, each in ``[0, 1]``.
         clearance_contacts, body_contact: ``(B, N)`` robots within ``2 clearance_radius_m``; body overlap.
         in_formation: ``(B, N)`` within both formation tolerances.
+        pop_released: ``(B, N)`` whether the follower has come within ``obs_fine_scale_m`` of its
+            slot in this episode so far; with ``pop_observed="until_slot"`` its P.O.P entries read 0
+            from then on. Kept under either setting.
     """
 
     def __init__(self, config: CascadeFormationConfig, batch_size: int = 1) -> None:
@@ -129,6 +132,7 @@ class FormationTask:
         self.clearance_contacts_nb = np.zeros((n, b), dtype=np.int64)
         self.body_contact_nb = np.zeros((n, b), dtype=bool)
         self.in_formation_nb = np.zeros((n, b), dtype=bool)
+        self.pop_released_nb = np.zeros((n, b), dtype=bool)
         self._make_views()
         self._neighbour_key_bits = max(int(config.n_robots - 1).bit_length(), 1)
         # Buffers of the per-step path. Fresh arrays of this size cost as much in page
@@ -167,7 +171,8 @@ class FormationTask:
     #: The ``(B, N)`` views of the follower-major ``(N, B)`` buffers, by the buffer they show.
     _VIEWS = {"slot_heading_error": "slot_heading_error_nb", "pos_err_m": "pos_err_nb", "head_err_rad": "head_err_nb",
               "min_dist_m": "min_dist_nb", "intrusion": "intrusion_nb", "clearance_contacts": "clearance_contacts_nb",
-              "body_contact": "body_contact_nb", "in_formation": "in_formation_nb"}
+              "body_contact": "body_contact_nb", "in_formation": "in_formation_nb",
+              "pop_released": "pop_released_nb"}
 
     def _make_views(self) -> None:
         self.slot_error = self.slot_error_nb.transpose(2, 1, 0)
@@ -225,6 +230,7 @@ class FormationTask:
         self._start_pose[ids] = poses
         if self.plans_pops:
             self.pop_xy[ids] = self._pop_plan(poses, self.fleet.slot_of[ids], variants)
+        self.pop_released_nb[:, ids] = False
         self._update_status(ids)
 
     def _check_variants(self, variants, count: int) -> np.ndarray:
@@ -352,6 +358,10 @@ class FormationTask:
         abs_head = np.abs(head)
         self.pos_err_nb[:, sel] = pos_err
         self.head_err_nb[:, sel] = abs_head
+        if ids is None:
+            np.logical_or(self.pop_released_nb, pos_err < cfg.obs_fine_scale_m, out=self.pop_released_nb)
+        else:
+            self.pop_released_nb[:, sel] |= pos_err < cfg.obs_fine_scale_m
         r_c, r_b = cfg.clearance_radius_m, cfg.body_radius_m
         # Reductions over the other robot run along the geometry's leading axis: row operations.
         min_dist = dist.min(axis=0)
@@ -508,6 +518,9 @@ class FormationTask:
             pop_x, pop_y = into_frame(self.pop_xy[..., 0].T - x, self.pop_xy[..., 1].T - y, c, s)
             clip(pop_x * scale, -OBS_CLIP, OBS_CLIP, out=cols[at["pop_dx"]])
             clip(pop_y * scale, -OBS_CLIP, OBS_CLIP, out=cols[at["pop_dy"]])
+            if cfg.pop_observed == "until_slot":  # the P.O.P passed once the slot is near (config.POP_OBSERVATIONS)
+                np.copyto(cols[at["pop_dx"]], 0.0, where=self.pop_released_nb)
+                np.copyto(cols[at["pop_dy"]], 0.0, where=self.pop_released_nb)
             cols[at["is_sub_leader"]] = fleet.is_head.T
             # The predecessor (robot pred of env e) is entry pred * B + e of a robot-major row.
             pred = fleet.pred_robot.T * b
