@@ -207,7 +207,7 @@ def main() -> None:
                              f"{_REWARD_FIELDS}, got {item!r}")
         finetune_env[key] = options.parse_value(options.field_type(CascadeFormationConfig, key), value)
     try:
-        config.replace(**finetune_env)
+        finetune_config = config.replace(**finetune_env)
     except ValueError as exc:
         raise SystemExit(f"--finetune-env: {exc}") from None
     out.mkdir(parents=True, exist_ok=True)
@@ -235,7 +235,7 @@ def main() -> None:
     if "finetune" not in args.skip:
         t0 = time.perf_counter()
         warmup = {} if args.value_warmup is None else {"finetune_value_warmup_fraction": args.value_warmup}
-        tuned = train_ppo(config.replace(**finetune_env), out / "finetune", args.finetune_timesteps,
+        tuned = train_ppo(finetune_config, out / "finetune", args.finetune_timesteps,
                           seed=args.seed, init=args.init or str(out / "dagger" / "last.zip"), **warmup,
                           progress_bar=False, eval_episodes=0, learning_rate=args.finetune_lr, tasks=train,
                           finetune_hard_start_probe_episodes=min(10 * len(train), 1000),

@@ -33,14 +33,16 @@ ROBOT_STATE_FEATURES = ("x", "y", "sin_dtheta", "cos_dtheta", "v", "omega")
 #: says what each holds).
 PLAN_ERROR_FEATURES = {"vr": ("vr_x_fine", "vr_y_fine"), "slot": ("slot_error_rel_pred_x_fine",
                                                                   "slot_error_rel_pred_y_fine")}
+# The plan block's entries before its error's, the same under every ``plan_error``.
+_PLAN_FIRST = ("pop_dx", "pop_dy", "is_sub_leader", "pred_dx", "pred_dy", "pred_sin_dtheta", "pred_cos_dtheta",
+               "pred_vx", "pred_vy", "pred_slot_dx", "pred_slot_dy")
 #: The plan block (``observe_plan``) under the default ``plan_error``; :func:`plan_features` gives any config's.
-PLAN_FEATURES = ("pop_dx", "pop_dy", "is_sub_leader", "pred_dx", "pred_dy", "pred_sin_dtheta", "pred_cos_dtheta",
-                 "pred_vx", "pred_vy", "pred_slot_dx", "pred_slot_dy") + PLAN_ERROR_FEATURES["vr"]
+PLAN_FEATURES = _PLAN_FIRST + PLAN_ERROR_FEATURES["vr"]
 
 
 def plan_features(config: CascadeFormationConfig) -> tuple[str, ...]:
     """The names of the plan block of ``config``'s observation (``observe_plan``), in order."""
-    return PLAN_FEATURES[:-2] + PLAN_ERROR_FEATURES[config.plan_error]
+    return _PLAN_FIRST + PLAN_ERROR_FEATURES[config.plan_error]
 
 
 def observation_layout(config: CascadeFormationConfig) -> list[str]:
