@@ -5,12 +5,12 @@
         [--extrapolation held-out-extrapolation] [--factors held-out-factors]
         [--encoder mlp|attention] [--encoder-width 64] [--n-neighbours K] [--design pure|residual]
         [--residual-scale 1.0] [--dart 0.0] [--iterations 4] [--episodes-per-iteration 256]
-        [--epochs-per-iteration 2] [--beta-decay 0.5] [--net-arch 256,256] [--finetune-timesteps 6000000]
+        [--epochs-per-iteration 2] [--beta-decay 0.5] [--net-arch 256,256] [--finetune-timesteps 6000000 ...]
         [--finetune-fleets 256] [--imitation-steps 0] [--init MODEL] [--value-warmup 0.3] [--smoothness 0.5]
         [--tolerance-margin 0.0] [--finetune-env FIELD=VALUE ...]
         [--action-filter 0.8] [--eval-episodes 20] [--redraw] [--observe-slot-motion] [--seed 0]
         [--slot-assignment least_squares|optimal|index] [--plan-error vr|slot] [--pop-observed always|until_slot]
-        [--init-observation-change FIELD ...]
+        [--init-observation-change FIELD ...] [--train-precision float32|bfloat16]
         [--skip dagger finetune]
 
 The whole pipeline, each stage timed:
@@ -31,7 +31,9 @@ The whole pipeline, each stage timed:
    for room inside the 5 cm / 5 degree tolerance (``reward_tolerance_margin``),
    and with ``--imitation-steps`` the actor fitted after each update to the
    expert's actions on the near-contact states it visits (each cell's own expert);
-   the fine-tuned model's record then holds the deployment low-pass
+   with several ``--finetune-timesteps``, one fine-tune after another, each
+   from the last one's model, its hard starts probed again from that model's
+   failures; the fine-tuned model's record then holds the deployment low-pass
    ``--action-filter`` (``u = alpha u_prev + (1 - alpha) pi(o)``,
    :class:`training.model_policy.ModelPolicy`), with which it is scored and shipped;
 3. the per-cell tables (:func:`training.task_evaluation.evaluate_tasks`) of both
@@ -41,6 +43,10 @@ The whole pipeline, each stage timed:
    the extrapolation cells (N = 24) and one held-out factor at a time, as JSON and
    heat maps, and per-axis tables (:func:`training.task_evaluation.axis_table`) of
    the held-out ones.
+
+``--train-precision bfloat16`` trains the policy's encoder and hidden layers in
+bfloat16 (:mod:`training.precision`), its heads and saved models float32; with
+``OMP_NUM_THREADS=2`` the updates use both cores.
 
 Targets: on training cells >= 0.95 of the expert's success with collisions
 <= 0.5 %; on held-out cells >= 0.90 of it with collisions <= 1 %; the fine-tune
@@ -67,6 +73,8 @@ from cascade_env.io import write_json_atomic
 from training.dagger import train_dagger
 from training.model_policy import check_action_filter_alpha, write_action_filter
 from training.ppo import train_ppo
+from training.precision import PRECISIONS
+from training.settings import DAggerSettings
 from training.task_evaluation import (
     axis_table,
     draw_task_heatmap,
@@ -133,7 +141,10 @@ def main() -> None:
     parser.add_argument("--beta-decay", type=float, default=0.5,
                         help="DAgger: the expert drives a fleet with probability beta_decay ** iteration")
     parser.add_argument("--net-arch", default="256,256")
-    parser.add_argument("--finetune-timesteps", type=int, default=6_000_000)
+    parser.add_argument("--finetune-timesteps", type=int, nargs="+", default=[6_000_000], metavar="STEPS",
+                        help="the fine-tune's agent-steps; several values: one fine-tune after another, each from "
+                             "the last one's model with its hard starts probed again, the critic's warm-up in the "
+                             "first only (stages finetune_1, ..., the last in finetune)")
     parser.add_argument("--finetune-lr", type=float, default=3e-5)
     parser.add_argument("--init", default=None, metavar="MODEL",
                         help="the model the fine-tune starts from (default: this run's DAgger's last iterate, "
@@ -171,12 +182,18 @@ def main() -> None:
     parser.add_argument("--init-observation-change", nargs="*", default=[], metavar="FIELD",
                         help="observation fields (such as plan_error) the fine-tune changes from its --init "
                              "model's, the observation's size kept")
+    parser.add_argument("--train-precision", default=DAggerSettings.defaults().train_precision,
+                        choices=list(PRECISIONS),
+                        help="the arithmetic of the policy's body while DAgger and PPO train (training.precision)")
     parser.add_argument("--skip", nargs="*", default=[], choices=["dagger", "finetune"])
     args = parser.parse_args()
     try:
         check_action_filter_alpha(args.action_filter, "--action-filter")
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
+    short = [n for n in args.finetune_timesteps if n < 1]
+    if short:
+        raise SystemExit(f"--finetune-timesteps: each stage's agent-steps must be an integer >= 1, got {short}")
     out = Path(args.out)
     train, held = load_task_set(args.train), load_task_set(args.held_out)
     train = dataclasses.replace(train, redraw=args.redraw or train.redraw)
@@ -229,26 +246,35 @@ def main() -> None:
                               net_arch=net_arch, episodes_per_iteration=args.episodes_per_iteration,
                               epochs_per_iteration=args.epochs_per_iteration, beta_decay=args.beta_decay,
                               encoder=args.encoder, encoder_width=args.encoder_width, action_noise_std=args.dart,
-                              design=args.design, residual_scale=args.residual_scale)
+                              design=args.design, residual_scale=args.residual_scale,
+                              train_precision=args.train_precision)
         stage("dagger", time.perf_counter() - t0, {"samples": dagger["samples"],
                                                     "selected_iteration": dagger["selected_iteration"]})
     if "finetune" not in args.skip:
-        t0 = time.perf_counter()
-        warmup = {} if args.value_warmup is None else {"finetune_value_warmup_fraction": args.value_warmup}
-        tuned = train_ppo(finetune_config, out / "finetune", args.finetune_timesteps,
-                          seed=args.seed, init=args.init or str(out / "dagger" / "last.zip"), **warmup,
-                          progress_bar=False, eval_episodes=0, learning_rate=args.finetune_lr, tasks=train,
-                          finetune_hard_start_probe_episodes=min(10 * len(train), 1000),
-                          finetune_imitation_steps=args.imitation_steps, n_fleets=args.finetune_fleets,
-                          init_observation_change=tuple(args.init_observation_change))
-        write_action_filter(out / "finetune" / "model.zip", args.action_filter)
-        stage("finetune", time.perf_counter() - t0, {"timesteps": tuned["timesteps"],
-                                                      "hard_starts": tuned["hard_starts"],
-                                                      "imitation_samples": tuned["imitation_samples"],
-                                                      # the fine-tune's own steps: "timesteps" counts on
-                                                      # from its init model's
-                                                      "agent_steps_per_s": round(args.finetune_timesteps
-                                                                                 / tuned["train_wall_s"])})
+        init = args.init or str(out / "dagger" / "last.zip")
+        stages = args.finetune_timesteps
+        for i, steps in enumerate(stages):
+            name = "finetune" if i == len(stages) - 1 else f"finetune_{i + 1}"
+            t0 = time.perf_counter()
+            # The critic's warm-up and a changed observation are the first stage's: the later ones go
+            # on from a model trained on these observations, its critic fitted.
+            first_stage = {} if i else {"init_observation_change": tuple(args.init_observation_change),
+                                        **({} if args.value_warmup is None
+                                           else {"finetune_value_warmup_fraction": args.value_warmup})}
+            later_stage = {"finetune_value_warmup_fraction": 0.0} if i else {}
+            tuned = train_ppo(finetune_config, out / name, steps, seed=args.seed, init=init, **first_stage,
+                              **later_stage, progress_bar=False, eval_episodes=0, learning_rate=args.finetune_lr,
+                              tasks=train, finetune_hard_start_probe_episodes=min(10 * len(train), 1000),
+                              finetune_imitation_steps=args.imitation_steps, n_fleets=args.finetune_fleets,
+                              train_precision=args.train_precision)
+            write_action_filter(out / name / "model.zip", args.action_filter)
+            init = str(out / name / "model.zip")
+            stage(name, time.perf_counter() - t0, {"timesteps": tuned["timesteps"],
+                                                   "hard_starts": tuned["hard_starts"],
+                                                   "imitation_samples": tuned["imitation_samples"],
+                                                   # the stage's own steps: "timesteps" counts on
+                                                   # from its init model's
+                                                   "agent_steps_per_s": round(steps / tuned["train_wall_s"])})
     summary = {}
     first: dict[str, dict] = {}  # the first table of each split, whose expert figures the next one reuses
     for learner in ("dagger", "finetune"):

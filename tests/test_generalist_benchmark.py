@@ -48,18 +48,27 @@ def test_the_pipeline_trains_the_set_encoder_residual_design_with_dart(tmp_path)
     out = tmp_path / "gen"
     done = _run("benchmarks/generalist.py", "--out", str(out), "--train", "smoke", "--held-out", "default",
                 "--extrapolation", "none", "--factors", "held-out-factors", "--iterations", "1",
-                "--episodes-per-iteration", "2", "--finetune-timesteps", "4096", "--finetune-fleets", "2",
+                "--episodes-per-iteration", "2", "--finetune-timesteps", "4096", "4096", "--finetune-fleets", "2",
                 "--eval-episodes", "1", "--net-arch", "8", "--encoder", "attention", "--encoder-width", "8",
                 "--n-neighbours", "4", "--design", "residual", "--residual-scale", "0.5", "--dart", "0.2",
-                "--tolerance-margin", "1.0", "--pop-observed", "until_slot", "--finetune-env", "team_reward=true")
+                "--tolerance-margin", "1.0", "--pop-observed", "until_slot", "--finetune-env", "team_reward=true",
+                "--train-precision", "bfloat16")
     assert done.returncode == 0, done.stderr[-2000:]
+    # Two fine-tune stages: the second from the first's model, without the critic's warm-up.
+    first = json.loads((out / "finetune_1" / "training.json").read_text())
     record = json.loads((out / "finetune" / "training.json").read_text())
+    assert first["init"] == str(out / "dagger" / "last.zip") and record["init"] == str(out / "finetune_1" / "model.zip")
+    assert first["settings"]["finetune_value_warmup_fraction"] > 0
+    assert record["settings"]["finetune_value_warmup_fraction"] == 0
+    assert {"finetune_1", "finetune"} <= set(json.loads((out / "results.json").read_text())["stages"])
+    assert first["settings"]["train_precision"] == record["settings"]["train_precision"] == "bfloat16"
     assert record["config"]["pop_observed"] == "until_slot" and record["config"]["team_reward"] is True
     assert record["design"] == "residual" and record["residual_scale"] == 0.5
     assert record["settings"]["encoder"] == "attention" and record["config"]["n_neighbours"] == 4
     assert record["config"]["reward_tolerance_margin"] == 1.0
     dagger = json.loads((out / "dagger" / "training.json").read_text())
     assert dagger["settings"]["action_noise_std"] == 0.2 and dagger["design"] == "residual"
+    assert dagger["settings"]["train_precision"] == "bfloat16"
     axes = json.loads((out / "finetune_factors_axes.json").read_text())
     assert set(axes["axes"]) == {"n_followers", "formation", "trajectory"}
     assert "finetune (residual, attention)" in done.stdout and "by factor" in done.stdout
@@ -68,6 +77,16 @@ def test_the_pipeline_trains_the_set_encoder_residual_design_with_dart(tmp_path)
 def test_a_bad_filter_is_refused_before_any_work(tmp_path):
     done = _run("benchmarks/generalist.py", "--out", str(tmp_path / "g"), "--action-filter", "1")
     assert done.returncode != 0 and "--action-filter must be a number in [0, 1)" in done.stderr
+    assert not (tmp_path / "g").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--finetune-timesteps", "4096", "0"], "--finetune-timesteps: each stage's agent-steps must be an integer >= 1"),
+    (["--train-precision", "float16"], "argument --train-precision: invalid choice: 'float16'"),
+])
+def test_a_bad_stage_or_precision_is_refused_before_any_work(tmp_path, argv, message):
+    done = _run("benchmarks/generalist.py", "--out", str(tmp_path / "g"), *argv)
+    assert done.returncode != 0 and message in done.stderr
     assert not (tmp_path / "g").exists()
 
 

@@ -292,6 +292,13 @@ def test_cells_batched_as_one_group_score_as_they_do_one_by_one():
     one = evaluate_cells_batched([config_for(c, base) for c in cells], batch, "expert", 2, seed=1)
     assert [r["episodes"][1]["seed"] for r in one] == [2, 2, 2, 2]
     assert one[3]["summary"] == evaluate_batched(config_for(cells[3], base), "expert", 2, seed=1)["summary"]
+    counted = evaluate_cells_batched([config_for(c, base) for c in cells], batch, "expert", [1, 2, 3, 2], seed=1)
+    assert [len(r["episodes"]) for r in counted] == [1, 2, 3, 2]
+    assert [r["seed"] for r in counted[2]["episodes"]] == [1, 2, 3]
+    assert counted[2]["summary"] == evaluate_batched(config_for(cells[2], base), "expert", 3, seed=1)["summary"]
+    for bad in ([1, 2, 3], [1, 0, 1, 1], [1, 2.0, 1, 1], 0, True):
+        with pytest.raises(ValueError, match=r"episodes must be an integer >= 1 or one such count per config \(4\)"):
+            evaluate_cells_batched([config_for(c, base) for c in cells], batch, "expert", bad)
     with pytest.raises(ValueError, match="not a variant of the batch's config"):
         evaluate_cells_batched([config_for(TaskCell(3, "line", "straight"), base)], batch, "expert", 1)
     with pytest.raises(ValueError, match="random actions depend on the batch"):
@@ -313,5 +320,10 @@ def test_a_groups_hard_starts_are_its_cells_own():
     for mine, config in zip(together, configs):
         np.testing.assert_array_equal(mine, hard_starts(model, config, 3))
         assert len(mine) == 3  # 30 steps: no episode forms
-    uneven = hard_starts_of_cells(model, configs, group_config(cells, base), [2, 3, 3, 3])
-    assert [len(p) for p in uneven] == [2, 3, 3, 3]
+    # Uneven counts (a probe's episodes spread over more cells than they divide) run as one batch too.
+    uneven = hard_starts_of_cells(model, configs, group_config(cells, base), [2, 3, 0, 1])
+    assert [len(p) for p in uneven] == [2, 3, 0, 1]
+    for mine, config, n in zip(uneven, configs, [2, 3, 0, 1]):
+        if n:
+            np.testing.assert_array_equal(mine, hard_starts(model, config, n))
+        assert mine.shape[1:] == (config.n_followers, 3)

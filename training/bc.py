@@ -29,6 +29,7 @@ from cascade_env.core.task import observation_layout
 
 from .datasets import dataset_root, load_dataset_samples
 from .demonstrations import collect_expert, near_contact
+from .precision import training_precision
 from .records import attach_training_record, check_model_config, config_to_dict, training_record
 from .registry import model_record
 from .sb3_models import load_model, make_model, make_vec_env, save_run
@@ -63,7 +64,8 @@ def _sample_weights(config: CascadeFormationConfig, obs: np.ndarray, near_contac
 
 def bc_fit(model, obs: np.ndarray, act: np.ndarray, epochs: int, batch_size: int, learning_rate: float,
            seed: int = 0, on_epoch: Callable[[int, float], None] | None = None,
-           weights: np.ndarray | None = None, final_lr_fraction: float = 1.0) -> list[float]:
+           weights: np.ndarray | None = None, final_lr_fraction: float = 1.0,
+           precision: str = "float32") -> list[float]:
     """Fit ``model.policy`` to ``(obs, act)`` by maximum likelihood; returns the mean loss of each epoch.
 
     ``weights`` (one per sample, > 0) weight each sample's log-likelihood.
@@ -71,6 +73,8 @@ def bc_fit(model, obs: np.ndarray, act: np.ndarray, epochs: int, batch_size: int
     ``learning_rate`` to ``final_lr_fraction * learning_rate`` over the fit: at
     a constant rate Adam leaves the weights jittering by about the rate, which
     moves the actions by a few hundredths, centimetres at the formation.
+    ``precision`` (:data:`~training.precision.PRECISIONS`) is the arithmetic of
+    the policy's body during the fit (:func:`~training.precision.training_precision`).
     """
     import torch
 
@@ -86,29 +90,39 @@ def bc_fit(model, obs: np.ndarray, act: np.ndarray, epochs: int, batch_size: int
     steps_per_epoch = -(-len(obs) // batch_size)
     total_steps = max(epochs * steps_per_epoch - 1, 1)
     losses = []
-    for epoch in range(epochs):
-        perm = torch.as_tensor(rng.permutation(len(obs)))
-        total, count = 0.0, 0
-        for step, start in enumerate(range(0, len(obs), batch_size)):
-            progress = (epoch * steps_per_epoch + step) / total_steps
-            lr = learning_rate * (final_lr_fraction + (1 - final_lr_fraction) * 0.5 * (1 + np.cos(np.pi * progress)))
-            for group in optimizer.param_groups:
-                group["lr"] = lr
-            idx = perm[start:start + batch_size]
-            dist = policy.get_distribution(obs_t[idx])
-            log_prob = dist.log_prob(act_t[idx])
-            loss = -log_prob.mean() if w_t is None else -(w_t[idx] * log_prob).sum() / w_t[idx].sum()
-            optimizer.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
-            optimizer.step()
-            total += loss.item() * len(idx)
-            count += len(idx)
-        losses.append(total / count)
-        if on_epoch is not None:
-            on_epoch(epoch, losses[-1])
+    with training_precision(policy, precision):
+        for epoch in range(epochs):
+            losses.append(_fit_epoch(policy, optimizer, obs_t, act_t, w_t, rng, epoch, batch_size, learning_rate,
+                                     final_lr_fraction, steps_per_epoch, total_steps))
+            if on_epoch is not None:
+                on_epoch(epoch, losses[-1])
     policy.set_training_mode(False)
     return losses
+
+
+def _fit_epoch(policy, optimizer, obs_t, act_t, w_t, rng: np.random.Generator, epoch: int, batch_size: int,
+               learning_rate: float, final_lr_fraction: float, steps_per_epoch: int, total_steps: int) -> float:
+    """One epoch of :func:`bc_fit`'s minibatches, in a random order, on its cosine schedule; its mean loss."""
+    import torch
+
+    perm = torch.as_tensor(rng.permutation(len(obs_t)))
+    total, count = 0.0, 0
+    for step, start in enumerate(range(0, len(obs_t), batch_size)):
+        progress = (epoch * steps_per_epoch + step) / total_steps
+        lr = learning_rate * (final_lr_fraction + (1 - final_lr_fraction) * 0.5 * (1 + np.cos(np.pi * progress)))
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        idx = perm[start:start + batch_size]
+        dist = policy.get_distribution(obs_t[idx])
+        log_prob = dist.log_prob(act_t[idx])
+        loss = -log_prob.mean() if w_t is None else -(w_t[idx] * log_prob).sum() / w_t[idx].sum()
+        optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+        optimizer.step()
+        total += loss.item() * len(idx)
+        count += len(idx)
+    return total / count
 
 
 def _check_imitable(config: CascadeFormationConfig) -> None:
@@ -185,7 +199,7 @@ def train_bc(config: CascadeFormationConfig | None, out: str | Path, episodes: i
     curve = []
     bc_fit(model, obs, act, hp.epochs, hp.batch_size, hp.learning_rate, seed,
            weights=_sample_weights(config, obs, hp.near_contact_weight),
-           final_lr_fraction=hp.final_lr_fraction,
+           final_lr_fraction=hp.final_lr_fraction, precision=hp.train_precision,
            on_epoch=lambda e, loss: curve.append({"epoch": e + 1, "nll": loss,
                                                   "wall_s": time.perf_counter() - t0}))
     record = training_record("bc", config, hp, tasks=tasks, seed=seed, init=None if init is None else str(init),

@@ -140,7 +140,7 @@ def train_dagger(config: CascadeFormationConfig, out: str | Path, iterations: in
         learning_rate = hp.learning_rate * hp.lr_decay ** it
         losses = bc_fit(model, obs_all, act_all, hp.epochs_per_iteration, hp.batch_size, learning_rate,
                         seed + it, weights=_sample_weights(config, obs_all, hp.near_contact_weight),
-                        final_lr_fraction=hp.final_lr_fraction)
+                        final_lr_fraction=hp.final_lr_fraction, precision=hp.train_precision)
         summary = _validate(model, config, tasks, eval_episodes, 10_000 + seed) if eval_episodes else {}
         curve.append({"iteration": it + 1, "beta": beta, "samples": len(obs_all), "nll": losses[-1],
                       "success_rate": summary.get("success_rate"), "collision_rate": summary.get("collision_rate"),

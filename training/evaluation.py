@@ -218,18 +218,20 @@ def evaluate_batched(config: CascadeFormationConfig, policy: Any, episodes: int 
 
 
 def evaluate_cells_batched(configs: Sequence[CascadeFormationConfig], batch_config: CascadeFormationConfig,
-                           policy: Any, episodes: int, seed: int = 0, label: str | None = None,
+                           policy: Any, episodes: int | Sequence[int], seed: int = 0, label: str | None = None,
                            action_filter_alpha: float | None = None) -> list[dict[str, Any]]:
     """:func:`evaluate_batched` of each of ``configs``, all of them stepped as one batch of ``batch_config``.
 
     ``batch_config`` is one config whose variants (formation and path) are
     ``configs``' cells, each config variant ``k``'s own (``training.tasks.group_config``
-    makes one). Cell ``k``'s episode ``i`` starts where ``evaluate_batched(configs[k],
-    ...)``'s does (``reset(seed=seed + i)`` of its own config) and runs its own
-    variant, so the episodes are those of the cells one by one: the same on a curved
-    path, to rounding on a straight one (which the batch steps through the curved
-    branch), and to a model's batch-size rounding. ``random`` is refused (its
-    actions depend on the batch). Returns one :func:`evaluate_batched` result per config.
+    makes one). ``episodes``: the episodes of every cell, or one count per cell
+    (integers >= 1). Cell ``k``'s episode ``i``
+    starts where ``evaluate_batched(configs[k], ...)``'s does (``reset(seed=seed +
+    i)`` of its own config) and runs its own variant, so the episodes are those of
+    the cells one by one: the same on a curved path, to rounding on a straight one
+    (which the batch steps through the curved branch), and to a model's batch-size
+    rounding. ``random`` is refused (its actions depend on the batch). Returns one
+    :func:`evaluate_batched` result per config.
     """
     from cascade_env.core.task import FormationTask
 
@@ -250,19 +252,30 @@ def evaluate_cells_batched(configs: Sequence[CascadeFormationConfig], batch_conf
                                                trajectory_scale=batch_config.trajectory_scale) != batch_config:
             raise ValueError(f"config {name} is not a variant of the batch's config {names}")
         variant_of.append(names.index(name))
+    counts = _episode_counts(episodes, len(configs))
     poses = []
-    for config in configs:  # each cell's own seeded starts, as its own evaluation draws them
-        own = FormationTask(config, episodes)
-        own.reset(seeds=[seed + i for i in range(episodes)])
+    for config, count in zip(configs, counts):  # each cell's own seeded starts, as its own evaluation draws them
+        own = FormationTask(config, count)
+        own.reset(seeds=[seed + i for i in range(count)])
         poses.append(own.fleet.follower_pose.copy())
-    task = FormationTask(batch_config, episodes * len(configs))
-    task.reset(initial_poses=np.concatenate(poses), variants=np.repeat(variant_of, episodes))
+    task = FormationTask(batch_config, sum(counts))
+    task.reset(initial_poses=np.concatenate(poses), variants=np.repeat(variant_of, counts))
     label, rows = _run_batched(task, policy, seed, label, action_filter_alpha)
-    out = []
-    for k in range(len(configs)):
-        mine = [{"episode": i, "seed": seed + i, **row} for i, row in enumerate(rows[k * episodes:(k + 1) * episodes])]
+    out, first = [], 0
+    for count in counts:
+        mine = [{"episode": i, "seed": seed + i, **row} for i, row in enumerate(rows[first:first + count])]
         out.append({"policy": label, "episodes": mine, "summary": summarize(mine)})
+        first += count
     return out
+
+
+def _episode_counts(episodes: int | Sequence[int], cells: int) -> list[int]:
+    """``episodes`` as one count per cell (an int: the same for each); ValueError naming it if not counts >= 1."""
+    counts = [episodes] * cells if isinstance(episodes, (int, np.integer)) else list(episodes)
+    if len(counts) != cells or any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 1
+                                   for c in counts):
+        raise ValueError(f"episodes must be an integer >= 1 or one such count per config ({cells}), got {episodes!r}")
+    return [int(c) for c in counts]
 
 
 def _actions_of(policy: Any, observation: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:

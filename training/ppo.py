@@ -21,6 +21,7 @@ import numpy as np
 
 from cascade_env.core.config import CascadeFormationConfig
 
+from .precision import training_precision
 from .records import (
     OBSERVATION_FIELDS,
     attach_training_record,
@@ -218,11 +219,12 @@ def train_ppo(config: CascadeFormationConfig, out: str | Path, timesteps: int, s
             callbacks.append(imitation)
         callback = CallbackList(callbacks)
         warmup = int(hp.finetune_value_warmup_fraction * timesteps) if init is not None else 0
-        if warmup:
-            fit_critic(model, warmup, hp.finetune_value_warmup_epochs, hp.finetune_value_warmup_learning_rate,
-                       callback=callback, progress_bar=progress_bar)
-        model.learn(total_timesteps=timesteps - warmup, callback=callback, progress_bar=progress_bar,
-                    reset_num_timesteps=init is None and not warmup)
+        with training_precision(model.policy, hp.train_precision):  # rollouts and updates alike
+            if warmup:
+                fit_critic(model, warmup, hp.finetune_value_warmup_epochs, hp.finetune_value_warmup_learning_rate,
+                           callback=callback, progress_bar=progress_bar)
+            model.learn(total_timesteps=timesteps - warmup, callback=callback, progress_bar=progress_bar,
+                        reset_num_timesteps=init is None and not warmup)
         wall = time.perf_counter() - t0
         model.logger.close()
         save_run(out, model, record, logs=logs)  # the model, its record and its logs: whole or not at all
@@ -324,18 +326,27 @@ def hard_starts(policy: Any, config: CascadeFormationConfig, episodes: int,
 
 def hard_starts_of_cells(policy: Any, configs: list[CascadeFormationConfig], batch_config: CascadeFormationConfig,
                          episodes: list[int], seed: int = HARD_START_PROBE_SEED) -> list[np.ndarray]:
-    """:func:`hard_starts` of every config, the configs (a redraw group's cells) probed as one batch.
+    """:func:`hard_starts` of every config, ``episodes[k]`` of config ``k``, the configs probed as one batch.
 
-    ``batch_config`` draws the configs as its variants (``training.tasks.group_config``);
-    with as many ``episodes`` for each, they run as one batch
-    (:func:`~training.evaluation.evaluate_cells_batched`: the same episodes), else one by one.
+    ``batch_config`` draws the configs (a redraw group's cells) as its variants
+    (``training.tasks.group_config``); they run as one batch
+    (:func:`~training.evaluation.evaluate_cells_batched`: the same episodes as one
+    by one, to its rounding), a cell of 0 episodes giving no starts. One batch
+    steps as many envs as all the cells, where one by one steps a few envs for
+    every cell's episode length.
     """
-    if len(configs) == 1 or len(set(episodes)) != 1:
-        return [hard_starts(policy, c, n, seed) for c, n in zip(configs, episodes)]
+    if len(configs) == 1:
+        return [hard_starts(policy, configs[0], episodes[0], seed)]
     from .evaluation import evaluate_cells_batched
 
-    results = evaluate_cells_batched(configs, batch_config, policy, episodes[0], seed)
-    return [_failed_starts(c, r["episodes"]) for c, r in zip(configs, results)]
+    starts = [np.empty((0, c.n_followers, 3)) for c in configs]
+    probed = [k for k, n in enumerate(episodes) if n > 0]
+    if probed:
+        results = evaluate_cells_batched([configs[k] for k in probed], batch_config, policy,
+                                         [episodes[k] for k in probed], seed)
+        for k, result in zip(probed, results):
+            starts[k] = _failed_starts(configs[k], result["episodes"])
+    return starts
 
 
 def _failed_starts(config: CascadeFormationConfig, rows: list[dict]) -> np.ndarray:

@@ -20,6 +20,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from .precision import PRECISIONS
+
 __all__ = ["HYPERPARAMETERS", "VIEWS", "ENCODERS", "setting", "rule_text", "TrainingSettings", "PPOSettings",
            "ImitationSettings", "BCSettings", "DAggerSettings", "SETTINGS", "settings_for", "hyperparameters",
            "settings_help"]
@@ -133,6 +135,10 @@ class TrainingSettings:
     encoder: str = setting(("choice", ENCODERS), "the observation's encoder: mlp (the flat vector) or attention "
                                                  "over the neighbours (training.encoders; shared view only)")
     encoder_width: int = setting(_COUNT, "the attention encoder's embedding width", "features")
+    train_precision: str = setting(("choice", PRECISIONS), "the arithmetic of the policy's encoder and hidden "
+                                                           "layers while training: float32, or bfloat16 (CPU "
+                                                           "autocast; heads, parameters and saved models stay "
+                                                           "float32; training.precision)")
 
     def __post_init__(self) -> None:
         for f in fields(self):
