@@ -258,13 +258,13 @@ def main() -> None:
             t0 = time.perf_counter()
             # The critic's warm-up and a changed observation are the first stage's: the later ones go
             # on from a model trained on these observations, its critic fitted.
-            first_stage = {} if i else {"init_observation_change": tuple(args.init_observation_change),
-                                        **({} if args.value_warmup is None
-                                           else {"finetune_value_warmup_fraction": args.value_warmup})}
-            later_stage = {"finetune_value_warmup_fraction": 0.0} if i else {}
-            tuned = train_ppo(finetune_config, out / name, steps, seed=args.seed, init=init, **first_stage,
-                              **later_stage, progress_bar=False, eval_episodes=0, learning_rate=args.finetune_lr,
-                              tasks=train, finetune_hard_start_probe_episodes=min(10 * len(train), 1000),
+            warmup = args.value_warmup if i == 0 else 0.0
+            changed = tuple(args.init_observation_change) if i == 0 else ()
+            tuned = train_ppo(finetune_config, out / name, steps, seed=args.seed, init=init,
+                              **({} if warmup is None else {"finetune_value_warmup_fraction": warmup}),
+                              init_observation_change=changed, progress_bar=False, eval_episodes=0,
+                              learning_rate=args.finetune_lr, tasks=train,
+                              finetune_hard_start_probe_episodes=min(10 * len(train), 1000),
                               finetune_imitation_steps=args.imitation_steps, n_fleets=args.finetune_fleets,
                               train_precision=args.train_precision)
             write_action_filter(out / name / "model.zip", args.action_filter)
