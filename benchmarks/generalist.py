@@ -11,7 +11,7 @@
         [--action-filter 0.8] [--eval-episodes 20] [--redraw] [--observe-slot-motion] [--seed 0]
         [--slot-assignment least_squares|optimal|index] [--plan-error vr|slot] [--pop-observed always|until_slot]
         [--init-observation-change FIELD ...] [--train-precision float32|bfloat16]
-        [--skip dagger finetune]
+        [--crowded-start-fraction 0.0] [--crowded-start-area-min 0.4] [--skip dagger dagger-tables finetune]
 
 The whole pipeline, each stage timed:
 
@@ -74,7 +74,7 @@ from training.dagger import train_dagger
 from training.model_policy import check_action_filter_alpha, write_action_filter
 from training.ppo import train_ppo
 from training.precision import PRECISIONS
-from training.settings import DAggerSettings
+from training.settings import DAggerSettings, PPOSettings
 from training.task_evaluation import (
     axis_table,
     draw_task_heatmap,
@@ -88,6 +88,9 @@ from training.tasks import held_out_factors_in, load_task_set, overlap
 _DEFAULT_ASSIGNMENT = CascadeFormationConfig().slot_assignment  # the env's own default
 #: What --finetune-env may set: the config's reward group, as declared.
 _REWARD_FIELDS = [f.name for f in options.declared(CascadeFormationConfig) if f.metadata["group"] == "reward"]
+
+#: PPO's settings' help, as declared (training.settings).
+_PPO_HELP = {f.name: f.metadata["help"] for f in dataclasses.fields(PPOSettings)}
 
 EVAL_SEED = 50_000  # the table's episodes: apart from training's and validation's seeds
 
@@ -185,7 +188,12 @@ def main() -> None:
     parser.add_argument("--train-precision", default=DAggerSettings.defaults().train_precision,
                         choices=list(PRECISIONS),
                         help="the arithmetic of the policy's body while DAgger and PPO train (training.precision)")
-    parser.add_argument("--skip", nargs="*", default=[], choices=["dagger", "finetune"])
+    for name in ("crowded_start_fraction", "crowded_start_area_min"):  # PPO's settings, their help declared there
+        parser.add_argument("--" + name.replace("_", "-"), type=float, default=None,
+                            help=f"the fine-tune's {name}: {_PPO_HELP[name]} (default the settings', "
+                                 f"{getattr(PPOSettings.defaults(), name):g})")
+    parser.add_argument("--skip", nargs="*", default=[], choices=["dagger", "dagger-tables", "finetune"],
+                        help="stages not run: DAgger, the DAgger model's tables, the fine-tune")
     args = parser.parse_args()
     try:
         check_action_filter_alpha(args.action_filter, "--action-filter")
@@ -194,6 +202,12 @@ def main() -> None:
     short = [n for n in args.finetune_timesteps if n < 1]
     if short:
         raise SystemExit(f"--finetune-timesteps: each stage's agent-steps must be an integer >= 1, got {short}")
+    crowded = {name: getattr(args, name) for name in ("crowded_start_fraction", "crowded_start_area_min")
+               if getattr(args, name) is not None}
+    try:
+        PPOSettings.defaults().replace(**crowded)
+    except ValueError as exc:
+        raise SystemExit(f"the fine-tune's settings: {exc}") from None
     out = Path(args.out)
     train, held = load_task_set(args.train), load_task_set(args.held_out)
     train = dataclasses.replace(train, redraw=args.redraw or train.redraw)
@@ -262,6 +276,7 @@ def main() -> None:
             changed = tuple(args.init_observation_change) if i == 0 else ()
             tuned = train_ppo(finetune_config, out / name, steps, seed=args.seed, init=init,
                               **({} if warmup is None else {"finetune_value_warmup_fraction": warmup}),
+                              **crowded,
                               init_observation_change=changed, progress_bar=False, eval_episodes=0,
                               learning_rate=args.finetune_lr, tasks=train,
                               finetune_hard_start_probe_episodes=min(10 * len(train), 1000),
@@ -279,7 +294,7 @@ def main() -> None:
     first: dict[str, dict] = {}  # the first table of each split, whose expert figures the next one reuses
     for learner in ("dagger", "finetune"):
         model = out / learner / "model.zip"
-        if not model.exists():
+        if not model.exists() or (learner == "dagger" and "dagger-tables" in args.skip):
             continue
         splits = [("train", train_eval), ("held_out", held)] + list(reported.items())
         for split, task_set in splits:

@@ -1,4 +1,4 @@
-"""PPO's episode hooks over the SB3 views: staggered first episodes, starts from a pool."""
+"""PPO's episode hooks over the SB3 views: staggered first episodes, starts from a pool, crowded starts."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ import pytest
 from cascade_env import CascadeFormationConfig
 from cascade_env.core import Scenario
 from cascade_env.sb3 import EpisodeHooks, FollowerVecEnv
-from training.episode_starts import StaggeredFirstEpisodes, StartPool
+from training.episode_starts import CrowdedStarts, StaggeredFirstEpisodes, StartPool
 from training.sb3_models import make_vec_env
 
 
@@ -93,3 +93,90 @@ def test_a_view_takes_only_hooks_each_serving_one_view():
         np.testing.assert_array_equal(a[2], b[2])
     with pytest.raises(ValueError, match="start_pool_fraction"):
         StartPool(None, -0.1)
+
+
+def _box_area(poses: np.ndarray) -> np.ndarray:
+    """Each fleet's bounding-box area of its followers' positions, in the leader's initial frame (m^2)."""
+    spread = poses[..., :2].max(axis=1) - poses[..., :2].min(axis=1)
+    return spread[:, 0] * spread[:, 1]
+
+
+def test_a_shrunk_spawn_rectangle_keeps_its_centre_and_the_separation():
+    cfg = CascadeFormationConfig(n_followers=10)
+    scenario = Scenario(cfg)
+    fraction = np.array([1.0, 0.6, 0.4, 0.25] * 8)
+    poses = scenario.sample_initial_poses(np.random.default_rng(0), len(fraction), spawn_area_fraction=fraction)
+    (x0, x1), (y0, y1) = cfg.spawn_x_range_m, cfg.spawn_y_range_m
+    half = 0.5 * np.sqrt(fraction)[:, None] * np.array([x1 - x0, y1 - y0])
+    centre = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1)])
+    assert np.all(np.abs(poses[..., :2] - centre) <= half[:, None] + 1e-12)  # the leader starts at the origin
+    with_leader = np.concatenate((np.zeros((len(fraction), 1, 2)), poses[..., :2]), axis=1)
+    gaps = np.linalg.norm(with_leader[:, :, None] - with_leader[:, None], axis=-1) + np.eye(11) * 1e9
+    assert gaps.min() >= cfg.min_spawn_separation_m
+    # A fraction of 1 draws what the config's own rectangle draws, from the same stream.
+    np.testing.assert_array_equal(scenario.sample_initial_poses(np.random.default_rng(5), 3),
+                                  scenario.sample_initial_poses(np.random.default_rng(5), 3, spawn_area_fraction=1.0))
+    generators = [np.random.default_rng(s) for s in (1, 2)]
+    one_each = scenario.sample_initial_poses(generators, spawn_area_fraction=[0.3, 0.9])
+    assert np.all(np.abs(one_each[0, :, :2] - centre) <= half[3] * np.sqrt(0.3 / 0.25) + 1e-12)
+    least = scenario.least_spawn_area_fraction()
+    assert least == pytest.approx(cfg.min_spawn_area_m2 / ((x1 - x0) * (y1 - y0)))
+    for bad in (least * 0.9, 1.5, np.nan, [0.5, 0.5]):
+        with pytest.raises(ValueError, match="spawn_area_fraction"):
+            scenario.sample_initial_poses(np.random.default_rng(0), 3, spawn_area_fraction=bad)
+
+
+def test_sb3_view_starts_a_fraction_of_episodes_crowded():
+    cfg = CascadeFormationConfig(n_followers=8, max_steps=3)
+
+    def starts_after_one_episode(fraction, area_min=0.3, seed=0):
+        venv = make_vec_env(cfg, "shared", 64, crowded_start_fraction=fraction, crowded_start_area_min=area_min)
+        venv.seed(seed)
+        venv.reset()
+        for _ in range(cfg.max_steps):  # every fleet's episode ends, and restarts
+            venv.step_async(np.zeros((venv.num_envs, 2)))
+            venv.step_wait()
+        assert (venv.task.fleet.step_count == 0).all()
+        return venv.task.fleet.follower_pose.copy()
+
+    normal, crowded = _box_area(starts_after_one_episode(0.0)), _box_area(starts_after_one_episode(1.0))
+    assert crowded.mean() < 0.8 * normal.mean()
+    assert _box_area(starts_after_one_episode(1.0, area_min=1.0)).mean() > 0.8 * normal.mean()
+    np.testing.assert_array_equal(starts_after_one_episode(0.5), starts_after_one_episode(0.5))  # seeded
+    assert not np.array_equal(starts_after_one_episode(0.5), starts_after_one_episode(0.5, seed=1))
+    for kwargs, match in (({"crowded_start_fraction": 1.5}, "crowded_start_fraction"),
+                          ({"crowded_start_fraction": True}, "crowded_start_fraction"),
+                          ({"crowded_start_fraction": 0.5, "crowded_start_area_min": 0.0}, "crowded_start_area_min"),
+                          ({"crowded_start_area_min": "small"}, "crowded_start_area_min")):
+        with pytest.raises(ValueError, match=match):
+            make_vec_env(cfg, "shared", 2, **kwargs)
+    # A team too large to be drawn that crowded is refused by name, with the least fraction it allows.
+    with pytest.raises(ValueError, match=r"crowded_start_area_min=0.3 is too crowded for n_followers=24.*0.368"):
+        make_vec_env(cfg.replace(n_followers=24), "shared", 2, crowded_start_fraction=0.5, crowded_start_area_min=0.3)
+
+
+def test_crowded_starts_draw_each_episodes_variant_on_the_mixture():
+    from cascade_env.core.kinematics import to_local
+    from training.tasks import group_config, load_task_set, variant_groups
+
+    tasks = load_task_set("train-families")
+    group = variant_groups(tasks)[-1]  # N = 10: its formations on every path
+    config = group_config([tasks.cells[i] for i in group], CascadeFormationConfig(max_steps=2))
+    venv = FollowerVecEnv(64, config, episode_hooks=[CrowdedStarts(1.0, 0.25)])
+    venv.seed(3)
+    venv.reset()
+    task, drawn = venv.task, []
+    own_reset = task.reset
+    task.reset = lambda *a, **k: (drawn.append(k.get("variants")), own_reset(*a, **k))[1]
+    for _ in range(2):
+        venv.step(np.zeros((venv.num_envs, 2)))
+    variants = task.fleet.variant
+    assert len(drawn) == 1 and drawn[0] is not None  # the hook draws the variants, with the poses
+    np.testing.assert_array_equal(drawn[0], variants)
+    assert len(np.unique(variants)) > 10 and variants.max() < config.n_variants
+    # Each start lies in its own variant's spawn rectangle: in its path's start frame.
+    frame = task.scenario.paths.start_pose[task.scenario.variant_path[variants]]
+    local = np.stack([to_local(task.fleet.follower_pose[b, :, :2], frame[b]) for b in range(len(variants))])
+    (x0, x1), (y0, y1) = config.spawn_x_range_m, config.spawn_y_range_m
+    assert np.all((local[..., 0] >= x0 - 1e-9) & (local[..., 0] <= x1 + 1e-9)
+                  & (local[..., 1] >= y0 - 1e-9) & (local[..., 1] <= y1 + 1e-9))

@@ -52,7 +52,8 @@ def test_the_pipeline_trains_the_set_encoder_residual_design_with_dart(tmp_path)
                 "--eval-episodes", "1", "--net-arch", "8", "--encoder", "attention", "--encoder-width", "8",
                 "--n-neighbours", "4", "--design", "residual", "--residual-scale", "0.5", "--dart", "0.2",
                 "--tolerance-margin", "1.0", "--pop-observed", "until_slot", "--finetune-env", "team_reward=true",
-                "--train-precision", "bfloat16")
+                "--train-precision", "bfloat16", "--crowded-start-fraction", "0.5", "--crowded-start-area-min", "0.6",
+                "--skip", "dagger-tables")
     assert done.returncode == 0, done.stderr[-2000:]
     # Two fine-tune stages: the second from the first's model, without the critic's warm-up.
     first = json.loads((out / "finetune_1" / "training.json").read_text())
@@ -62,6 +63,8 @@ def test_the_pipeline_trains_the_set_encoder_residual_design_with_dart(tmp_path)
     assert record["settings"]["finetune_value_warmup_fraction"] == 0
     assert {"finetune_1", "finetune"} <= set(json.loads((out / "results.json").read_text())["stages"])
     assert first["settings"]["train_precision"] == record["settings"]["train_precision"] == "bfloat16"
+    assert record["settings"]["crowded_start_fraction"] == 0.5 and record["settings"]["crowded_start_area_min"] == 0.6
+    assert not (out / "dagger_train.json").exists() and (out / "finetune_train.json").exists()
     assert record["config"]["pop_observed"] == "until_slot" and record["config"]["team_reward"] is True
     assert record["design"] == "residual" and record["residual_scale"] == 0.5
     assert record["settings"]["encoder"] == "attention" and record["config"]["n_neighbours"] == 4
@@ -83,8 +86,10 @@ def test_a_bad_filter_is_refused_before_any_work(tmp_path):
 @pytest.mark.parametrize("argv, message", [
     (["--finetune-timesteps", "4096", "0"], "--finetune-timesteps: each stage's agent-steps must be an integer >= 1"),
     (["--train-precision", "float16"], "argument --train-precision: invalid choice: 'float16'"),
+    (["--crowded-start-fraction", "2"], "crowded_start_fraction must be in [0, 1], got 2.0"),
+    (["--crowded-start-area-min", "0"], "crowded_start_area_min must be in (0, 1], got 0.0"),
 ])
-def test_a_bad_stage_or_precision_is_refused_before_any_work(tmp_path, argv, message):
+def test_a_bad_stage_precision_or_crowding_is_refused_before_any_work(tmp_path, argv, message):
     done = _run("benchmarks/generalist.py", "--out", str(tmp_path / "g"), *argv)
     assert done.returncode != 0 and message in done.stderr
     assert not (tmp_path / "g").exists()

@@ -294,12 +294,14 @@ def _training_view(train_config: CascadeFormationConfig, view: str, hp: PPOSetti
     if tasks is None:
         pool, fraction = pool_of(0)
         return make_vec_env(train_config, view, hp.n_fleets, hp.stagger_first_episodes, start_pool=pool,
-                            start_pool_fraction=fraction)
+                            start_pool_fraction=fraction, crowded_start_fraction=hp.crowded_start_fraction,
+                            crowded_start_area_min=hp.crowded_start_area_min)
     from .episode_starts import training_episode_hooks
 
     def hooks(k: int, _config: CascadeFormationConfig):
         pool, fraction = pool_of(k)
-        return training_episode_hooks(hp.stagger_first_episodes, pool, fraction)
+        return training_episode_hooks(hp.stagger_first_episodes, pool, fraction, hp.crowded_start_fraction,
+                                      hp.crowded_start_area_min)
 
     return mixture_for(tasks, train_config, fleet_counts(tasks, hp.n_fleets), view, episode_hooks=hooks)
 

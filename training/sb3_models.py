@@ -29,11 +29,13 @@ __all__ = ["make_vec_env", "make_model", "load_model", "save_model", "save_run",
 
 
 def make_vec_env(config: CascadeFormationConfig, view: str, n_fleets: int, stagger_first_episodes: bool = False,
-                 start_pool: np.ndarray | None = None, start_pool_fraction: float = 0.0):
+                 start_pool: np.ndarray | None = None, start_pool_fraction: float = 0.0,
+                 crowded_start_fraction: float = 0.0, crowded_start_area_min: float = 1.0):
     """The batched SB3 view: ``FollowerVecEnv`` (shared) or ``FormationVecEnv`` (central).
 
-    ``stagger_first_episodes``, ``start_pool`` and ``start_pool_fraction`` add
-    PPO's episode hooks (:func:`~training.episode_starts.training_episode_hooks`).
+    ``stagger_first_episodes``, ``start_pool``, ``start_pool_fraction``,
+    ``crowded_start_fraction`` and ``crowded_start_area_min`` add PPO's episode
+    hooks (:func:`~training.episode_starts.training_episode_hooks`).
     """
     from cascade_env.sb3 import FollowerVecEnv, FormationVecEnv
 
@@ -41,7 +43,8 @@ def make_vec_env(config: CascadeFormationConfig, view: str, n_fleets: int, stagg
 
     if view not in VIEWS:
         raise ValueError(f"view must be one of {VIEWS}, got {view!r}")
-    hooks = training_episode_hooks(stagger_first_episodes, start_pool, start_pool_fraction)
+    hooks = training_episode_hooks(stagger_first_episodes, start_pool, start_pool_fraction, crowded_start_fraction,
+                                   crowded_start_area_min)
     return (FollowerVecEnv if view == "shared" else FormationVecEnv)(n_fleets, config, episode_hooks=hooks)
 
 

@@ -216,6 +216,11 @@ class PPOSettings(TrainingSettings):
     train_through_collisions: bool = setting(("bool",), "training episodes go on after a collision (scores still "
                                                         "end them)")
     stagger_first_episodes: bool = setting(("bool",), "the fleets' first episodes end at staggered steps")
+    crowded_start_fraction: float = setting(_UNIT, "fraction of the training episodes (of those the hard starts "
+                                                   "leave) drawn in a shrunk spawn rectangle, as crowded as a larger "
+                                                   "team's start (training.episode_starts.CrowdedStarts)")
+    crowded_start_area_min: float = setting(_FRACTION, "a crowded start's spawn area is a uniform fraction in "
+                                                       "[crowded_start_area_min, 1] of the config's rectangle")
     finetune_value_warmup_fraction: float = setting(("float", 0.0, 1.0, False, True),
                                                     "fraction of a fine-tune's timesteps spent on the value "
                                                     "function alone first")

@@ -531,7 +531,7 @@ class CascadeFormationConfig:
         # a region so small that drawing the initial distribution would not end.
         sep = self.min_spawn_separation_m
         area = (self.spawn_x_range_m[1] - self.spawn_x_range_m[0]) * (self.spawn_y_range_m[1] - self.spawn_y_range_m[0])
-        need = (self.n_followers + 1) * math.pi * (0.5 * sep) ** 2 / 0.3
+        need = self.min_spawn_area_m2
         if area < need:
             apart = ("spawn_separation_m" if self.spawn_separation_m is not None
                      else "spawn_separation_m = None: 2 * clearance_radius_m")
@@ -597,6 +597,12 @@ class CascadeFormationConfig:
     @property
     def min_spawn_separation_m(self) -> float:
         return 2.0 * self.clearance_radius_m if self.spawn_separation_m is None else float(self.spawn_separation_m)
+
+    @property
+    def min_spawn_area_m2(self) -> float:
+        """The least spawn area the team's initial draw needs: discs of the spawn separation, leader included,
+        at a packing density of 0.3 (random sequential placement jams near 0.5)."""
+        return (self.n_followers + 1) * math.pi * (0.5 * self.min_spawn_separation_m) ** 2 / 0.3
 
     def replace(self, **changes: Any) -> CascadeFormationConfig:
         """A copy with ``changes`` applied and validated again."""

@@ -188,7 +188,8 @@ class Scenario:
         return compose(leader_pose[..., None, :], offsets)
 
     def sample_initial_poses(self, rng: np.random.Generator | Sequence[np.random.Generator],
-                             batch_size: int | None = None, variant: np.ndarray | None = None) -> np.ndarray:
+                             batch_size: int | None = None, variant: np.ndarray | None = None,
+                             spawn_area_fraction: np.ndarray | float | None = None) -> np.ndarray:
         """Follower poses ``(batch, N, 3)`` drawn from the config's initial distribution.
 
         Positions are uniform in the spawn rectangle of the leader's initial frame,
@@ -201,7 +202,12 @@ class Scenario:
         ``i`` is then what ``sample_initial_poses(rng[i], 1)`` draws, so envs with
         their own generators reset together, the rejection checks whole-batch.
         ``variant`` ``(batch,)``: each fleet's variant, whose path's start frame the
-        spawn rectangle is in (0 when ``None``).
+        spawn rectangle is in (0 when ``None``). ``spawn_area_fraction`` (a number or
+        ``(batch,)``; ``None``: 1): each fleet's rectangle shrunk about its centre to that
+        fraction of its area, the same separation kept, for starts more crowded than the
+        config's (:class:`training.episode_starts.CrowdedStarts`); each fraction in
+        ``(0, 1]`` and no smaller than the config's spawn-area rule allows
+        (:meth:`least_spawn_area_fraction`), else ``ValueError`` naming it.
         """
         cfg = self.config
         n = cfg.n_followers
@@ -226,10 +232,12 @@ class Scenario:
         elif batch_size is None:
             raise ValueError("batch_size is required with one generator")
         batch_size = int(batch_size)
+        if spawn_area_fraction is not None:
+            lo, hi = self._shrunk_spawn(spawn_area_fraction, batch_size)  # (batch, 1, 2) each
         pts = np.zeros((batch_size, n + 1, 2))  # index 0: the leader at the origin
         if each:
             for i, g in enumerate(rngs):  # one call per fleet: each env's stream is its own
-                pts[i, 1:] = g.uniform(lo, hi, size=(n, 2))
+                pts[i, 1:] = g.uniform(lo[i] if lo.ndim == 3 else lo, hi[i] if hi.ndim == 3 else hi, size=(n, 2))
         else:
             pts[:, 1:] = rng.uniform(lo, hi, size=(batch_size, n, 2))
         for _ in range(10_000):
@@ -239,7 +247,11 @@ class Scenario:
                 break
             if each:
                 for i in np.flatnonzero(bad.any(axis=1)):
-                    pts[i, bad[i]] = rngs[i].uniform(lo, hi, size=(int(bad[i].sum()), 2))
+                    pts[i, bad[i]] = rngs[i].uniform(lo[i] if lo.ndim == 3 else lo, hi[i] if hi.ndim == 3 else hi,
+                                                     size=(int(bad[i].sum()), 2))
+            elif lo.ndim == 3:
+                rows = np.nonzero(bad)[0]
+                pts[bad] = rng.uniform(lo[rows, 0], hi[rows, 0], size=(len(rows), 2))
             else:
                 pts[bad] = rng.uniform(lo, hi, size=(int(bad.sum()), 2))
         else:  # pragma: no cover - the config's area check prevents this
@@ -250,6 +262,28 @@ class Scenario:
             heading = rng.uniform(-np.pi, np.pi, size=(batch_size, n))
         local = np.concatenate((pts[:, 1:], heading[..., None]), axis=-1)
         return self.to_world(local, variant)
+
+    def least_spawn_area_fraction(self) -> float:
+        """The smallest ``spawn_area_fraction`` the config's spawn-area rule allows its team (in ``(0, 1]``).
+
+        The rule the config checks its own rectangle by (``min_spawn_area_m2``), so that drawing ends.
+        """
+        return min(self.config.min_spawn_area_m2 / float(np.prod(self._spawn_hi - self._spawn_lo)), 1.0)
+
+    def _shrunk_spawn(self, fraction: np.ndarray | float, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
+        """Each fleet's spawn rectangle ``(lo, hi)``, ``(batch, 1, 2)``, shrunk about its centre to ``fraction``."""
+        try:
+            values = np.broadcast_to(np.asarray(fraction, dtype=float), (batch_size,))
+        except (TypeError, ValueError):
+            raise ValueError(f"spawn_area_fraction must be a number or one per fleet ({batch_size}), "
+                             f"got {fraction!r}") from None
+        least = self.least_spawn_area_fraction()
+        if not np.all(np.isfinite(values) & (values >= least) & (values <= 1.0)):
+            raise ValueError(f"spawn_area_fraction must be in [{least:.3g}, 1] for n_followers="
+                             f"{self.config.n_followers} (the config's spawn-area rule), got {fraction!r}")
+        centre, half = 0.5 * (self._spawn_lo + self._spawn_hi), 0.5 * (self._spawn_hi - self._spawn_lo)
+        half = half * np.sqrt(values)[:, None, None]
+        return centre - half, centre + half
 
     def to_world(self, local_pose: np.ndarray, variant: np.ndarray | int | None = None) -> np.ndarray:
         """Poses ``(..., 3)`` given in the leader's initial frame, in the world frame.
