@@ -91,6 +91,8 @@ _REWARD_FIELDS = [f.name for f in options.declared(CascadeFormationConfig) if f.
 
 #: PPO's settings' help, as declared (training.settings).
 _PPO_HELP = {f.name: f.metadata["help"] for f in dataclasses.fields(PPOSettings)}
+#: PPO's settings this script passes to every fine-tune stage, each a flag of its own.
+_PPO_FLAGS = ("crowded_start_fraction", "crowded_start_area_min")
 
 EVAL_SEED = 50_000  # the table's episodes: apart from training's and validation's seeds
 
@@ -188,7 +190,7 @@ def main() -> None:
     parser.add_argument("--train-precision", default=DAggerSettings.defaults().train_precision,
                         choices=list(PRECISIONS),
                         help="the arithmetic of the policy's body while DAgger and PPO train (training.precision)")
-    for name in ("crowded_start_fraction", "crowded_start_area_min"):  # PPO's settings, their help declared there
+    for name in _PPO_FLAGS:  # their help declared with the settings
         parser.add_argument("--" + name.replace("_", "-"), type=float, default=None,
                             help=f"the fine-tune's {name}: {_PPO_HELP[name]} (default the settings', "
                                  f"{getattr(PPOSettings.defaults(), name):g})")
@@ -202,10 +204,9 @@ def main() -> None:
     short = [n for n in args.finetune_timesteps if n < 1]
     if short:
         raise SystemExit(f"--finetune-timesteps: each stage's agent-steps must be an integer >= 1, got {short}")
-    crowded = {name: getattr(args, name) for name in ("crowded_start_fraction", "crowded_start_area_min")
-               if getattr(args, name) is not None}
+    ppo_flags = {name: getattr(args, name) for name in _PPO_FLAGS if getattr(args, name) is not None}
     try:
-        PPOSettings.defaults().replace(**crowded)
+        PPOSettings.defaults().replace(**ppo_flags)
     except ValueError as exc:
         raise SystemExit(f"the fine-tune's settings: {exc}") from None
     out = Path(args.out)
@@ -276,7 +277,7 @@ def main() -> None:
             changed = tuple(args.init_observation_change) if i == 0 else ()
             tuned = train_ppo(finetune_config, out / name, steps, seed=args.seed, init=init,
                               **({} if warmup is None else {"finetune_value_warmup_fraction": warmup}),
-                              **crowded,
+                              **ppo_flags,
                               init_observation_change=changed, progress_bar=False, eval_episodes=0,
                               learning_rate=args.finetune_lr, tasks=train,
                               finetune_hard_start_probe_episodes=min(10 * len(train), 1000),

@@ -10,6 +10,17 @@ from training.episode_starts import CrowdedStarts, StaggeredFirstEpisodes, Start
 from training.sb3_models import make_vec_env
 
 
+def _restarted(config: CascadeFormationConfig, fleets: int, seed: int, **hooks):
+    """A shared view with PPO's ``hooks`` (make_vec_env's), seeded, stepped until every fleet has restarted once."""
+    venv = make_vec_env(config, "shared", fleets, **hooks)
+    venv.seed(seed)
+    venv.reset()
+    for _ in range(config.max_steps):  # every fleet's episode ends, and restarts
+        venv.step_async(np.zeros((venv.num_envs, 2)))
+        venv.step_wait()
+    return venv
+
+
 def test_sb3_view_staggers_the_first_episodes_then_runs_full_ones():
     venv = make_vec_env(CascadeFormationConfig(max_steps=40, terminate_on_collision=False), "shared", 4,
                         stagger_first_episodes=True)
@@ -36,13 +47,7 @@ def test_sb3_view_starts_a_fraction_of_episodes_from_the_start_pool():
     pool = Scenario(cfg).sample_initial_poses(np.random.default_rng(3), 2)
 
     def starts_after_one_episode(fraction, seed=0):
-        venv = make_vec_env(cfg, "shared", 16, start_pool=pool, start_pool_fraction=fraction)
-        venv.seed(seed)
-        venv.reset()
-        for _ in range(cfg.max_steps):  # every fleet's episode ends, and restarts
-            venv.step_async(np.zeros((venv.num_envs, 2)))
-            venv.step_wait()
-        start = venv.task.fleet.follower_pose
+        start = _restarted(cfg, 16, seed, start_pool=pool, start_pool_fraction=fraction).task.fleet.follower_pose
         return (start[:, None] == pool[None]).all(axis=(2, 3)).any(axis=1)  # fleet b started from the pool
 
     assert starts_after_one_episode(1.0).all() and not starts_after_one_episode(0.0).any()
@@ -130,12 +135,7 @@ def test_sb3_view_starts_a_fraction_of_episodes_crowded():
     cfg = CascadeFormationConfig(n_followers=8, max_steps=3)
 
     def starts_after_one_episode(fraction, area_min=0.3, seed=0):
-        venv = make_vec_env(cfg, "shared", 64, crowded_start_fraction=fraction, crowded_start_area_min=area_min)
-        venv.seed(seed)
-        venv.reset()
-        for _ in range(cfg.max_steps):  # every fleet's episode ends, and restarts
-            venv.step_async(np.zeros((venv.num_envs, 2)))
-            venv.step_wait()
+        venv = _restarted(cfg, 64, seed, crowded_start_fraction=fraction, crowded_start_area_min=area_min)
         assert (venv.task.fleet.step_count == 0).all()
         return venv.task.fleet.follower_pose.copy()
 

@@ -57,6 +57,14 @@ class StaggeredFirstEpisodes(EpisodeHooks):
         return fleets
 
 
+def _fraction(name: str, value: float, low_open: bool = False) -> float:
+    """``value`` as a float in ``[0, 1]`` (``(0, 1]`` with ``low_open``); ValueError naming ``name`` if not."""
+    if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating))
+            or not (0.0 < value <= 1.0 if low_open else 0.0 <= value <= 1.0)):
+        raise ValueError(f"{name} must be a number in {'(0, 1]' if low_open else '[0, 1]'}, got {value!r}")
+    return float(value)
+
+
 class StartPool(EpisodeHooks):
     """Start a ``start_pool_fraction`` of the autoreset episodes from poses drawn from ``start_pool``.
 
@@ -76,12 +84,9 @@ class StartPool(EpisodeHooks):
     """
 
     def __init__(self, start_pool: np.ndarray | None, start_pool_fraction: float) -> None:
-        if (isinstance(start_pool_fraction, bool) or not isinstance(start_pool_fraction, (int, float, np.floating))
-                or not 0.0 <= start_pool_fraction <= 1.0):
-            raise ValueError(f"start_pool_fraction must be a number in [0, 1], got {start_pool_fraction!r}")
+        self.start_pool_fraction = _fraction("start_pool_fraction", start_pool_fraction)
         self._raw_pool = start_pool
         self.start_pool: np.ndarray | None = None
-        self.start_pool_fraction = float(start_pool_fraction)
         self._rng = np.random.default_rng()
         if start_pool is None and start_pool_fraction > 0.0:
             raise ValueError(f"start_pool_fraction={start_pool_fraction} needs a non-empty start_pool")
@@ -112,14 +117,6 @@ class StartPool(EpisodeHooks):
             picks = self._rng.integers(len(self.start_pool), size=int(from_pool.sum()))
             self._task.reset(fleets[from_pool], initial_poses=self.start_pool[picks])
         return fleets[~from_pool]
-
-
-def _fraction(name: str, value: float, low_open: bool = False) -> float:
-    """``value`` as a float in ``[0, 1]`` (``(0, 1]`` with ``low_open``); ValueError naming ``name`` if not."""
-    if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating))
-            or not (0.0 < value <= 1.0 if low_open else 0.0 <= value <= 1.0)):
-        raise ValueError(f"{name} must be a number in {'(0, 1]' if low_open else '[0, 1]'}, got {value!r}")
-    return float(value)
 
 
 class CrowdedStarts(EpisodeHooks):

@@ -232,12 +232,11 @@ class Scenario:
         elif batch_size is None:
             raise ValueError("batch_size is required with one generator")
         batch_size = int(batch_size)
-        if spawn_area_fraction is not None:
-            lo, hi = self._shrunk_spawn(spawn_area_fraction, batch_size)  # (batch, 1, 2) each
+        lo, hi = self._spawn_bounds(1.0 if spawn_area_fraction is None else spawn_area_fraction, batch_size)
         pts = np.zeros((batch_size, n + 1, 2))  # index 0: the leader at the origin
         if each:
             for i, g in enumerate(rngs):  # one call per fleet: each env's stream is its own
-                pts[i, 1:] = g.uniform(lo[i] if lo.ndim == 3 else lo, hi[i] if hi.ndim == 3 else hi, size=(n, 2))
+                pts[i, 1:] = g.uniform(lo[i], hi[i], size=(n, 2))
         else:
             pts[:, 1:] = rng.uniform(lo, hi, size=(batch_size, n, 2))
         for _ in range(10_000):
@@ -247,13 +246,10 @@ class Scenario:
                 break
             if each:
                 for i in np.flatnonzero(bad.any(axis=1)):
-                    pts[i, bad[i]] = rngs[i].uniform(lo[i] if lo.ndim == 3 else lo, hi[i] if hi.ndim == 3 else hi,
-                                                     size=(int(bad[i].sum()), 2))
-            elif lo.ndim == 3:
+                    pts[i, bad[i]] = rngs[i].uniform(lo[i], hi[i], size=(int(bad[i].sum()), 2))
+            else:
                 rows = np.nonzero(bad)[0]
                 pts[bad] = rng.uniform(lo[rows, 0], hi[rows, 0], size=(len(rows), 2))
-            else:
-                pts[bad] = rng.uniform(lo, hi, size=(int(bad.sum()), 2))
         else:  # pragma: no cover - the config's area check prevents this
             raise RuntimeError("could not draw a non-overlapping initial distribution")
         if each:
@@ -270,7 +266,7 @@ class Scenario:
         """
         return min(self.config.min_spawn_area_m2 / float(np.prod(self._spawn_hi - self._spawn_lo)), 1.0)
 
-    def _shrunk_spawn(self, fraction: np.ndarray | float, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
+    def _spawn_bounds(self, fraction: np.ndarray | float, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
         """Each fleet's spawn rectangle ``(lo, hi)``, ``(batch, 1, 2)``, shrunk about its centre to ``fraction``."""
         try:
             values = np.broadcast_to(np.asarray(fraction, dtype=float), (batch_size,))
