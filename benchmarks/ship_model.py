@@ -7,7 +7,7 @@
 ``finetune/model.zip``, ``results.json`` and the per-cell tables. Writes
 ``training/pretrained/NAME.zip`` (the model, its training record inside) and
 ``NAME.json`` (the record, with the scores it was measured with: each stage's
-wall time, the targets, and every table's overall figures and cells), the pair
+wall time and the run's total, the targets, and every table's overall figures and cells), the pair
 published whole (:func:`cascade_env.io.atomic_files`). The record always says
 its design (``pure`` where a record from before the key left it implicit).
 """
@@ -38,7 +38,7 @@ def scores(run: Path, commands: list[str]) -> dict[str, Any]:
     """The figures a shipped record carries, from the run's ``results.json`` and tables."""
     results = json.loads((run / "results.json").read_text())
     found: dict[str, Any] = {"command": commands, "measured_on": MEASURED_ON, "stages": results["stages"],
-                             "targets": results["tables"]}
+                             "total_wall_s": results.get("total_wall_s"), "targets": results["tables"]}
     for split in TABLES:
         table_path = run / f"finetune_{split}.json"
         if not table_path.is_file():

@@ -32,6 +32,18 @@ def test_the_pipeline_records_its_stages_and_ships_the_filter_with_the_fine_tune
     assert json.loads((out / "finetune" / "training.json").read_text())["action_filter_alpha"] == 0.3
     assert json.loads((out / "finetune_train.json").read_text())["action_filter_alpha"] == 0.3
     assert json.loads((out / "dagger_train.json").read_text())["action_filter_alpha"] == 0.0
+    # Shipping it: the model and its record, the record carrying the run's command, walls and tables.
+    shipped = tmp_path / "pretrained"
+    done = _run("benchmarks/ship_model.py", str(out), "--name", "toy", "--command", "the toy run", "--into",
+                str(shipped))
+    assert done.returncode == 0, done.stderr[-2000:]
+    record = json.loads((shipped / "toy.json").read_text())
+    assert sorted(p.name for p in shipped.iterdir()) == ["toy.json", "toy.zip"]
+    assert record["action_filter_alpha"] == 0.3 and record["design"] == "pure"
+    assert record["scores"]["command"] == ["the toy run"]
+    assert record["scores"]["total_wall_s"] == results["total_wall_s"]
+    assert record["scores"]["stages"] == results["stages"] and record["scores"]["targets"] == results["tables"]
+    assert set(record["scores"]["cells_train"]) == {"N2-column-straight", "N3-wedge-circle"}
     # The filter benchmark on that model: every cell at every alpha, against the expert's TV.
     table = tmp_path / "filter.json"
     done = _run("benchmarks/action_filter.py", "--policy", str(out / "finetune" / "model.zip"), "--tasks", "smoke",

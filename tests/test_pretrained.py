@@ -32,7 +32,7 @@ def test_the_shipped_generalist_records_its_encoder_observations_families_and_de
         assert found["settings"]["encoder"] in ENCODERS and found["design"] in DESIGNS
         assert set(found["observation"]) == set(OBSERVATION_FIELDS)
         assert found["observation"]["observe_plan"] and not found["observation"]["observe_last_action"]
-        assert found["action_filter_alpha"] == 0.8
+        assert 0.0 <= found["action_filter_alpha"] < 1.0
     assert {k: inside[k] for k in ("settings", "design", "observation", "tasks")} == {
         k: record[k] for k in ("settings", "design", "observation", "tasks")}
     # Trained on a preset's cells, the procedural families among them, and on no held-out factor.
@@ -61,7 +61,7 @@ def _episodes(name: str, cell: dict) -> list[tuple[bool, bool]]:
         default.n_followers, default.formation, default.trajectory)
     env = make_env(config.replace(**cell))
     act = make_policy(f"pretrained:{name}", env)
-    assert act.action_filter_alpha == record["action_filter_alpha"] == 0.8
+    assert act.action_filter_alpha == record["action_filter_alpha"]  # the deployment filter it was scored with
     found = []
     for seed in SEEDS:
         obs, info = env.reset(seed=seed)
@@ -76,8 +76,8 @@ def _episodes(name: str, cell: dict) -> list[tuple[bool, bool]]:
 
 
 #: Each shipped model, and a held-out cell (every factor held out) it forms in every seeded episode: the
-#: generalist's is the N = 3 echelon on the lane change, the MLP baseline's the N = 3 diamond on it.
-HELD_OUT = {"generalist": HELD_OUT_CELL, "generalist-v0": HELD_OUT_CELL,
+#: attention generalists' is the N = 3 echelon on the lane change, the MLP baseline's the N = 3 diamond on it.
+HELD_OUT = {"generalist": HELD_OUT_CELL, "generalist-chain": HELD_OUT_CELL, "generalist-v0": HELD_OUT_CELL,
             "generalist-mlp": {"n_followers": 3, "formation": "diamond", "trajectory": "lane_change"}}
 
 
@@ -91,7 +91,7 @@ def test_each_shipped_model_forms_its_held_out_cell_in_every_seeded_episode(name
 @pytest.mark.parametrize("name", sorted(HELD_OUT))
 def test_each_shipped_model_forms_the_default_task_without_colliding(name):
     # The default task (N = 4 grid, straight) is a training cell of each; v0's attention generalist
-    # holds it in about half of the episodes, the v1 one in 0.95 (docs/results.md).
+    # holds it in about half of the episodes (docs/results.md).
     episodes = _episodes(name, {})
     assert not any(collided for _, collided in episodes)
     assert any(success for success, _ in episodes)
@@ -102,9 +102,27 @@ def _flag(command: str, flag: str) -> str | None:
     return words[words.index(flag) + 1] if flag in words else None
 
 
-def test_the_generalist_is_v1s_and_its_v0_predecessor_stays_as_generalist_v0():
-    # Each model's record holds the slot assignment it was trained on, so each is scored on its own env version.
+def test_the_generalist_is_one_run_of_the_benchmark_within_the_hour_that_meets_its_targets():
     record, _ = model_record("pretrained:generalist")
+    scores = record["scores"]
+    (command,) = scores["command"]  # one command from scratch: no chain of runs, no --init
+    assert command.split()[:3] == ["OMP_NUM_THREADS=2", ".venv/bin/python", "benchmarks/generalist.py"]
+    assert _flag(command, "--init") is None and {"dagger", "finetune"} <= set(scores["stages"])  # both ran
+    assert _flag(command, "--train") == record_task_set(record).name
+    assert record["action_filter_alpha"] == float(_flag(command, "--action-filter"))
+    assert record["config"]["slot_assignment"] == CascadeFormationConfig().slot_assignment
+    # Its stages' walls, as the run timed them, and the issue's targets on the tables it was scored with.
+    assert sum(stage["wall_s"] for stage in scores["stages"].values()) <= scores["total_wall_s"] <= 3600
+    for split in ("finetune_train", "finetune_held_out"):
+        met = scores["targets"][split]
+        assert met["success_met"] and met["collision_met"] and met["tv_met"], (split, met)
+    assert scores["targets"]["finetune_held_out"]["faster_share"] >= 0.8
+    assert set(scores["cells_held_out"]) == {c.name for c in PRESETS["held-out-wide"].cells}
+
+
+def test_the_chain_generalist_is_v1s_and_its_v0_predecessor_stays_as_generalist_v0():
+    # Each model's record holds the slot assignment it was trained on, so each is scored on its own env version.
+    record, _ = model_record("pretrained:generalist-chain")
     earlier, _ = model_record("pretrained:generalist-v0")
     assert record["config"]["slot_assignment"] == CascadeFormationConfig().slot_assignment == "least_squares"
     assert earlier["config"]["slot_assignment"] == V0_FIELDS["slot_assignment"]

@@ -78,8 +78,8 @@ _TASKS_HELP = (f"a task set: a preset ({', '.join(TASK_PRESETS)}) or a JSON file
 
 
 _FILTER_HELP = ("a model's actions low-passed, u = ALPHA u_prev + (1 - ALPHA) pi(obs), ALPHA in [0, 1); "
-                "0: the policy's own actions. Default: the model's record's (the shipped generalist's is 0.8), "
-                "else 0")
+                "0: the policy's own actions. Default: the model's record's (benchmarks/generalist.py "
+                "writes its --action-filter there), else 0")
 
 
 def _filter_alpha(text: str) -> float:
